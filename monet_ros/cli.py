@@ -1,0 +1,43 @@
+"""The ``monet-ros`` command: one subcommand per job (train, collect, export-onnx, ...).
+
+Each subcommand lives beside the code it drives and is imported only when it is run, so
+``monet-ros --help`` stays fast and a subcommand's heavy imports (torch, sklearn) cost nothing
+to the others.
+"""
+import argparse
+import importlib
+import sys
+
+# name -> (module, help). The module defines ``add_arguments(parser)`` and ``run(args) -> int``.
+SUBCOMMANDS = {
+}
+
+
+def build_parser():
+    """Return the top-level parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(prog='monet-ros', description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND')
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        sp = sub.add_parser(name, help=help_text, description=help_text)
+        sp.set_defaults(_module=module_name)
+        # Argument definitions are cheap; the module's heavy imports happen inside run().
+        importlib.import_module(module_name).add_arguments(sp)
+    return parser
+
+
+def main(argv=None):
+    """Parse ``argv`` and run the chosen subcommand; return its exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, 'command', None):
+        parser.print_help()
+        return 2
+    module = importlib.import_module(args._module)
+    try:
+        return int(module.run(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Post-hoc interpretation: saliency, the latent-decision decoder, RSM and figures."""

@@ -1,0 +1,1 @@
+"""Localisation from scans, the road graph and routes, and the topology-map renderer."""

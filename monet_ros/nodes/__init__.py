@@ -1,0 +1,1 @@
+"""Thin rclpy nodes, one per file, and the message conversions they share."""

@@ -1,0 +1,1 @@
+"""Sensor capture and the one image-preprocessing function shared by inference and datasets."""

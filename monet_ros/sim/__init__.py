@@ -1,0 +1,1 @@
+"""The simulated car: corridor worlds, camera and LiDAR rendering, vehicle, expert, scenarios."""

@@ -1,0 +1,1 @@
+"""Datasets, augmentation, the trainer, checkpoints and ONNX export."""

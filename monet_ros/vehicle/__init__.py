@@ -1,0 +1,1 @@
+"""The host<->Arduino wire protocol, the serial link and the virtual Arduino."""

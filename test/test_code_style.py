@@ -1,0 +1,21 @@
+"""Lint as ROS packages do (ament_flake8 / ament_pep257 settings from setup.cfg)."""
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TARGETS = ['monet_ros', 'test', 'setup.py', 'tools']
+
+
+def test_flake8():
+    """Every source file passes flake8 with 99 columns and single quotes."""
+    proc = subprocess.run([sys.executable, '-m', 'flake8', *TARGETS], cwd=ROOT,
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, 'flake8 found problems:\n' + proc.stdout + proc.stderr
+
+
+def test_pep257():
+    """Docstrings follow PEP 257 (module, class and public function docstrings present)."""
+    proc = subprocess.run([sys.executable, '-m', 'pydocstyle', 'monet_ros', 'setup.py'],
+                          cwd=ROOT, capture_output=True, text=True)
+    assert proc.returncode == 0, 'pydocstyle found problems:\n' + proc.stdout + proc.stderr

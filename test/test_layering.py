@@ -1,0 +1,45 @@
+"""The cores stay ROS-free: only the node layer may import rclpy or message packages."""
+import ast
+import pathlib
+
+PKG = pathlib.Path(__file__).resolve().parents[1] / 'monet_ros'
+NODE_LAYER = {'nodes'}
+
+
+def _is_ros(module):
+    top = module.split('.')[0]
+    return top in ('rclpy', 'rosidl_runtime_py', 'rosbag2_py') or top.endswith('_msgs')
+
+
+def ros_imports(path):
+    """Return the ROS modules imported anywhere in the file at ``path``."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    found = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found += [a.name for a in node.names if _is_ros(a.name)]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if _is_ros(node.module):
+                found.append(node.module)
+    return found
+
+
+def test_detector_sees_ros_imports(tmp_path):
+    """The check itself catches the import forms it is meant to catch."""
+    f = tmp_path / 'x.py'
+    f.write_text('import rclpy\nfrom sensor_msgs.msg import Image\n'
+                 'def f():\n    from std_msgs import msg\n')
+    assert ros_imports(f) == ['rclpy', 'sensor_msgs.msg', 'std_msgs']
+
+
+def test_no_ros_outside_node_layer():
+    """No module outside monet_ros/nodes imports rclpy or a *_msgs package."""
+    offenders = {}
+    for path in PKG.rglob('*.py'):
+        rel = path.relative_to(PKG)
+        if rel.parts[0] in NODE_LAYER:
+            continue
+        found = ros_imports(path)
+        if found:
+            offenders[str(rel)] = found
+    assert not offenders, f'ROS imports outside the node layer: {offenders}'
