@@ -1,0 +1,68 @@
+"""A small /diagnostics publisher: counters, rates and the latest error of one node."""
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+from monet_ros.nodes import qos
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+class Diagnostics:
+    """Counts events and publishes them once per period as one DiagnosticStatus."""
+
+    def __init__(self, node, *, name=None, period_s=1.0):
+        self._node = node
+        self._name = name or node.get_name()
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        self._counts = {}
+        self._values = {}
+        self._level = OK
+        self._message = 'ok'
+        self._last_count = {}
+        self._last_time = time.monotonic()
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def count(self, key, n=1):
+        """Add ``n`` to counter ``key`` (rates are derived per publish period)."""
+        self._counts[key] = self._counts.get(key, 0) + n
+
+    def set(self, key, value):
+        """Report a value as it is (a latency, a mode, a file name)."""
+        self._values[key] = value
+
+    def problem(self, message, level=WARN):
+        """Record a problem: it is logged now and reported until ``clear()``."""
+        self._level = max(self._level, level)
+        self._message = message
+        self.count('errors')
+        self._node.get_logger().warning(message, throttle_duration_sec=1.0)
+
+    def clear(self):
+        """Return to OK once the problem is gone."""
+        self._level = OK
+        self._message = 'ok'
+
+    def counter(self, key):
+        """Return the value of counter ``key`` (0 if never counted)."""
+        return self._counts.get(key, 0)
+
+    def publish(self):
+        """Publish the status now (also runs on the timer)."""
+        now = time.monotonic()
+        dt = max(now - self._last_time, 1e-9)
+        values = []
+        for key, n in sorted(self._counts.items()):
+            values.append(KeyValue(key=key, value=str(n)))
+            rate = (n - self._last_count.get(key, 0)) / dt
+            values.append(KeyValue(key=f'{key}_per_s', value=f'{rate:.2f}'))
+        for key, v in sorted(self._values.items()):
+            values.append(KeyValue(key=key, value=str(v)))
+        self._last_count = dict(self._counts)
+        self._last_time = now
+        status = DiagnosticStatus(level=self._level, name=self._name, message=self._message,
+                                  hardware_id=self._node.get_fully_qualified_name(),
+                                  values=values)
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(msg)

@@ -1,0 +1,82 @@
+"""Declare a node's parameters from a typed dataclass and read them once into an instance.
+
+Each dataclass field becomes one ROS parameter with a ParameterDescriptor built from the field's
+metadata: ``description`` (required), ``range`` ((low, high) or (low, high, step)), and
+``read_only`` (default True: these nodes read parameters once at start-up).
+
+    @dataclass
+    class CameraParams:
+        rate_hz: float = field(default=30.0, metadata=param('Publish rate', range=(0.1, 120.0)))
+"""
+import dataclasses
+import typing
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import ParameterType
+
+
+def param(description, *, range=None, read_only=True):  # noqa: A002 - mirrors the ROS field
+    """Return dataclass field metadata describing one parameter."""
+    return {'description': description, 'range': range, 'read_only': read_only}
+
+
+_TYPES = {
+    bool: ParameterType.PARAMETER_BOOL,
+    int: ParameterType.PARAMETER_INTEGER,
+    float: ParameterType.PARAMETER_DOUBLE,
+    str: ParameterType.PARAMETER_STRING,
+}
+_ARRAY_TYPES = {
+    bool: ParameterType.PARAMETER_BOOL_ARRAY,
+    int: ParameterType.PARAMETER_INTEGER_ARRAY,
+    float: ParameterType.PARAMETER_DOUBLE_ARRAY,
+    str: ParameterType.PARAMETER_STRING_ARRAY,
+}
+
+
+def _ros_type(hint):
+    if hint in _TYPES:
+        return _TYPES[hint], False
+    origin = typing.get_origin(hint)
+    if origin in (list, tuple):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        if args and args[0] in _ARRAY_TYPES:
+            return _ARRAY_TYPES[args[0]], True
+    raise TypeError(f'unsupported parameter type {hint!r}')
+
+
+def descriptor_for(field, hint):
+    """Build the ParameterDescriptor of one dataclass field."""
+    meta = field.metadata
+    if 'description' not in meta:
+        raise TypeError(f'parameter {field.name!r} has no description (use param(...))')
+    ros_type, _ = _ros_type(hint)
+    desc = ParameterDescriptor(name=field.name, type=ros_type, description=meta['description'],
+                               read_only=bool(meta.get('read_only', True)))
+    rng = meta.get('range')
+    if rng is not None:
+        low, high = rng[0], rng[1]
+        step = rng[2] if len(rng) > 2 else 0
+        if hint is float:
+            desc.floating_point_range = [FloatingPointRange(
+                from_value=float(low), to_value=float(high), step=float(step))]
+        elif hint is int:
+            desc.integer_range = [IntegerRange(from_value=int(low), to_value=int(high),
+                                               step=int(step))]
+    return desc
+
+
+def declare_params(node, cls):
+    """Declare every field of dataclass ``cls`` on ``node`` and return the filled-in instance."""
+    hints = typing.get_type_hints(cls)
+    values = {}
+    for f in dataclasses.fields(cls):
+        default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        if isinstance(default, tuple):
+            default = list(default)
+        value = node.declare_parameter(f.name, default, descriptor_for(f, hints[f.name])).value
+        _, is_array = _ros_type(hints[f.name])
+        if is_array and typing.get_origin(hints[f.name]) is tuple:
+            value = tuple(value)
+        values[f.name] = value
+    return cls(**values)

@@ -1,0 +1,25 @@
+"""The stack's QoS profiles, named once (STACK.md "Message conventions") and passed in by name."""
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+# Camera, scan, pose, maps: best effort, keep last 5 (a late frame is worth less than a new one).
+SENSOR = qos_profile_sensor_data
+
+# Commands: reliable, depth 1 (only the newest command matters; never queue stale ones).
+COMMAND = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+# Latched configuration (route goal, class names): late joiners get the last value.
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL, history=HistoryPolicy.KEEP_LAST)
+
+# Model outputs and decisions: reliable, a short queue so a slow subscriber sees recent history.
+DECISION = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+# /diagnostics, as diagnostic_updater publishes it.
+DIAGNOSTICS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+PROFILES = {'sensor': SENSOR, 'command': COMMAND, 'latched': LATCHED, 'decision': DECISION,
+            'diagnostics': DIAGNOSTICS}
