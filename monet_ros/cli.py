@@ -10,6 +10,8 @@ import sys
 
 # name -> (module, help). The module defines ``add_arguments(parser)`` and ``run(args) -> int``.
 SUBCOMMANDS = {
+    'bench-model': ('monet_ros.model.profile',
+                    'Benchmark the MoNet variants: parameters, FLOPs, latency'),
 }
 
 
