@@ -12,6 +12,8 @@ import sys
 SUBCOMMANDS = {
     'bench-model': ('monet_ros.model.profile',
                     'Benchmark the MoNet variants: parameters, FLOPs, latency'),
+    'fit-decoder': ('monet_ros.interpret.cli_fit_decoder',
+                    'Fit the latent-decision -> task-probability decoder (SVM + Platt) to JSON'),
 }
 
 
