@@ -1,0 +1,291 @@
+"""First-person renderer of the simulated front camera: a 640x480 mono8 frame like the D435i IR.
+
+One ray per image column (a pinhole camera, level with the floor) finds the nearest wall and the
+nearest box; rows are then filled per pixel from the exact projection of floor, wall, box and
+ceiling. The horizon is placed inside the shared preprocessing crop (rows 70-310).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from monet_ros.sim.geometry import BOX, WALL
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Image size, intrinsics, mounting, shading and image-degradation options."""
+
+    width: int = 640
+    height: int = 480
+    # D435i infrared stream: about 87 deg horizontal field of view.
+    hfov_deg: float = 87.0
+    # Principal point row: the horizon of a level camera. 190 is the middle of the 440x240
+    # preprocessing crop at y=70, so the corridor ahead and the floor both reach the model.
+    horizon_row: float = 190.0
+    mount_height: float = 0.2
+    # Mounting point ahead of / left of the pose origin (rear axle), metres.
+    mount_x: float = 0.25
+    mount_y: float = 0.0
+    # Rays that hit nothing within this depth see a dark void (never happens in closed worlds).
+    max_depth: float = 100.0
+    # Wall panels, baseboards, floor tiles and box tape; off gives flat shading per surface.
+    texture: bool = True
+    # Grey levels of lit surfaces before distance falloff.
+    wall_level: float = 150.0
+    box_level: float = 225.0
+    floor_level: float = 100.0
+    ceiling_level: float = 55.0
+    # Brightness decays with distance towards this fraction of the level (IR emitter falloff).
+    ambient: float = 0.35
+    falloff_m: float = 12.0
+    # Image degradations: gain and offset, a seeded per-frame random gain, Gaussian noise.
+    brightness_gain: float = 1.0
+    brightness_offset: float = 0.0
+    brightness_jitter: float = 0.0
+    noise_std: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.width < 2 or self.height < 2:
+            raise ValueError(f'image size must be at least 2x2, got {self.width}x{self.height}')
+        if not 0 < self.hfov_deg < 180:
+            raise ValueError(f'hfov_deg must be in (0, 180), got {self.hfov_deg}')
+        if not self.mount_height > 0:
+            raise ValueError(f'mount_height must be > 0, got {self.mount_height}')
+        if self.noise_std < 0 or self.brightness_jitter < 0:
+            raise ValueError('noise_std and brightness_jitter must be >= 0')
+
+    @property
+    def focal_px(self):
+        """Focal length in pixels from the horizontal field of view."""
+        return 0.5 * self.width / np.tan(0.5 * np.deg2rad(self.hfov_deg))
+
+
+@dataclass(frozen=True)
+class ColumnGeometry:
+    """Per-column projection: depths (along the optical axis), rows, what was hit.
+
+    ``wall_top`` / ``wall_bottom`` are continuous image rows (pixel centres at r + 0.5) of the
+    wall's top and foot; a pixel row r shows the wall when wall_top <= r + 0.5 < wall_bottom.
+    """
+
+    wall_depth: np.ndarray
+    wall_top: np.ndarray
+    wall_bottom: np.ndarray
+    wall_along: np.ndarray
+    wall_segment: np.ndarray
+    box_depth: np.ndarray
+    box_top: np.ndarray
+    box_bottom: np.ndarray
+    box_along: np.ndarray
+    box_segment: np.ndarray
+
+
+def _panel_hash(index):
+    # Deterministic per-panel brightness jitter in [0, 1) from an integer panel index.
+    h = (index.astype(np.int64) * 2654435761) % 4294967296
+    return ((h >> 8) % 1000).astype(np.float32) / 1000.0
+
+
+class Camera:
+    """Renders the world from a vehicle pose; ``render(pose)`` -> (H, W) uint8 frame."""
+
+    def __init__(self, world, cfg=CameraConfig()):
+        self.world = world
+        self.cfg = cfg
+        self._rng = np.random.default_rng(cfg.seed)
+        f = cfg.focal_px
+        self.focal = f
+        self.cx = 0.5 * cfg.width
+        self.cy = float(cfg.horizon_row)
+        # Camera-frame ray slopes: right of the optical axis per column, down per row.
+        self.col_slope = ((np.arange(cfg.width) + 0.5 - self.cx) / f).astype(np.float64)
+        self.row_slope = ((np.arange(cfg.height) + 0.5 - self.cy) / f).astype(np.float32)
+        self._ray_norm = np.sqrt(1.0 + self.col_slope ** 2).astype(np.float32)
+        self._floor_rows = np.flatnonzero(self.row_slope > 0)
+        self._ceiling_rows = np.flatnonzero(self.row_slope < 0)
+        self._segments = world.segments
+        if len(self._segments):
+            e = self._segments.ends - self._segments.starts
+            n = np.stack([-e[:, 1], e[:, 0]], axis=1)
+            self._seg_normals = n / np.hypot(n[:, 0], n[:, 1])[:, None]
+            boxes = world.boxes
+            self._seg_height = np.full(len(self._segments), world.wall_height)
+            box_idx = np.flatnonzero(self._segments.kinds == BOX)
+            # Box segments were appended four per box, in box order.
+            if len(box_idx) != 4 * len(boxes):
+                raise ValueError('world segments do not hold four edges per box')
+            for k, box in enumerate(boxes):
+                self._seg_height[box_idx[4 * k:4 * k + 4]] = box.height
+        self._row_centres = (np.arange(cfg.height, dtype=np.float32) + 0.5)[:, None]
+        self._planes = self._precompute_planes()
+
+    def camera_pose(self, pose):
+        """Return the camera's (x, y, yaw) in the map frame for a vehicle pose (x, y, yaw)."""
+        x, y, yaw = (float(v) for v in pose)
+        c, s = np.cos(yaw), np.sin(yaw)
+        return (x + c * self.cfg.mount_x - s * self.cfg.mount_y,
+                y + s * self.cfg.mount_x + c * self.cfg.mount_y, yaw)
+
+    def _ray_directions(self, yaw):
+        fwd = np.array([np.cos(yaw), np.sin(yaw)])
+        right = np.array([np.sin(yaw), -np.cos(yaw)])
+        # Unit forward component, so a hit's ray parameter is its depth along the optical axis.
+        return fwd[None, :] + self.col_slope[:, None] * right[None, :]
+
+    def column_geometry(self, pose):
+        """Per-column depths and wall / box rows for a vehicle ``pose`` (no shading)."""
+        cfg = self.cfg
+        cam_x, cam_y, yaw = self.camera_pose(pose)
+        dirs = self._ray_directions(yaw)
+        walls = self._segments.cast((cam_x, cam_y), dirs, max_range=cfg.max_depth, kind=WALL)
+        boxes = self._segments.cast((cam_x, cam_y), dirs, max_range=cfg.max_depth, kind=BOX)
+        f, h = self.focal, cfg.mount_height
+        wall_depth = walls.distance
+        box_depth = np.where(boxes.distance < wall_depth, boxes.distance, np.inf)
+        box_height = np.where(np.isfinite(box_depth),
+                              self._seg_height[np.maximum(boxes.segment, 0)], 0.0)
+        with np.errstate(divide='ignore'):
+            inv_w = 1.0 / wall_depth
+            inv_b = 1.0 / box_depth
+        return ColumnGeometry(
+            wall_depth=wall_depth,
+            wall_top=self.cy - f * (self.world.wall_height - h) * inv_w,
+            wall_bottom=self.cy + f * h * inv_w,
+            wall_along=walls.along,
+            wall_segment=walls.segment,
+            box_depth=box_depth,
+            box_top=self.cy - f * (box_height - h) * inv_b,
+            box_bottom=self.cy + f * h * inv_b,
+            box_along=boxes.along,
+            box_segment=np.where(np.isfinite(box_depth), boxes.segment, -1))
+
+    def _shade(self, level, distance):
+        # Illumination falls off with distance towards an ambient floor.
+        c = self.cfg
+        return level * (c.ambient + (1.0 - c.ambient) * np.exp(-distance / c.falloff_m))
+
+    def _facing(self, segment, dirs):
+        # Surfaces facing the camera look brighter than ones seen at grazing angles.
+        n = self._seg_normals[np.maximum(segment, 0)]
+        d = dirs / np.hypot(dirs[:, 0], dirs[:, 1])[:, None]
+        return (0.55 + 0.45 * np.abs(np.einsum('ij,ij->i', n, d))).astype(np.float32)
+
+    def _precompute_planes(self):
+        # Floor and ceiling pixels see fixed depths (a level camera), so their shading and the
+        # camera-frame offsets of the points they see are computed once; per frame only the
+        # pose moves the texture.
+        cfg = self.cfg
+        h = cfg.mount_height
+        planes = {}
+        for name, rows, height, level in (
+                ('floor', self._floor_rows, h, cfg.floor_level),
+                ('ceiling', self._ceiling_rows, self.world.wall_height - h, cfg.ceiling_level)):
+            depth = (height / np.abs(self.row_slope[rows].astype(np.float64)))[:, None]
+            dist = depth * self._ray_norm[None, :]
+            lateral = depth * self.col_slope[None, :]
+            planes[name] = {
+                'rows': rows,
+                'depth': depth.astype(np.float32),
+                'lateral': lateral.astype(np.float32),
+                'shade': self._shade(level, dist).astype(np.float32),
+                # Fade texture with distance: far lines are thinner than a pixel and alias.
+                'contrast': (np.clip(1.0 - dist / 10.0, 0.0, 1.0) * 0.35).astype(np.float32),
+            }
+        return planes
+
+    def _plane_points(self, plane, cam_x, cam_y, yaw):
+        # World (x, y) of every floor / ceiling pixel: camera + depth * forward + lateral * right.
+        c, s = np.float32(np.cos(yaw)), np.float32(np.sin(yaw))
+        depth, lateral = plane['depth'], plane['lateral']
+        px = np.float32(cam_x) + c * depth + s * lateral
+        py = np.float32(cam_y) + s * depth - c * lateral
+        return px, py
+
+    @staticmethod
+    def _stripes(coord, period, width):
+        # True where ``coord`` lies in the first ``width`` of each ``period`` (grout, lights).
+        u = coord * np.float32(1.0 / period)
+        return (u - np.floor(u)) < np.float32(width / period)
+
+    def render(self, pose):
+        """Render the raw (height, width) uint8 frame seen from vehicle ``pose`` (x, y, yaw)."""
+        cfg = self.cfg
+        cam_x, cam_y, yaw = self.camera_pose(pose)
+        dirs = self._ray_directions(yaw)
+        geo = self.column_geometry(pose)
+        img = np.zeros((cfg.height, cfg.width), dtype=np.float32)
+
+        floor = self._planes['floor']
+        if cfg.texture:
+            fx, fy = self._plane_points(floor, cam_x, cam_y, yaw)
+            grout = self._stripes(fx, 0.6, 0.03) | self._stripes(fy, 0.6, 0.03)
+            img[floor['rows']] = floor['shade'] * (1.0 - floor['contrast'] * grout)
+        else:
+            img[floor['rows']] = floor['shade']
+        ceiling = self._planes['ceiling']
+        if cfg.texture:
+            cx_, cy_ = self._plane_points(ceiling, cam_x, cam_y, yaw)
+            # Ceiling lights: bright 0.6 m squares on a 3 m grid.
+            light = self._stripes(cx_, 3.0, 0.6) & self._stripes(cy_, 3.0, 0.6)
+            img[ceiling['rows']] = ceiling['shade'] * (1.0 + 1.2 * light)
+        else:
+            img[ceiling['rows']] = ceiling['shade']
+
+        centre = self._row_centres
+        f, h = self.focal, cfg.mount_height
+        seen = np.isfinite(geo.wall_depth)
+        if np.any(seen):
+            wd = np.where(seen, geo.wall_depth, np.inf)
+            top = np.where(seen, geo.wall_top, np.inf).astype(np.float32)
+            mask = (centre >= top[None, :]) & (centre < geo.wall_bottom.astype(np.float32))
+            col = self._shade(cfg.wall_level, np.where(seen, wd, 0.0) * self._ray_norm)
+            col = col * self._facing(geo.wall_segment, dirs)
+            if cfg.texture:
+                panel = np.floor(geo.wall_along / 1.25)
+                col = col * (0.85 + 0.3 * _panel_hash(panel))
+                seam = (geo.wall_along - 1.25 * panel) < 0.04
+                col = np.where(seam, col * 0.55, col).astype(np.float32)
+                # Dark baseboard (lowest 0.12 m) and a trim line under the ceiling, as rows.
+                base_row = (self.cy + f * (h - 0.12) / wd).astype(np.float32)
+                trim_row = (self.cy - f * (self.world.wall_height - 0.08 - h) / wd).astype(
+                    np.float32)
+                wall = col[None, :] * (1.0 - 0.55 * (centre >= base_row[None, :])
+                                       - 0.3 * (centre < trim_row[None, :]))
+            else:
+                wall = np.broadcast_to(col.astype(np.float32)[None, :], img.shape)
+            img = np.where(mask, wall, img)
+        seen = np.isfinite(geo.box_depth)
+        if np.any(seen):
+            bd = np.where(seen, geo.box_depth, np.inf)
+            top = np.where(seen, geo.box_top, np.inf).astype(np.float32)
+            mask = (centre >= top[None, :]) & (centre < geo.box_bottom.astype(np.float32))
+            col = self._shade(cfg.box_level, np.where(seen, bd, 0.0) * self._ray_norm)
+            col = col * self._facing(geo.box_segment, dirs)
+            if cfg.texture:
+                seg = np.maximum(geo.box_segment, 0)
+                seg_len = np.hypot(*(self._segments.ends[seg] - self._segments.starts[seg]).T)
+                along = geo.box_along - self._segments.along_offset[seg]
+                edge = (along < 0.03) | (along > seg_len - 0.03)
+                col = np.where(edge, col * 0.5, col).astype(np.float32)
+                # Packing-tape band across the middle of every box face (0.42-0.58 of height).
+                box_h = self._seg_height[seg]
+                tape_top = (self.cy - f * (0.58 * box_h - h) / bd).astype(np.float32)
+                tape_bottom = (self.cy - f * (0.42 * box_h - h) / bd).astype(np.float32)
+                tape = (centre >= tape_top[None, :]) & (centre < tape_bottom[None, :])
+                box = col[None, :] * (1.0 - 0.4 * tape)
+            else:
+                box = np.broadcast_to(col.astype(np.float32)[None, :], img.shape)
+            img = np.where(mask, box, img)
+
+        gain = cfg.brightness_gain
+        if cfg.brightness_jitter > 0:
+            gain = gain * float(np.exp(self._rng.normal(0.0, cfg.brightness_jitter)))
+        if gain != 1.0 or cfg.brightness_offset != 0.0:
+            img = img * np.float32(gain) + np.float32(cfg.brightness_offset + 0.5)
+        else:
+            img = img + np.float32(0.5)
+        if cfg.noise_std > 0:
+            img += self._rng.standard_normal(img.shape, dtype=np.float32) * np.float32(
+                cfg.noise_std)
+        return np.clip(img, 0, 255).astype(np.uint8)
