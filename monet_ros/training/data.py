@@ -116,3 +116,30 @@ class SyntheticDataset(AugmentedDataset):
         image, topology_map, action, task = self.raw(index)
         image, action = self._augmented(index, image, action)
         return make_sample(image, topology_map, action, task)
+
+
+def build_datasets(train_cfg):
+    """Return (train, val) data sets for a TrainConfig: synthetic, or a shard directory.
+
+    Only the training split is augmented. Raises ValueError (ShardError) when the shards do not
+    match the model's input size.
+    """
+    from monet_ros.training.augment import ShiftAugment
+    data, size = train_cfg.data, train_cfg.model.image_size
+    augment = ShiftAugment(data.augment) if data.augment.enabled else None
+    if data.source == 'synthetic':
+        train = SyntheticDataset(data.synthetic_train_size, seed=train_cfg.seed, image_size=size,
+                                 augment=augment)
+        # Another seed: validation samples are not training samples.
+        val = SyntheticDataset(data.synthetic_val_size, seed=train_cfg.seed + 1,
+                               image_size=size)
+        return train, val
+    from monet_ros.training.shards import ShardDataset, ShardError
+    train = ShardDataset(data.source, 'train', augment, augment_seed=train_cfg.seed)
+    if train.image_size != size:
+        raise ShardError(f'{data.source}: images are {train.image_size} px, the model expects '
+                         f'model.image_size={size}')
+    if train.map_size != train_cfg.model.map_size:
+        raise ShardError(f'{data.source}: maps are {train.map_size} px, the model expects '
+                         f'model.map_size={train_cfg.model.map_size}')
+    return train, ShardDataset(data.source, 'val')

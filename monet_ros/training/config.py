@@ -1,0 +1,145 @@
+"""Typed training configuration (TrainConfig and its parts); defaults from the paper's appendix.
+
+Loaded with monet_ros.configio: dataclass defaults, then config/train.yaml (or another file),
+then ``-o key.sub=value`` overrides; unknown keys are an error.
+"""
+import typing
+from dataclasses import dataclass, field
+
+from monet_ros import configio
+from monet_ros.model.config import ModelConfig
+from monet_ros.model.losses import LossConfig
+from monet_ros.training.augment import AugmentConfig
+
+SCHEDULES = ('constant', 'linear', 'cosine')
+
+
+@dataclass
+class OptimConfig:
+    """Adam and gradient clipping (authors: Adam, lr 3e-4, gradient-norm clip 50)."""
+
+    lr: float = 3e-4
+    betas: typing.Tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    # Max global gradient L2 norm; <= 0 disables clipping (the norm is still logged).
+    grad_clip: float = 50.0
+
+    def __post_init__(self):
+        self.betas = tuple(float(b) for b in self.betas)
+        if self.lr <= 0:
+            raise ValueError(f'optim.lr must be > 0, got {self.lr}')
+        if len(self.betas) != 2 or not all(0 <= b < 1 for b in self.betas):
+            raise ValueError(f'optim.betas must be two values in [0, 1), got {self.betas}')
+
+
+@dataclass
+class ScheduleConfig:
+    """The LambdaLR multiplier of the learning rate, as a function of the optimizer step.
+
+    The paper names LambdaLR but not its lambda, so the lambda is a choice: 'constant',
+    'linear' (1 -> final_factor at max_steps) or 'cosine' (1 -> final_factor, half a cosine),
+    each after an optional linear warmup from 1/warmup_steps to 1.
+    """
+
+    kind: str = 'constant'
+    warmup_steps: int = 0
+    final_factor: float = 0.0
+
+    def __post_init__(self):
+        if self.kind not in SCHEDULES:
+            raise ValueError(f'schedule.kind {self.kind!r} is not one of {SCHEDULES}')
+        if self.warmup_steps < 0:
+            raise ValueError('schedule.warmup_steps must be >= 0')
+        if not 0.0 <= self.final_factor <= 1.0:
+            raise ValueError(f'schedule.final_factor must be in [0, 1], got {self.final_factor}')
+
+
+@dataclass
+class DataConfig:
+    """Where samples come from and how they are loaded."""
+
+    # 'synthetic' (SyntheticDataset) or the path of a shard directory (training/shards.py).
+    source: str = 'synthetic'
+    synthetic_train_size: int = 4096
+    synthetic_val_size: int = 1024
+    # DataLoader worker processes per rank (0 = load in the training process).
+    num_workers: int = 0
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+
+    def __post_init__(self):
+        if self.num_workers < 0:
+            raise ValueError('data.num_workers must be >= 0')
+        if self.synthetic_train_size < 1 or self.synthetic_val_size < 1:
+            raise ValueError('data.synthetic_train_size and synthetic_val_size must be >= 1')
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run needs; the resolved copy is written as RUN_DIR/config.yaml."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    seed: int = 0
+    # Global batch (all ranks together); each of W ranks takes batch_size / W.
+    batch_size: int = 512
+    max_steps: int = 650_000
+    # Evaluate (metrics.csv row, best checkpoint) and checkpoint every so many steps; both also
+    # happen at the last step.
+    eval_every: int = 2000
+    checkpoint_every: int = 10_000
+    # Periodic step_*.pt files kept (oldest deleted first); last.pt and best.pt always kept.
+    keep_checkpoints: int = 3
+    val_batch_size: int = 512
+    # Cap on validation batches per evaluation (0 = the whole validation split).
+    max_val_batches: int = 0
+    # Progress-bar refresh interval in steps; quiet turns the bar and the eval lines off.
+    log_every: int = 20
+    quiet: bool = False
+    # torch intra-op threads per process (0 = torch's default).
+    threads: int = 0
+
+    def __post_init__(self):
+        for name in ('batch_size', 'max_steps', 'eval_every', 'checkpoint_every',
+                     'val_batch_size', 'log_every'):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f'{name} must be a positive integer, got {value!r}')
+        for name in ('keep_checkpoints', 'max_val_batches', 'threads'):
+            if getattr(self, name) < 0:
+                raise ValueError(f'{name} must be >= 0')
+        if not 0 <= self.seed < 2 ** 32:
+            raise ValueError(f'seed must be in [0, 2**32), got {self.seed}')
+
+
+def parse_overrides(texts):
+    """Merge several ``key.sub=value`` strings into one nested override mapping."""
+    merged = {}
+
+    def deep_update(dst, src):
+        for k, v in src.items():
+            if isinstance(v, dict) and isinstance(dst.get(k), dict):
+                deep_update(dst[k], v)
+            else:
+                dst[k] = v
+    for text in texts or ():
+        deep_update(merged, configio.parse_override(text))
+    return merged
+
+
+def load_train_config(path=None, overrides=(), base=None):
+    """Return a TrainConfig: ``base`` (or defaults), then the YAML at ``path``, then overrides.
+
+    ``overrides`` is a sequence of ``key.sub=value`` strings. Raises configio.ConfigError for
+    unknown keys and wrong types, ValueError for values a dataclass refuses.
+    """
+    cfg = base if base is not None else TrainConfig()
+    if path is not None:
+        cfg = configio.merge(TrainConfig, cfg, configio.load_yaml(path))
+    extra = parse_overrides(overrides)
+    if extra:
+        cfg = configio.merge(TrainConfig, cfg, extra)
+    return cfg

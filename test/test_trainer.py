@@ -1,0 +1,221 @@
+"""The trainer: it learns, resumes exactly, schedules the learning rate, and reads its config."""
+import csv
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from monet_ros import cli, configio
+from monet_ros.configio import ConfigError
+from monet_ros.model.losses import compute_losses
+from monet_ros.training.checkpoint import load_checkpoint
+from monet_ros.training.config import load_train_config, ScheduleConfig, TrainConfig
+from monet_ros.training.data import SyntheticDataset
+from monet_ros.training.shards import ShardWriter
+from monet_ros.training.trainer import lr_lambda, Trainer, TrainingError
+
+# A MoNet small enough for a 2-core machine: 64 px images (4 tokens), 8-wide tokens.
+TINY = ['model.image_size=64', 'model.cnn_channels=8', 'model.planning_token_dim=8',
+        'model.attn_dim=8', 'model.control_pre_hidden=[32, 32]', 'quiet=true', 'threads=1',
+        'data.augment.enabled=false']
+
+
+def tiny_cfg(*extra):
+    """Return a TrainConfig for a tiny MoNet, plus ``extra`` overrides."""
+    return load_train_config(None, TINY + list(extra))
+
+
+def read_csv(path):
+    """Return metrics.csv rows as dicts of floats."""
+    with open(path, newline='') as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def test_overfits_a_tiny_batch(tmp_path):
+    """Training on 16 samples drives their L1 error down by far more than 5x."""
+    cfg = tiny_cfg('batch_size=16', 'max_steps=150', 'eval_every=150', 'optim.lr=3e-3',
+                   'model.attn_dropout=0.0')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path)
+    before = trainer.validate()['val_l1']
+    row = trainer.fit()
+    assert before > 0.1
+    assert row['val_l1'] < before / 5, (before, row)
+    assert row['train_l1'] < before / 3
+
+
+def _run(out_dir, cfg, data, resume=None):
+    trainer = Trainer(cfg, train_set=data['train'], val_set=data['val'], out_dir=out_dir)
+    trainer.fit(resume=resume)
+    return trainer
+
+
+def test_resume_equals_uninterrupted_training(tmp_path):
+    """Stopping at step 4 (mid-epoch) and resuming gives bit-identical weights and metrics.
+
+    Dropout, shift augmentation, warmup + cosine schedule and LGC are all on, so the RNG
+    states, the data order, the scheduler and the running train-loss sums must all be restored.
+    """
+    cfg = tiny_cfg('batch_size=8', 'max_steps=8', 'eval_every=3', 'checkpoint_every=4',
+                   'keep_checkpoints=0', 'schedule.kind=cosine', 'schedule.warmup_steps=2',
+                   'data.augment.enabled=true', 'data.augment.probability=0.7',
+                   'data.augment.min_shift_px=2', 'data.augment.max_shift_px=9',
+                   'data.augment.straight_threshold=0.5', 'loss.lambda_lgc=0.1')
+    from monet_ros.training.data import build_datasets
+    train, val = build_datasets(configio.merge(TrainConfig, cfg, {'data': {
+        'synthetic_train_size': 28, 'synthetic_val_size': 6}}))
+    data = {'train': train, 'val': val}
+    full = _run(tmp_path / 'full', cfg, data)
+    # 3 steps per epoch: the checkpoint at step 4 is mid-epoch 1, and 4 -> 8 enters epoch 2.
+    assert full.steps_per_epoch == 3 and train.epoch == 2
+    ckpt = tmp_path / 'full' / 'checkpoints' / 'step_00000004.pt'
+    # Resume into a copy of the run directory, as a user continuing a run would.
+    part_dir = tmp_path / 'part'
+    part_dir.mkdir()
+    rows = (tmp_path / 'full' / 'metrics.csv').read_text().splitlines()
+    (part_dir / 'metrics.csv').write_text('\n'.join(rows[:2]) + '\n')  # header + step 3
+    torch.manual_seed(12345)  # a different global RNG state: resume must restore its own
+    resumed = _run(part_dir, cfg, data, resume=ckpt)
+    a, b = full.model.state_dict(), resumed.model.state_dict()
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    full_rows, part_rows = read_csv(tmp_path / 'full' / 'metrics.csv'), read_csv(
+        part_dir / 'metrics.csv')
+    assert [r['step'] for r in part_rows] == [3, 6, 8]
+    for x, y in zip(full_rows, part_rows):
+        for key in ('train_l1', 'train_lgc', 'val_l1', 'lr', 'grad_norm'):
+            assert x[key] == y[key], (key, x, y)
+    # And the run moved: the weights are not the initial ones.
+    init = load_checkpoint(ckpt)['model']
+    assert any(not torch.equal(init[k], a[k]) for k in a)
+
+
+def test_checkpoint_files_and_hooks(tmp_path):
+    """Periodic, last and best checkpoints; keep_checkpoints; eval-hook columns in the CSV."""
+    cfg = tiny_cfg('batch_size=8', 'max_steps=6', 'eval_every=2', 'checkpoint_every=2',
+                   'keep_checkpoints=2')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    calls = []
+
+    def eval_hook(trainer):
+        return {'similarity_score': trainer.step / 10}
+
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path,
+                      eval_hooks=[eval_hook], log_hooks=[lambda t, row: calls.append(row)])
+    trainer.fit()
+    names = sorted(p.name for p in (tmp_path / 'checkpoints').iterdir())
+    assert names == ['best.pt', 'last.pt', 'step_00000004.pt', 'step_00000006.pt']
+    rows = read_csv(tmp_path / 'metrics.csv')
+    assert [r['step'] for r in rows] == [2, 4, 6]
+    assert [r['similarity_score'] for r in rows] == [0.2, 0.4, 0.6]
+    assert [r['step'] for r in calls] == [2, 4, 6]
+    best = load_checkpoint(tmp_path / 'checkpoints' / 'best.pt')
+    assert best['metrics']['best_val_l1'] == min(r['val_l1'] for r in rows)
+    assert load_checkpoint(tmp_path / 'checkpoints' / 'last.pt')['step'] == 6
+    # The resolved config sits beside the run and reads back to the same TrainConfig.
+    assert load_train_config(tmp_path / 'config.yaml') == cfg
+
+
+def test_non_finite_loss_stops_training(tmp_path):
+    """A NaN loss raises TrainingError naming the step; no optimizer step touches weights."""
+    cfg = tiny_cfg('batch_size=4', 'max_steps=3')
+    data = SyntheticDataset(8, seed=0, image_size=64)
+
+    def bad_loss(output, batch):
+        losses = compute_losses(output, batch['action'], cfg.loss, cfg.model.variant)
+        return {**losses, 'total': losses['total'] * math.nan}
+
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path, loss_fn=bad_loss)
+    before = {k: v.detach().clone() for k, v in trainer.model.named_parameters()}
+    with pytest.raises(TrainingError, match='step 1: non-finite gradient norm'):
+        trainer.fit()
+    assert all(torch.equal(before[k], v) for k, v in trainer.model.named_parameters())
+    assert trainer.step == 0
+
+
+def test_too_little_data_and_model_mismatch_are_refused(tmp_path):
+    """Fewer samples than a batch, and resuming into another model config, fail clearly."""
+    cfg = tiny_cfg('batch_size=16')
+    with pytest.raises(TrainingError, match='make no full global batch of 16'):
+        Trainer(cfg, train_set=SyntheticDataset(8, image_size=64),
+                val_set=SyntheticDataset(8, image_size=64), out_dir=tmp_path)
+    data = SyntheticDataset(8, image_size=64)
+    small = tiny_cfg('batch_size=4', 'max_steps=1')
+    Trainer(small, train_set=data, val_set=data, out_dir=tmp_path / 'a').fit()
+    other = tiny_cfg('batch_size=4', 'max_steps=2', 'model.latent_dim=8')
+    trainer = Trainer(other, train_set=data, val_set=data, out_dir=tmp_path / 'b')
+    with pytest.raises(TrainingError, match=r"differs from this run in \['latent_dim'\]"):
+        trainer.fit(resume=tmp_path / 'a' / 'checkpoints' / 'last.pt')
+
+
+def test_lr_schedules():
+    """Warmup, then constant / linear / cosine multipliers at known steps."""
+    const = lr_lambda(ScheduleConfig(kind='constant', warmup_steps=4), 100)
+    assert [const(s) for s in (0, 1, 3, 4, 99)] == [0.25, 0.5, 1.0, 1.0, 1.0]
+    linear = lr_lambda(ScheduleConfig(kind='linear', final_factor=0.1), 100)
+    assert linear(0) == 1.0 and linear(50) == pytest.approx(0.55)
+    assert linear(100) == pytest.approx(0.1) and linear(500) == pytest.approx(0.1)
+    cosine = lr_lambda(ScheduleConfig(kind='cosine', warmup_steps=10), 110)
+    assert cosine(10) == 1.0 and cosine(60) == pytest.approx(0.5)
+    assert cosine(110) == pytest.approx(0.0)
+    with pytest.raises(ValueError, match="schedule.kind 'step'"):
+        ScheduleConfig(kind='step')
+
+
+def test_config_defaults_yaml_and_overrides(tmp_path):
+    """Paper defaults; config/train.yaml equals them; overrides apply; typos are errors."""
+    cfg = TrainConfig()
+    assert (cfg.optim.lr, cfg.batch_size, cfg.optim.grad_clip, cfg.max_steps) == (
+        3e-4, 512, 50.0, 650_000)
+    assert (cfg.loss.lambda_tau, cfg.loss.lambda_lgc, cfg.loss.kappa) == (0.1, 5e-4, 0.5)
+    import pathlib
+    repo_yaml = pathlib.Path(__file__).resolve().parents[1] / 'config' / 'train.yaml'
+    assert load_train_config(repo_yaml) == cfg
+    over = load_train_config(repo_yaml, ['optim.lr=1e-3', 'model.variant=vitnet',
+                                         'data.augment.min_shift_px=10', 'schedule.kind=linear'])
+    assert over.optim.lr == 1e-3 and isinstance(over.optim.lr, float)
+    assert over.model.variant == 'vitnet' and over.data.augment.min_shift_px == 10
+    assert over.schedule.kind == 'linear' and over.batch_size == 512
+    with pytest.raises(ConfigError, match=r"unknown key\(s\) \['lrr'\]"):
+        load_train_config(None, ['optim.lrr=1'])
+    with pytest.raises(ConfigError, match='TrainConfig.optim.lr: expected float'):
+        load_train_config(None, ['optim.lr=fast'])
+    with pytest.raises(ConfigError, match='expected int'):
+        load_train_config(None, ['batch_size=big'])
+    with pytest.raises(ValueError, match='model.variant'):
+        load_train_config(None, ['model.variant=resnet'])
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text('optim:\n  lr: 1.0e-3\n  momentum: 0.9\n')
+    with pytest.raises(ConfigError, match="unknown key.*'momentum'"):
+        load_train_config(bad)
+
+
+def test_cli_trains_on_shards_and_resumes(tmp_path, capsys):
+    """`monet-ros train --data DIR` runs end to end; --resume continues to a later max_steps."""
+    rng = np.random.default_rng(0)
+    with ShardWriter(tmp_path / 'ds', image_size=64) as w:
+        for split, n in (('train', 12), ('val', 4)):
+            w.append_batch(split, images=rng.integers(0, 256, (n, 64, 64), dtype=np.uint8),
+                           maps=rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8),
+                           actions=rng.uniform(-1, 1, (n, 2)), stamps=np.arange(n))
+    args = ['train', '--data', str(tmp_path / 'ds'), '--out', str(tmp_path / 'run')]
+    overrides = [x for o in TINY + ['batch_size=4', 'max_steps=2', 'eval_every=1']
+                 for x in ('-o', o)]
+    assert cli.main(args + overrides) == 0
+    assert 'trained to step 2' in capsys.readouterr().out
+    last = tmp_path / 'run' / 'checkpoints' / 'last.pt'
+    # Resume without --config: the checkpoint's own train_cfg, with max_steps raised.
+    assert cli.main(['train', '--out', str(tmp_path / 'run'), '--resume', str(last),
+                     '-o', 'max_steps=4']) == 0
+    assert [r['step'] for r in read_csv(tmp_path / 'run' / 'metrics.csv')] == [1, 2, 3, 4]
+    assert load_checkpoint(last)['step'] == 4
+    # Bad input: one clear line, exit code 2.
+    assert cli.main(args + ['-o', 'optim.lrr=1']) == 2
+    assert "unknown key(s) ['lrr']" in capsys.readouterr().err
+    assert cli.main(['train', '--data', str(tmp_path / 'nope'), '--out',
+                     str(tmp_path / 'r2')] + overrides) == 2
+    assert 'nope: not a directory' in capsys.readouterr().err
+    assert cli.main(args + ['-o', 'model.image_size=96']) == 2
+    assert 'model expects model.image_size=96' in capsys.readouterr().err
