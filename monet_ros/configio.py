@@ -35,6 +35,12 @@ def _coerce(field_type, value, where):
         return _coerce(args[0], value, where) if len(args) == 1 else value
     if field_type is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
+    if field_type is float and isinstance(value, str):
+        # YAML 1.1 reads '3e-4' (no dot) as a string; accept it, refuse anything non-numeric.
+        try:
+            return float(value)
+        except ValueError:
+            raise ConfigError(f'{where}: expected float, got {value!r}') from None
     if field_type is int and isinstance(value, bool):
         raise ConfigError(f'{where}: expected int, got bool')
     if field_type in (int, str, bool) and not isinstance(value, field_type):
