@@ -14,6 +14,10 @@ SUBCOMMANDS = {
                     'Benchmark the MoNet variants: parameters, FLOPs, latency'),
     'fit-decoder': ('monet_ros.interpret.cli_fit_decoder',
                     'Fit the latent-decision -> task-probability decoder (SVM + Platt) to JSON'),
+    'train': ('monet_ros.training.cli_train',
+              'Train a network (MoNet or a variant) on synthetic data or dataset shards'),
+    'export-onnx': ('monet_ros.training.cli_export',
+                    'Export a checkpoint to ONNX and check it against torch'),
 }
 
 
