@@ -112,3 +112,22 @@ def test_boxes_return_their_near_face():
     lidar = Lidar(world, LidarConfig(range_noise_std=0.0))
     ranges = lidar.scan((10.0, box.y, 0.0)).ranges
     assert ranges[540] == pytest.approx(box.x - 0.25 - 10.0, abs=1e-6)
+
+
+def test_scan_endpoints_lie_on_the_free_space_boundary():
+    # In a shipped world with boxes: just short of every return is free, just past it is not,
+    # so scans agree with the occupancy grid the localiser matches against.
+    from monet_ros.sim.world import load_world
+    world = load_world('env1', seed=4)
+    lidar = Lidar(world, LidarConfig(range_noise_std=0.0))
+    for name in ('start', 'middle', 'east'):
+        # Offset off the round spawn coordinates so no beam runs exactly through a corner.
+        pose = world.spawn_pose(name) + np.array([0.013, 0.007, 0.001])
+        scan = lidar.scan(pose)
+        hit = np.isfinite(scan.ranges)
+        angles = pose[2] + scan.angles[hit]
+        dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        r = scan.ranges[hit].astype(float)[:, None]
+        assert hit.sum() > 300
+        assert np.all(world.is_free(pose[:2] + dirs * (r - 0.01)))
+        assert not np.any(world.is_free(pose[:2] + dirs * (r + 0.01)))

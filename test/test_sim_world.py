@@ -236,4 +236,7 @@ def test_road_graph_is_built_from_the_world():
     pytest.importorskip('monet_ros.navigation.road_graph')
     w = load_world('env1')
     graph = w.road_graph()
-    assert graph is not None
+    assert graph.num_nodes == len(w.graph_nodes) == 16
+    assert graph.num_edges == len(w.graph_edges) == 21
+    distance, _ = graph.distances_from(0)
+    assert np.all(np.isfinite(distance))

@@ -69,7 +69,8 @@ def footprint_corners(pose, footprint):
 def polygon_edges(corners):
     """Return the (start, end) arrays of a closed polygon's edges, each (K, 2)."""
     corners = np.asarray(corners, dtype=float)
-    return corners, np.roll(corners, -1, axis=0)
+    # Index shift instead of np.roll: this runs at every vehicle step.
+    return corners, corners[np.r_[1:len(corners), 0]]
 
 
 def points_in_convex_polygon(points, corners):

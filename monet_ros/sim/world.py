@@ -346,6 +346,11 @@ class World:
                                            np.concatenate(kinds))
         self._box_corners = (np.array([b.corners() for b in self._boxes])
                              if self._boxes else np.zeros((0, 4, 2)))
+        self._box_xy = np.array([(b.x, b.y) for b in self._boxes], dtype=float).reshape(-1, 2)
+        self._box_cos = np.cos([b.yaw for b in self._boxes])
+        self._box_sin = np.sin([b.yaw for b in self._boxes])
+        self._box_half = 0.5 * np.array([(b.length, b.width) for b in self._boxes],
+                                        dtype=float).reshape(-1, 2)
 
     def _place_boxes(self, rng):
         cfg = self.description.obstacles
@@ -496,8 +501,14 @@ class World:
         y = points[:, 1:2]
         free = np.any((x >= r[None, :, 0]) & (x <= r[None, :, 2]) & (y >= r[None, :, 1])
                       & (y <= r[None, :, 3]), axis=1)
-        for corners in self._box_corners:
-            free &= ~geometry.points_in_convex_polygon(points, corners)
+        if self._boxes:
+            # Points in every box's own frame: (N, 1) - (1, B) -> (N, B).
+            dx = x - self._box_xy[None, :, 0]
+            dy = y - self._box_xy[None, :, 1]
+            c, s = self._box_cos[None, :], self._box_sin[None, :]
+            in_box = ((np.abs(dx * c + dy * s) <= self._box_half[None, :, 0] + 1e-12)
+                      & (np.abs(dy * c - dx * s) <= self._box_half[None, :, 1] + 1e-12))
+            free &= ~np.any(in_box, axis=1)
         return free
 
     def collides(self, pose, footprint=Footprint()):
