@@ -3,6 +3,8 @@
 One ray per image column (a pinhole camera, level with the floor) finds the nearest wall and the
 nearest box; rows are then filled per pixel from the exact projection of floor, wall, box and
 ceiling. The horizon is placed inside the shared preprocessing crop (rows 70-310).
+Only the nearest box per column is drawn, as its vertical faces (box tops are not drawn, which
+is exact while boxes are taller than the camera's mounting height).
 """
 from dataclasses import dataclass
 

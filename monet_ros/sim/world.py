@@ -17,7 +17,7 @@ A world is described in YAML (shipped ones live in ``monet_ros/sim/worlds``) and
       yaw_max_deg: 20                # boxes are turned by up to this much off the corridor axis
       min_gap: 1.0                   # free width left beside every box (car 0.3 m + margin)
       total: null                    # an int places exactly that many boxes over all areas
-    spawns:                          # named start poses
+    spawns:                          # named start poses, collision-free for the default car
       - {name: start, x: 3.0, y: 1.0, yaw_deg: 0}
 
 Free space is the union of the corridor rectangles; the outer walls are its exact boundary.
