@@ -5,6 +5,7 @@ returns ``action`` (B, 2), ``latent_decision`` (B, N_d) and ``attention`` (B, T,
 has no latent decision: its second output is ``z_c`` (B, N_d), named so.
 """
 import json
+import warnings
 
 import numpy as np
 import torch
@@ -58,7 +59,10 @@ def export_onnx(model, path, *, opset=DEFAULT_OPSET, metadata=None):
     names = output_names(model.cfg)
     wrapper = ExportWrapper(model).eval()
     dynamic = {name: {0: 'batch'} for name in (*INPUT_NAMES, *names)}
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # The legacy exporter is deliberate: the dynamo one needs onnxscript (not installed).
+        warnings.filterwarnings('ignore', message='You are using the legacy TorchScript',
+                                category=DeprecationWarning)
         torch.onnx.export(wrapper, example_inputs(model.cfg), str(path), dynamo=False,
                           input_names=list(INPUT_NAMES), output_names=list(names),
                           dynamic_axes=dynamic, opset_version=opset)
