@@ -773,8 +773,9 @@ def open_bag(path, *, recover=False):
     """Open the bag at ``path`` (a rosbag2 directory, or one .mcap / .db3 file).
 
     Without ``recover`` a bag that was not closed, was truncated or is corrupt raises BagError
-    naming the file and byte offset. With ``recover`` every complete record is read and the
-    returned Bag has ``recovered`` True and ``problems`` saying what was wrong.
+    naming the file and byte offset. With ``recover`` every chunk is read and checked at open,
+    every complete record is kept, and the Bag has ``recovered`` True and ``problems`` saying
+    what was wrong (a sqlite3 hot journal is rolled back, which writes to the .db3).
     """
     path = pathlib.Path(path)
     paths, meta = _storage_files(path)
