@@ -132,8 +132,9 @@ class Trainer:
                                 f'of {cfg.batch_size}')
 
         if self.world_size > 1:
-            # broadcast_buffers: BN running stats follow rank 0 at every forward.
-            self.net = torch.nn.parallel.DistributedDataParallel(model, broadcast_buffers=True)
+            # DDP's default syncs buffers from rank 0 at every forward (BN running stats follow
+            # rank 0); sync_buffers() does it again after the last step and before evaluation.
+            self.net = torch.nn.parallel.DistributedDataParallel(model)
             if self.rank:
                 # Decorrelate dropout across ranks (the model itself came from rank 0).
                 torch.manual_seed(cfg.seed + 1_000_003 * self.rank)
