@@ -1,0 +1,402 @@
+"""The serial bridge's decisions without ROS: what to send to the board, every tick, and why.
+
+The node feeds commands, the human override and arm requests in and calls ``poll()`` (or runs
+``run()`` in a thread); BridgeCore sends one frame per tick at a fixed rate through a link
+(SerialLink, or none at all in dry-run) and keeps what the board reports for /rc/command,
+/vehicle/mode and /diagnostics. The clock is injectable so every timeout is testable.
+"""
+import math
+import numbers
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+from . import protocol
+from .link import LinkConfig, LinkState
+from .protocol import Mode
+
+# Why a tick sent neutral (or nothing); 'ok' means the selected command went out as it was.
+REASONS = ('ok', 'not_armed', 'no_command', 'stale', 'non_finite', 'out_of_range',
+           'override_non_finite', 'override_out_of_range', 'not_ready', 'board_not_armed',
+           'rc_override')
+
+
+@dataclass
+class BridgeConfig:
+    """The bridge's rates and timeouts (RELIABILITY.md items 4-7, 9) and its port."""
+
+    rate_hz: float = 50.0
+    command_timeout_s: float = 0.2
+    override_timeout_s: float = 0.2
+    # STATUS comes at 20 Hz; older than this, the host no longer knows the board's mode.
+    status_timeout_s: float = 0.5
+    arm_on_start: bool = False
+    # Never open a port: decisions are computed and counted, zero bytes are written (replay).
+    dry_run: bool = False
+    link: LinkConfig = field(default_factory=LinkConfig)
+
+    def __post_init__(self):
+        for name in ('rate_hz', 'command_timeout_s', 'override_timeout_s', 'status_timeout_s'):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f'bridge.{name} must be a finite number > 0, got {value!r}')
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One tick: the frame chosen, the normalised values it carries, where they came from."""
+
+    t: float
+    action: str  # 'command', 'arm', 'disarm', 'heartbeat' or 'none' (link not ready)
+    steering: float
+    throttle: float
+    source: str  # 'model', 'override' or 'neutral'
+    reason: str  # one of REASONS
+    sent: bool
+    board_mode: Optional[Mode] = None  # the board's mode this decision relied on
+
+    @property
+    def is_neutral(self):
+        """Whether this tick commands nothing but neutral."""
+        return self.steering == 0.0 and self.throttle == 0.0
+
+
+@dataclass(frozen=True)
+class RcReading:
+    """The RC receiver as the board last reported it; normalised values are None without signal.
+
+    Normalised like commands (steering + = left), undoing the board's channel reversal.
+    """
+
+    steering: Optional[float]
+    throttle: Optional[float]
+    steering_us: int
+    throttle_us: int
+    stamp: float
+
+
+@dataclass
+class _Input:
+    steering: float
+    throttle: float
+    t: float
+
+
+def classify_values(steering, throttle):
+    """'ok', 'non_finite' or 'out_of_range' for a normalised pair (nothing is clipped).
+
+    Anything that is not a real number (None, a string, a bool) counts as non-finite.
+    """
+    values = (steering, throttle)
+    if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+               for v in values):
+        return 'non_finite'
+    if not all(-1.0 <= v <= 1.0 for v in values):
+        return 'out_of_range'
+    return 'ok'
+
+
+class BridgeCore:
+    """The bridge's logic; thread-safe (inputs, the tick and board frames may come from threads).
+
+    Pass ``link=None`` with ``cfg.dry_run`` for replay: there is then no port object at all.
+    A link is anything with ``ready``, ``send(message) -> bool`` and settable ``on_frame`` and
+    ``on_state`` callbacks (SerialLink, or a fake in tests).
+    """
+
+    def __init__(self, cfg=None, *, link=None, clock=time.monotonic):
+        self.cfg = cfg or BridgeConfig()
+        if self.cfg.dry_run and link is not None:
+            raise ValueError('dry-run bridge must not be given a link: dry-run never has a port')
+        if not self.cfg.dry_run and link is None:
+            raise ValueError('a bridge that is not dry-run needs a link (or set dry_run)')
+        self.link = link
+        self.clock = clock
+        self.period = 1.0 / self.cfg.rate_hz
+        self._lock = threading.Lock()
+        self._command = None
+        self._override = None
+        self._override_active = False
+        self._armed = bool(self.cfg.arm_on_start)
+        self._status = None
+        self._status_t = None
+        self._hello = None
+        self._t0 = None
+        self._k = 0
+        self.board_session = 0
+        self.last_decision = None
+        self.counters = {
+            'ticks': 0, 'ticks_skipped': 0, 'frames_sent': 0, 'send_failures': 0,
+            'hellos': 0, 'status_rx': 0, 'override_ticks': 0, 'override_releases': 0,
+            'link_state_changes': 0,
+        }
+        self.actions = dict.fromkeys(('command', 'arm', 'disarm', 'heartbeat', 'none'), 0)
+        self.reasons = dict.fromkeys(REASONS, 0)
+        if link is not None:
+            link.on_frame = self.handle_frame
+            link.on_state = self.handle_link_state
+
+    @classmethod
+    def from_config(cls, cfg, *, clock=time.monotonic):
+        """Build a bridge with a SerialLink on ``cfg.link.port``, or with no port in dry-run."""
+        if cfg.dry_run:
+            return cls(cfg, link=None, clock=clock)
+        from .link import SerialLink
+        return cls(cfg, link=SerialLink(cfg.link, clock=clock), clock=clock)
+
+    # ------------------------------------------------------------ lifecycle
+
+    def start(self):
+        """Open the port (if any); PortBusyError propagates with the port's name."""
+        if self.link is not None:
+            self.link.start()
+        return self
+
+    def stop(self):
+        """Close the port (if any)."""
+        if self.link is not None:
+            self.link.stop()
+
+    @property
+    def port_opened(self):
+        """Whether this bridge has a port at all (False, by construction, in dry-run)."""
+        return self.link is not None
+
+    @property
+    def bytes_written(self):
+        """Bytes written to the port so far (always 0 in dry-run)."""
+        if self.link is None:
+            return 0
+        stats = getattr(self.link, 'counters', {})
+        return int(stats.get('bytes_tx', 0))
+
+    # ------------------------------------------------------------ inputs
+
+    def set_command(self, steering, throttle, t=None):
+        """Take the model command (normalised, + = left/forward) received at clock time ``t``."""
+        with self._lock:
+            self._command = _Input(steering, throttle, self.clock() if t is None else t)
+
+    def set_override(self, steering, throttle, t=None):
+        """Take the human override's command; while it is fresh it wins over everything else."""
+        with self._lock:
+            self._override = _Input(steering, throttle, self.clock() if t is None else t)
+
+    def arm(self):
+        """Allow the model's commands to drive (the board still arms only after HELLO)."""
+        with self._lock:
+            self._armed = True
+
+    def disarm(self):
+        """Send neutral from the next tick on and disarm the board."""
+        with self._lock:
+            self._armed = False
+
+    @property
+    def armed(self):
+        """Whether the model's commands are allowed to drive."""
+        return self._armed
+
+    # ------------------------------------------------------------ what the board says
+
+    def handle_frame(self, frame):
+        """Take in a frame from the board (the link's ``on_frame``)."""
+        now = self.clock()
+        with self._lock:
+            if frame.type is protocol.FrameType.HELLO:
+                # A new board session: it is disarmed, and what it said before is void.
+                self._hello = frame.message
+                self._status = None
+                self._status_t = None
+                self.board_session += 1
+                self.counters['hellos'] += 1
+            elif frame.type is protocol.FrameType.STATUS:
+                self._status = frame.message
+                self._status_t = now
+                self.counters['status_rx'] += 1
+
+    def handle_link_state(self, state):
+        """Take in a link state change (``on_state``): leaving READY forgets the board's mode."""
+        with self._lock:
+            self.counters['link_state_changes'] += 1
+            if state is not LinkState.READY:
+                self._status = None
+                self._status_t = None
+
+    def _fresh_status(self, now):
+        if self._status is None or now - self._status_t > self.cfg.status_timeout_s:
+            return None
+        return self._status
+
+    def board_mode(self):
+        """Return the board's Mode from a fresh STATUS, or None if there is none."""
+        with self._lock:
+            status = self._fresh_status(self.clock())
+            return None if status is None else status.mode
+
+    def board_status(self):
+        """Return the last fresh STATUS message, or None."""
+        with self._lock:
+            return self._fresh_status(self.clock())
+
+    def vehicle_mode(self):
+        """'dry_run', 'disconnected', 'unknown' or the board's mode name (for /vehicle/mode)."""
+        if self.link is None:
+            return 'dry_run'
+        if not self.link.ready:
+            return 'disconnected'
+        mode = self.board_mode()
+        return 'unknown' if mode is None else mode.name.lower()
+
+    def rc_reading(self):
+        """Return the RC receiver reading from a fresh STATUS (for /rc/command), or None."""
+        with self._lock:
+            status = self._fresh_status(self.clock())
+            if status is None:
+                return None
+            flags = self._hello.flags if self._hello is not None else 0
+            return RcReading(
+                steering=protocol.us_to_normalised(
+                    status.rc_steering_us,
+                    reversed_=bool(flags & protocol.FLAG_STEERING_REVERSED)),
+                throttle=protocol.us_to_normalised(
+                    status.rc_throttle_us,
+                    reversed_=bool(flags & protocol.FLAG_THROTTLE_REVERSED)),
+                steering_us=status.rc_steering_us, throttle_us=status.rc_throttle_us,
+                stamp=self._status_t)
+
+    @property
+    def hello(self):
+        """The board's last HELLO (firmware version, board id, reset cause), or None."""
+        return self._hello
+
+    # ------------------------------------------------------------ the tick
+
+    def _select(self, now):
+        """(steering, throttle, source, reason) for this tick; called with the lock held."""
+        ov = self._override
+        if ov is not None and now - ov.t <= self.cfg.override_timeout_s:
+            self._override_active = True
+            verdict = classify_values(ov.steering, ov.throttle)
+            if verdict == 'ok':
+                return float(ov.steering), float(ov.throttle), 'override', 'ok'
+            return 0.0, 0.0, 'neutral', 'override_' + verdict
+        if self._override_active:
+            # The human let go: autonomy does not resume by itself, someone must arm() again.
+            self._override_active = False
+            self._armed = False
+            self.counters['override_releases'] += 1
+        if not self._armed:
+            return 0.0, 0.0, 'neutral', 'not_armed'
+        cmd = self._command
+        if cmd is None:
+            return 0.0, 0.0, 'neutral', 'no_command'
+        if now - cmd.t > self.cfg.command_timeout_s:
+            return 0.0, 0.0, 'neutral', 'stale'
+        verdict = classify_values(cmd.steering, cmd.throttle)
+        if verdict != 'ok':
+            return 0.0, 0.0, 'neutral', verdict
+        return float(cmd.steering), float(cmd.throttle), 'model', 'ok'
+
+    def tick(self):
+        """Decide and send one frame now; return the Decision."""
+        now = self.clock()
+        with self._lock:
+            steering, throttle, source, reason = self._select(now)
+            want_board_armed = self._armed or source == 'override' or self._override_active
+            mode = None
+            if self.link is None:
+                action, message = 'command', None
+            elif not self.link.ready:
+                action, message = 'none', None
+                steering, throttle, source, reason = 0.0, 0.0, 'neutral', 'not_ready'
+            else:
+                status = self._fresh_status(now)
+                mode = None if status is None else status.mode
+                action, message = self._frame_for(mode, want_board_armed, steering, throttle)
+                if action != 'command' and reason == 'ok':
+                    steering, throttle, source = 0.0, 0.0, 'neutral'
+                    reason = 'rc_override' if mode is Mode.RC_OVERRIDE else 'board_not_armed'
+            self.counters['ticks'] += 1
+            self.actions[action] += 1
+            self.reasons[reason] += 1
+            if source == 'override':
+                self.counters['override_ticks'] += 1
+        # Written outside the lock: a slow write must not hold up frames arriving from the board.
+        sent = message is not None and self.link.send(message)
+        with self._lock:
+            if sent:
+                self.counters['frames_sent'] += 1
+            elif message is not None:
+                self.counters['send_failures'] += 1
+            decision = Decision(t=now, action=action, steering=steering, throttle=throttle,
+                                source=source, reason=reason, sent=bool(sent), board_mode=mode)
+            self.last_decision = decision
+        return decision
+
+    @staticmethod
+    def _frame_for(mode, want_board_armed, steering, throttle):
+        if not want_board_armed:
+            if mode is Mode.ARMED:
+                return 'disarm', protocol.Disarm()
+            return 'heartbeat', protocol.Heartbeat()
+        if mode is Mode.ARMED:
+            return 'command', protocol.Command.from_normalised(steering, throttle)
+        if mode is Mode.RC_OVERRIDE:
+            return 'heartbeat', protocol.Heartbeat()
+        # Disarmed, failsafe or not yet reported: ask to arm; the board needs N more frames.
+        return 'arm', protocol.Arm()
+
+    def poll(self):
+        """Tick if a tick is due on the fixed-rate schedule; return the Decision or None.
+
+        Ticks fall on ``t0 + k / rate_hz``. A caller that falls behind skips the missed ticks
+        (counted in ``ticks_skipped``) instead of sending a burst.
+        """
+        now = self.clock()
+        if self._t0 is None:
+            self._t0 = now
+        due = self._t0 + self._k * self.period
+        if now < due:
+            return None
+        decision = self.tick()
+        # max(): float rounding must never schedule the tick just taken a second time.
+        k_now = max(self._k, int((now - self._t0) / self.period))
+        self.counters['ticks_skipped'] += k_now - self._k
+        self._k = k_now + 1
+        return decision
+
+    def next_due(self):
+        """Clock time of the next scheduled tick (None before the first poll)."""
+        if self._t0 is None:
+            return None
+        return self._t0 + self._k * self.period
+
+    def run(self, stop_event):
+        """Poll on the real clock until ``stop_event`` is set (the bridge's own thread)."""
+        while not stop_event.is_set():
+            self.poll()
+            due = self.next_due()
+            stop_event.wait(max(0.0, min(self.period, due - self.clock())))
+
+    # ------------------------------------------------------------ diagnostics
+
+    def snapshot(self):
+        """Counters, reasons, link stats and the board's state as one flat dict."""
+        with self._lock:
+            out = dict(self.counters)
+            out.update({f'action_{k}': v for k, v in self.actions.items()})
+            out.update({f'neutral_{k}': v for k, v in self.reasons.items() if k != 'ok'})
+            out['armed'] = self._armed
+            out['board_session'] = self.board_session
+            if self._hello is not None:
+                out['firmware_version'] = self._hello.firmware_version
+                out['board_id'] = f'0x{self._hello.board_id:08x}'
+                out['reset_cause'] = self._hello.reset_cause.name.lower()
+        out['vehicle_mode'] = self.vehicle_mode()
+        out['dry_run'] = self.link is None
+        out['bytes_written'] = self.bytes_written
+        if self.link is not None and hasattr(self.link, 'stats'):
+            out.update({f'link_{k}': v for k, v in self.link.stats().items()})
+        return out
