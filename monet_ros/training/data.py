@@ -127,6 +127,10 @@ def build_datasets(train_cfg):
     from monet_ros.training.augment import ShiftAugment
     data, size = train_cfg.data, train_cfg.model.image_size
     augment = ShiftAugment(data.augment) if data.augment.enabled else None
+    if augment is not None and data.augment.max_shift_px >= size:
+        # Checked here, not on the first near-straight sample deep inside training.
+        raise ValueError(f'data.augment.max_shift_px={data.augment.max_shift_px} does not fit '
+                         f'model.image_size={size}')
     if data.source == 'synthetic':
         train = SyntheticDataset(data.synthetic_train_size, seed=train_cfg.seed, image_size=size,
                                  augment=augment)
