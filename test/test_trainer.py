@@ -217,7 +217,7 @@ def test_cli_trains_on_shards_and_resumes(tmp_path, capsys):
     assert cli.main(['train', '--data', str(tmp_path / 'nope'), '--out',
                      str(tmp_path / 'r2')] + overrides) == 2
     assert 'nope: not a directory' in capsys.readouterr().err
-    assert cli.main(args + ['-o', 'model.image_size=96']) == 2
+    assert cli.main(args + overrides + ['-o', 'model.image_size=96']) == 2
     assert 'model expects model.image_size=96' in capsys.readouterr().err
     assert cli.main(args + overrides + ['-o', 'data.augment.enabled=true']) == 2
     assert 'max_shift_px=100 does not fit model.image_size=64' in capsys.readouterr().err
