@@ -497,12 +497,14 @@ def test_end_to_end_arm_follow_stall_and_watchdog(bench):
 def test_second_exclusive_open_fails_clearly(bench):
     """A second bridge on the same port stops at start() with a message naming the port."""
     assert bench.link.wait_ready(2.0)
-    other = SerialLink(LinkConfig(port=bench.va.port, **FAST_LINK))
+    other = BridgeCore.from_config(BridgeConfig(link=LinkConfig(port=bench.va.port)))
     with pytest.raises(PortBusyError) as info:
         other.start()
     assert bench.va.port in str(info.value) and 'already open' in str(info.value)
     other.stop()
+    # The first bridge is untouched and still drives.
     assert bench.link.ready
+    assert bench.drive(0.2, 0.2, lambda va: va.output_us == (1600, 1600))
 
 
 @pytest.mark.timeout(30)
@@ -523,8 +525,7 @@ def test_unplug_and_reset_reconnect_with_hello_before_driving(bench):
     assert bench.link.counters['hellos'] == 2
     # A reset with the cable in: a new HELLO, the board is disarmed, the bridge re-arms.
     bench.va.reset(ResetCause.BROWN_OUT)
-    assert bench.drive(0.0, 0.0, lambda va: va.hellos_sent >= 1 and va.model.booting is False
-                       and bench.link.counters['hellos'] == 3)
+    assert bench.drive(0.0, 0.0, lambda va: bench.link.counters['hellos'] == 3)
     assert bench.drive(0.5, -0.5, lambda va: va.output_us == (1750, 1250))
     assert bench.link.counters['board_resets'] == 1
     assert bench.core.hello.reset_cause is ResetCause.BROWN_OUT

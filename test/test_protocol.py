@@ -338,3 +338,19 @@ def test_command_to_pulse_width():
     assert p.us_to_normalised(2000) == 1.0
     assert p.us_to_normalised(1250, reversed_=True) == 0.5
     assert p.us_to_normalised(0) is None
+
+
+def test_protocol_doc_frame_table_matches_the_code():
+    """docs/protocol.md's frame-type table lists every type with the code's payload size."""
+    doc = (pathlib.Path(__file__).resolve().parents[1] / 'docs' / 'protocol.md').read_text()
+    rows = {}
+    for line in doc.splitlines():
+        cells = [c.strip() for c in line.strip().strip('|').split('|')]
+        if len(cells) == 4 and cells[0].startswith('0x') and cells[3].isdigit():
+            rows[int(cells[0], 16)] = (cells[1], int(cells[3]))
+    assert rows == {int(t): (t.name, cls.struct().size) for t, cls in p.MESSAGE_TYPES.items()}
+    assert '0x29B1' in doc
+    for rec in json.loads(GOLDEN.read_text()):
+        if rec['name'] == 'command_mixed':
+            assert ' '.join(rec['hex'][i:i + 2] for i in range(0, len(rec['hex']), 2)).upper() \
+                in doc

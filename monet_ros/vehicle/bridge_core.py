@@ -98,7 +98,10 @@ def classify_values(steering, throttle):
 
 
 class BridgeCore:
-    """The bridge's logic; thread-safe (inputs, the tick and board frames may come from threads).
+    """The bridge's logic: one frame per tick, chosen from the inputs and the board's reports.
+
+    Inputs and board frames may come from any thread; ``poll`` and ``tick`` from one thread
+    only (a timer or ``run``).
 
     Pass ``link=None`` with ``cfg.dry_run`` for replay: there is then no port object at all.
     A link is anything with ``ready``, ``send(message) -> bool`` and settable ``on_frame`` and
