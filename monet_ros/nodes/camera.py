@@ -1,0 +1,112 @@
+"""Camera node: a V4L2 device, video file or image folder -> /camera/image_raw (mono8).
+
+Capture runs in its own thread (monet_ros/sensors/capture.py); a timer publishes the newest frame
+at ``rate_hz``. Live frames are stamped when captured, file frames when published.
+"""
+from dataclasses import dataclass, field
+import sys
+
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.nodes.diagnostics import Diagnostics
+from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.sensors.capture import CaptureConfig, CaptureError, Grabber, open_source
+
+NODE_NAME = 'camera'
+TOPIC = '/camera/image_raw'
+
+
+@dataclass
+class CameraParams:
+    """The camera node's parameters (config/camera.yaml holds the same defaults)."""
+
+    source: str = field(default='0', metadata=param(
+        'Device index or /dev/videoN, a video file, or a folder of images'))
+    kind: str = field(default='auto', metadata=param(
+        'auto, device, video or folder (auto: a number or /dev/* is a device)'))
+    rate_hz: float = field(default=15.0, metadata=param(
+        'Publish rate; a live camera publishes its newest frame at this rate', range=(0.1, 240.0)))
+    frame_id: str = field(default='camera', metadata=param('header.frame_id of the images'))
+    loop: bool = field(default=False, metadata=param('Files: start again at the end'))
+    wait_for_subscriber: bool = field(default=False, metadata=param(
+        'Files: hold the first frame until a subscriber is matched (none is published unseen)'))
+    width: int = field(default=0, metadata=param(
+        'Resize to this width (0 = as captured; set with height)', range=(0, 8192)))
+    height: int = field(default=0, metadata=param(
+        'Resize to this height (0 = as captured; set with width)', range=(0, 8192)))
+    device_fps: float = field(default=0.0, metadata=param(
+        'Frame rate asked of a device (0 = its default)', range=(0.0, 1000.0)))
+
+
+PARAMS = CameraParams
+
+
+class CameraNode(Node):
+    """Publishes the newest captured frame as mono8 at a fixed rate."""
+
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        try:
+            self.params = p = declare_params(self, CameraParams)
+            cfg = CaptureConfig(source=p.source, kind=p.kind, loop=p.loop, width=p.width,
+                                height=p.height, device_fps=p.device_fps)
+            self._source = open_source(cfg)
+        except (CaptureError, ParameterException, ValueError) as exc:
+            raise StartupError(f'camera: {exc}') from None
+        self._diag = Diagnostics(self)
+        self._diag.set('source', self._source.describe())
+        self._pub = self.create_publisher(Image, TOPIC, qos.SENSOR)
+        self._grabber = Grabber(self._source, clock=self._now_ns).start()
+        self._errors_seen = 0
+        self._finished_reported = False
+        self._started = False
+        self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
+        self.get_logger().info(f'publishing {self._source.describe()} on {TOPIC} at '
+                               f'{p.rate_hz:g} Hz')
+
+    def _now_ns(self):
+        return self.get_clock().now().nanoseconds
+
+    def _tick(self):
+        g = self._grabber
+        if g.read_errors > self._errors_seen:
+            self._errors_seen = g.read_errors
+            self._diag.problem(f'capture: {g.last_error}')
+        if (self.params.wait_for_subscriber and not self._source.live and not self._started):
+            if self._pub.get_subscription_count() == 0:
+                return
+            self._started = True
+        frame = g.take()
+        self._diag.set('captured', g.captured)
+        self._diag.set('dropped', g.dropped)
+        self._diag.set('read_errors', g.read_errors)
+        if frame is None:
+            if g.finished.is_set() and not self._finished_reported:
+                self._finished_reported = True
+                self._diag.set('state', 'finished')
+                self.get_logger().info(f'end of {self._source.describe()}')
+            return
+        # A file frame "happens" when it is shown; a live frame when the sensor delivered it.
+        stamp_ns = frame.stamp_ns if self._source.live else self._now_ns()
+        self._pub.publish(conv.numpy_to_image(frame.pixels, stamp_ns=stamp_ns,
+                                              frame_id=self.params.frame_id))
+        self._diag.count('frames')
+
+    def destroy_node(self):
+        """Stop the capture thread (it closes the device or file), then the node."""
+        self._grabber.stop()
+        super().destroy_node()
+
+
+def main(args=None):
+    """Entry point: ``ros2 run monet_ros camera`` / ``python -m monet_ros.nodes.camera``."""
+    sys.exit(spin_node(CameraNode, args))
+
+
+if __name__ == '__main__':
+    main()

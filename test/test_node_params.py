@@ -1,0 +1,136 @@
+"""Every node's config/<name>.yaml equals its parameter dataclass defaults, and ROS reads it.
+
+A node module opts in by defining ``PARAMS`` (its ``<Name>Params`` dataclass, or a tuple of
+dataclasses when it also declares a core's config). Its file config/<name>.yaml must be a ROS 2
+params file ``<node name>: {ros__parameters: {...}}`` (node name: the module's ``NODE_NAME``,
+else the module name) holding every field, no other key, with the default value and a YAML type
+ROS accepts for the field (a float field needs a float: ``1.0``, not ``1``).
+"""
+import dataclasses
+import importlib
+import pathlib
+import typing
+
+import pytest
+import rclpy
+import yaml
+
+from monet_ros.nodes.params import declare_params
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+NODES = ROOT / 'monet_ros' / 'nodes'
+CONFIG = ROOT / 'config'
+
+
+def _node_modules():
+    found = {}
+    for path in sorted(NODES.glob('*.py')):
+        if path.stem.startswith('_'):
+            continue
+        module = importlib.import_module(f'monet_ros.nodes.{path.stem}')
+        if hasattr(module, 'PARAMS'):
+            found[path.stem] = module
+    return found
+
+
+MODULES = _node_modules()
+
+
+def _classes(module):
+    params = module.PARAMS
+    classes = params if isinstance(params, tuple) else (params,)
+    assert classes and all(dataclasses.is_dataclass(c) for c in classes), \
+        f'{module.__name__}.PARAMS must be a dataclass or a tuple of dataclasses'
+    return classes
+
+
+def _defaults(cls):
+    out = {}
+    for f in dataclasses.fields(cls):
+        value = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+        out[f.name] = list(value) if isinstance(value, tuple) else value
+    return out
+
+
+def _type_ok(hint, value):
+    """Whether the YAML value has the type ROS needs for a field annotated ``hint``."""
+    scalar = {bool: bool, int: int, float: float, str: str}
+    if hint in scalar:
+        # bool is an int in Python but not in ROS; an int is not a double in ROS.
+        return type(value) is scalar[hint]
+    origin = typing.get_origin(hint)
+    if origin in (list, tuple):
+        args = [a for a in typing.get_args(hint) if a is not Ellipsis]
+        return isinstance(value, list) and all(_type_ok(args[0], v) for v in value)
+    return False
+
+
+def _load(name):
+    path = CONFIG / f'{name}.yaml'
+    data = yaml.safe_load(path.read_text())
+    return path, data
+
+
+def test_sensor_side_nodes_opt_in():
+    """The check sees the nodes it is for (an empty parametrisation would pass silently)."""
+    assert {'camera'} <= set(MODULES)
+
+
+@pytest.mark.parametrize('name', sorted(MODULES))
+def test_config_file_exists(name):
+    """A node with PARAMS ships config/<name>.yaml."""
+    assert (CONFIG / f'{name}.yaml').is_file(), f'config/{name}.yaml is missing'
+
+
+@pytest.mark.parametrize('name', sorted(MODULES))
+def test_yaml_equals_dataclass_defaults(name):
+    """Same keys as the dataclass fields, default values, ROS-compatible YAML types."""
+    module = MODULES[name]
+    path, data = _load(name)
+    node_name = getattr(module, 'NODE_NAME', name)
+    assert isinstance(data, dict) and list(data) == [node_name], \
+        f'{path}: top level must be the node name {node_name!r} only, got {list(data or {})}'
+    assert list(data[node_name]) == ['ros__parameters'], f'{path}: expected ros__parameters'
+    values = data[node_name]['ros__parameters']
+    expected = {}
+    hints = {}
+    for cls in _classes(module):
+        clash = set(expected) & {f.name for f in dataclasses.fields(cls)}
+        assert not clash, f'{name}: parameters declared twice: {sorted(clash)}'
+        expected.update(_defaults(cls))
+        hints.update(typing.get_type_hints(cls))
+    assert set(values) == set(expected), (
+        f'{path}: missing {sorted(set(expected) - set(values))}, '
+        f'unknown {sorted(set(values) - set(expected))}')
+    wrong = {k: (values[k], expected[k]) for k in expected if values[k] != expected[k]}
+    assert not wrong, f'{path}: values differ from the defaults (yaml, code): {wrong}'
+    bad_types = {k: type(values[k]).__name__ for k in expected
+                 if not _type_ok(hints[k], values[k])}
+    assert not bad_types, f'{path}: YAML types ROS would refuse: {bad_types}'
+
+
+@pytest.mark.parametrize('name', sorted(MODULES))
+def test_ros_reads_the_file_as_the_defaults(name):
+    """Declaring the parameters with the file loaded gives the dataclass defaults."""
+    module = MODULES[name]
+    path, _ = _load(name)
+    node_name = getattr(module, 'NODE_NAME', name)
+    context = rclpy.Context()
+    rclpy.init(context=context, args=['--ros-args', '--params-file', str(path)])
+    try:
+        node = rclpy.create_node(node_name, context=context)
+        try:
+            for cls in _classes(module):
+                assert declare_params(node, cls) == cls()
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_type_check_itself():
+    """The YAML type check refuses what ROS refuses."""
+    assert _type_ok(float, 1.0) and not _type_ok(float, 1)
+    assert _type_ok(int, 3) and not _type_ok(int, True) and not _type_ok(bool, 0)
+    assert _type_ok(typing.Tuple[int, int, int], [1, 2, 3])
+    assert not _type_ok(typing.List[float], [1.0, 2])
