@@ -8,6 +8,7 @@ package_name = 'monet_ros'
 # One console script per node (``ros2 run monet_ros <name>``) and the ``monet-ros`` CLI.
 console_scripts = [
     'monet-ros = monet_ros.cli:main',
+    'monet = monet_ros.nodes.monet:main',
     'camera = monet_ros.nodes.camera:main',
 ]
 

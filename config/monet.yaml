@@ -1,0 +1,13 @@
+# monet node (monet_ros/nodes/monet.py, MonetParams): values equal the dataclass defaults.
+# model_path is required: set it per car, e.g. -p model_path:=/opt/monet/model.onnx
+monet:
+  ros__parameters:
+    model_path: ''
+    model_sha256: ''
+    backend: auto
+    num_threads: 0
+    map_tolerance_s: 0.2
+    map_buffer_size: 20
+    max_frame_age_s: 0.5
+    publish_saliency: true
+    frame_id: base_link

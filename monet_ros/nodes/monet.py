@@ -1,0 +1,204 @@
+"""The inference node: camera frame + topology map -> command, latent decision and saliency.
+
+Thin glue over ``monet_ros.model.inference`` (Policy, MapBuffer); the network runs in one
+worker thread (``handoff.LatestWorker``) on the newest frame, so callbacks never wait for it.
+"""
+import sys
+import time
+from dataclasses import dataclass, field
+
+from geometry_msgs.msg import TwistStamped
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
+
+from monet_ros.handoff import LatestWorker
+from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.nodes.diagnostics import Diagnostics, ERROR
+from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.runner import spin_node, StartupError
+
+IMAGE_TOPIC = '/camera/image_raw'
+MAP_TOPIC = '/topology_map'
+COMMAND_TOPIC = '/monet/command'
+LATENT_TOPIC = '/monet/latent_decision'
+SALIENCY_TOPIC = '/monet/saliency'
+
+
+@dataclass
+class MonetParams:
+    """Parameters of the monet node (read once at start-up)."""
+
+    model_path: str = field(default='', metadata=param(
+        'Trained policy: a .pt checkpoint or an .onnx export (required)'))
+    model_sha256: str = field(default='', metadata=param(
+        'Expected SHA-256 of the model file; a file of another hash is refused (empty: any)'))
+    backend: str = field(default='auto', metadata=param(
+        f'Runtime, one of {", ".join(BACKENDS)} (auto: by the file suffix)'))
+    num_threads: int = field(default=0, metadata=param(
+        'CPU threads of the runtime (0: the library default)', range=(0, 64)))
+    map_tolerance_s: float = field(default=0.2, metadata=param(
+        'Largest stamp gap between a frame and the topology map it is paired with',
+        range=(0.001, 10.0)))
+    map_buffer_size: int = field(default=20, metadata=param(
+        'Topology maps kept for stamp matching', range=(1, 1000)))
+    max_frame_age_s: float = field(default=0.5, metadata=param(
+        'Frames whose stamp is further than this from the node clock are rejected',
+        range=(0.01, 60.0)))
+    publish_saliency: bool = field(default=True, metadata=param(
+        'Publish the saliency map (mono8 at the model input size)'))
+    frame_id: str = field(default='base_link', metadata=param(
+        'frame_id of the published command'))
+
+
+PARAMS = MonetParams
+
+
+# Every key is registered at start-up: the worker thread then only updates existing entries
+# while the diagnostics timer iterates them in the executor thread.
+_COUNTERS = ('frames_in', 'frames_dropped', 'rejected_frames', 'stale_frames', 'no_map',
+             'maps_in', 'rejected_maps', 'commands', 'invalid_commands', 'inference_errors',
+             'errors')
+
+
+class MonetNode(Node):
+    """Subscribes the camera and the topology map, publishes the policy's outputs."""
+
+    def __init__(self):
+        super().__init__('monet')
+        try:
+            self.params = p = declare_params(self, MonetParams)
+        except ParameterException as exc:  # out of range, wrong type: one line, no traceback
+            self.destroy_node()
+            raise StartupError(f'monet: {exc}') from None
+        if not p.model_path:
+            self.destroy_node()
+            raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
+                               'an .onnx export)')
+        try:
+            self.policy = Policy.load(p.model_path, expected_sha256=p.model_sha256 or None,
+                                      backend=p.backend, num_threads=p.num_threads)
+        except PolicyError as exc:
+            self.destroy_node()
+            raise StartupError(str(exc)) from None
+        self._raw_h, self._raw_w = self.policy.raw_size
+        self._maps = MapBuffer(capacity=p.map_buffer_size)
+        self._tolerance_ns = int(p.map_tolerance_s * 1e9)
+        self._max_age_ns = int(p.max_frame_age_s * 1e9)
+
+        self.diag = Diagnostics(self)
+        for key in _COUNTERS:
+            self.diag.count(key, 0)
+        for key, value in (('model', str(self.policy.path)), ('backend', self.policy.backend),
+                           ('model_sha256', self.policy.sha256),
+                           ('variant', self.policy.model_cfg.variant),
+                           ('latency_ms', ''), ('latency_ms_max', ''), ('inference_ms', ''),
+                           ('map_gap_ms', '')):
+            self.diag.set(key, value)
+        self._latency_max_ms = 0.0
+
+        self.command_pub = self.create_publisher(TwistStamped, COMMAND_TOPIC, qos.COMMAND)
+        self.latent_pub = self.create_publisher(Float32MultiArray, LATENT_TOPIC, qos.DECISION)
+        self.saliency_pub = self.create_publisher(Image, SALIENCY_TOPIC, qos.SENSOR)
+        self.create_subscription(Image, IMAGE_TOPIC, self._on_image, qos.SENSOR)
+        self.create_subscription(Image, MAP_TOPIC, self._on_map, qos.SENSOR)
+        # One thread runs the network on the newest frame (drop-oldest, like BufferQueue).
+        self._worker = LatestWorker(self._process, name='monet-inference',
+                                    on_error=self._on_worker_error).start()
+        self.get_logger().info(f'loaded {self.policy.model_cfg.variant} from '
+                               f'{self.policy.path} ({self.policy.backend}, sha256 '
+                               f'{self.policy.sha256[:12]})')
+
+    # ------------------------------------------------------------ callbacks (never block)
+
+    def _on_image(self, msg):
+        self.diag.count('frames_in')
+        if self._worker.submit(msg):
+            self.diag.count('frames_dropped')
+
+    def _on_map(self, msg):
+        self.diag.count('maps_in')
+        side = self.policy.map_size
+        try:
+            topology_map = conv.image_to_numpy(msg, encoding='rgb8', height=side, width=side)
+        except ValueError as exc:
+            self.diag.count('rejected_maps')
+            self.diag.problem(f'{MAP_TOPIC}: {exc}')
+            return
+        self._maps.add(conv.stamp_to_ns(msg.header.stamp), topology_map)
+
+    # ------------------------------------------------------------ the worker
+
+    def _on_worker_error(self, exc, msg):
+        # The worker outlives any one bad frame; the error is reported, not raised.
+        self.diag.count('inference_errors')
+        self.diag.problem(f'inference failed: {type(exc).__name__}: {exc}', ERROR)
+
+    def _process(self, msg):
+        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+        try:
+            frame = conv.image_to_numpy(msg, encoding='mono8', height=self._raw_h,
+                                        width=self._raw_w)
+        except ValueError as exc:
+            self.diag.count('rejected_frames')
+            self.diag.problem(f'{IMAGE_TOPIC}: {exc}')
+            return
+        age_ns = self.get_clock().now().nanoseconds - stamp_ns
+        if abs(age_ns) > self._max_age_ns:
+            self.diag.count('stale_frames')
+            what = 'old' if age_ns > 0 else 'in the future'
+            self.diag.problem(f'{IMAGE_TOPIC}: frame stamp is {abs(age_ns) / 1e9:.3f} s {what} '
+                              f'(limit {self.params.max_frame_age_s:g} s)')
+            return
+        match = self._maps.nearest(stamp_ns, self._tolerance_ns)
+        if match is None:
+            self.diag.count('no_map')
+            self.diag.problem(f'no topology map within {self.params.map_tolerance_s:g} s of '
+                              f'the frame stamp ({len(self._maps)} maps buffered)')
+            return
+        map_stamp_ns, topology_map = match
+        t0 = time.perf_counter()
+        out = self.policy(frame, topology_map)
+        inference_ms = (time.perf_counter() - t0) * 1e3
+        if not conv.command_is_valid(out.steering, out.throttle):
+            # Never clipped: a network that outputs NaN or |a| > 1 is broken, not saturated.
+            self.diag.count('invalid_commands')
+            self.diag.problem(f'network produced an invalid command (steering {out.steering}, '
+                              f'throttle {out.throttle}); nothing published', ERROR)
+            return
+        self.command_pub.publish(conv.command_to_msg(out.steering, out.throttle,
+                                                     stamp_ns=stamp_ns,
+                                                     frame_id=self.params.frame_id))
+        if out.latent_decision is not None:
+            self.latent_pub.publish(conv.float_array(out.latent_decision))
+        if self.params.publish_saliency:
+            self.saliency_pub.publish(conv.numpy_to_image(
+                self.policy.saliency_mono8(out.attention), stamp_ns=stamp_ns,
+                frame_id=msg.header.frame_id))
+        latency_ms = (self.get_clock().now().nanoseconds - stamp_ns) / 1e6
+        self._latency_max_ms = max(self._latency_max_ms, latency_ms)
+        self.diag.count('commands')
+        self.diag.set('latency_ms', f'{latency_ms:.1f}')
+        self.diag.set('latency_ms_max', f'{self._latency_max_ms:.1f}')
+        self.diag.set('inference_ms', f'{inference_ms:.1f}')
+        self.diag.set('map_gap_ms', f'{(stamp_ns - map_stamp_ns) / 1e6:.1f}')
+        self.diag.clear()
+
+    def destroy_node(self):
+        """Stop the worker before the publishers it uses go away."""
+        worker = getattr(self, '_worker', None)
+        if worker is not None:
+            worker.stop(timeout=5.0)
+        return super().destroy_node()
+
+
+def main(args=None):
+    """Run the monet node (``ros2 run monet_ros monet``)."""
+    sys.exit(spin_node(MonetNode, args))
+
+
+if __name__ == '__main__':
+    main()

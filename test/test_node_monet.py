@@ -1,0 +1,233 @@
+"""monet node contract: the real node over loopback DDS, fed frames and maps by a probe."""
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from sensor_msgs.msg import Image
+from std_msgs.msg import Float32MultiArray
+
+from monet_ros.model.config import ModelConfig
+from monet_ros.model.inference import Policy
+from monet_ros.model.network import build_model
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.training.checkpoint import file_sha256, make_checkpoint, save_checkpoint
+from monet_ros.training.export_onnx import export_onnx
+from ros_harness import NodeProcess, Probe
+
+TINY = dict(cnn_channels=8, planning_token_dim=8, attn_dim=8, control_pre_hidden=(32, 32))
+CMD, LATENT, SAL, DIAG = ('/monet/command', '/monet/latent_decision', '/monet/saliency',
+                          '/diagnostics')
+
+
+@pytest.fixture(scope='module')
+def models(tmp_path_factory):
+    """A tiny MoNet at image size 224 as a checkpoint and as ONNX, and one that outputs NaN."""
+    torch.manual_seed(0)
+    cfg = ModelConfig(**TINY)
+    model = build_model(cfg).eval()
+    root = tmp_path_factory.mktemp('monet_node')
+    ckpt = save_checkpoint(make_checkpoint(model=model, model_cfg=cfg), root / 'm.pt')
+    export_onnx(model, root / 'm.onnx')
+    with torch.no_grad():
+        last = [m for m in model.control.modules() if isinstance(m, torch.nn.Linear)][-1]
+        last.bias.fill_(math.nan)
+    nan = save_checkpoint(make_checkpoint(model=model, model_cfg=cfg), root / 'nan.pt')
+    return {'pt': ckpt, 'onnx': root / 'm.onnx', 'nan': nan}
+
+
+def _frame(seed):
+    return np.random.default_rng(seed).integers(0, 256, (480, 640), dtype=np.uint8)
+
+
+def _map(seed):
+    return np.random.default_rng(1000 + seed).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+
+
+class Rig:
+    """A probe wired to the monet node's topics, with the helpers the tests share."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        for msg_type, topic, profile in ((TwistStamped, CMD, qos.COMMAND),
+                                         (Float32MultiArray, LATENT, qos.DECISION),
+                                         (Image, SAL, qos.SENSOR),
+                                         (DiagnosticArray, DIAG, qos.DIAGNOSTICS)):
+            probe.subscribe(msg_type, topic, profile)
+        self.image_pub = probe.publisher(Image, '/camera/image_raw', qos.SENSOR)
+        self.map_pub = probe.publisher(Image, '/topology_map', qos.SENSOR)
+
+    def now(self):
+        return self.probe.node.get_clock().now().nanoseconds
+
+    def send_map(self, pixels, stamp_ns):
+        self.map_pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns, frame_id='map'))
+
+    def send_frame(self, frame, stamp_ns, **fields):
+        msg = conv.numpy_to_image(frame, stamp_ns=stamp_ns, frame_id='camera')
+        for key, value in fields.items():
+            setattr(msg, key, value)
+        self.image_pub.publish(msg)
+
+    def stamped(self, topic, stamp_ns):
+        return [m for m in self.probe.messages(topic) if conv.stamp_to_ns(m.header.stamp)
+                == stamp_ns]
+
+    def counter(self, key):
+        """The node's latest reported value of diagnostics counter ``key`` (-1 before any)."""
+        for msg in reversed(self.probe.messages(DIAG)):
+            for status in msg.status:
+                if status.name == 'monet':
+                    values = {kv.key: kv.value for kv in status.values}
+                    if key in values:
+                        return int(values[key])
+        return -1
+
+    def wait_counter(self, key, at_least, timeout=20.0):
+        return self.probe.wait_for(lambda: self.counter(key) >= at_least, timeout)
+
+    def drive(self, frame, topology_map, timeout=25.0):
+        """Send map + frame under one fresh stamp (again, in case of loss) until a command."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            stamp = self.now()
+            self.send_map(topology_map, stamp)
+            self.send_frame(frame, stamp)
+            if self.probe.wait_for(lambda: self.stamped(CMD, stamp), 0.5):
+                return stamp, self.stamped(CMD, stamp)[0]
+        raise AssertionError('no /monet/command within the timeout')
+
+
+def _assert_command(msg, expected, stamp):
+    assert conv.stamp_to_ns(msg.header.stamp) == stamp
+    assert msg.header.frame_id == 'base_link'
+    steering, throttle, _ = conv.msg_to_command(msg)
+    assert -1.0 <= steering <= 1.0 and -1.0 <= throttle <= 1.0
+    assert steering == pytest.approx(expected.steering, abs=1e-5)
+    assert throttle == pytest.approx(expected.throttle, abs=1e-5)
+
+
+def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
+    """Outputs equal Policy on the same inputs, stamped with the frame; bad frames publish nothing.
+
+    Then: the map nearest in stamp is the one used; wrong encoding, size and step and a stale
+    frame give no command and a diagnostic; no map within the tolerance gives none either; the
+    node is still alive and still drives afterwards.
+    """
+    policy = Policy.load(models['pt'])
+    with Probe('monet_probe') as probe, NodeProcess('monet', params={
+            'model_path': str(models['pt']), 'num_threads': 1,
+            'map_tolerance_s': 0.2, 'max_frame_age_s': 2.0}) as node:
+        rig = Rig(probe)
+        for seed in range(3):
+            stamp, cmd = rig.drive(_frame(seed), _map(0))
+            expected = policy(_frame(seed), _map(0))
+            _assert_command(cmd, expected, stamp)
+        assert probe.wait_for(lambda: len(probe.messages(LATENT)) >= 3
+                              and rig.stamped(SAL, stamp), 20.0)
+        latent, labels = conv.float_array_values(probe.messages(LATENT)[-1])
+        np.testing.assert_allclose(latent, expected.latent_decision, atol=1e-5)
+        sal = conv.image_to_numpy(rig.stamped(SAL, stamp)[0], encoding='mono8')
+        assert sal.shape == (224, 224)
+        assert np.abs(sal.astype(int) - policy.saliency_mono8(expected.attention)).max() <= 1
+
+        # Nearest map in stamp: B (30 ms after the frame) beats A (100 ms before).
+        stamp = rig.now()
+        maps_before = rig.counter('maps_in')
+        rig.send_map(_map(1), stamp - 100_000_000)
+        rig.send_map(_map(2), stamp + 30_000_000)
+        assert rig.wait_counter('maps_in', maps_before + 2)
+        rig.send_frame(_frame(7), stamp)
+        assert probe.wait_for(lambda: rig.stamped(CMD, stamp), 20.0)
+        with_a, with_b = policy(_frame(7), _map(1)), policy(_frame(7), _map(2))
+        assert abs(with_a.steering - with_b.steering) > 1e-4  # the test can tell them apart
+        _assert_command(rig.stamped(CMD, stamp)[0], with_b, stamp)
+
+        # Bad frames: each must be rejected (counted) and publish nothing.
+        rejected = rig.counter('rejected_frames')
+        bad = []
+        for kind in ('encoding', 'size', 'step'):
+            stamp = rig.now()
+            rig.send_map(_map(0), stamp)
+            # Same byte count as a good frame where possible: only the checked field is wrong.
+            if kind == 'encoding':
+                rig.send_frame(_frame(5), stamp, encoding='rgb8')
+            elif kind == 'size':
+                rig.send_frame(np.zeros((240, 320), np.uint8), stamp)
+            else:
+                rig.send_frame(np.zeros((480, 600), np.uint8), stamp, width=640)
+            bad.append(stamp)
+            assert rig.wait_counter('rejected_frames', rejected + 1), (kind, node.output)
+            rejected = rig.counter('rejected_frames')
+        stale = rig.counter('stale_frames')
+        stamp = rig.now()
+        rig.send_map(_map(0), stamp - 5_000_000_000)
+        rig.send_frame(_frame(8), stamp - 5_000_000_000)
+        bad.append(stamp - 5_000_000_000)
+        assert rig.wait_counter('stale_frames', stale + 1)
+        no_map = rig.counter('no_map')
+        stamp = rig.now()  # the newest map is now far older than the 0.2 s tolerance
+        rig.send_frame(_frame(9), stamp)
+        bad.append(stamp)
+        assert rig.wait_counter('no_map', no_map + 1)
+        assert not any(rig.stamped(CMD, s) or rig.stamped(SAL, s) for s in bad)
+
+        assert node.alive()
+        stamp, cmd = rig.drive(_frame(10), _map(3))
+        _assert_command(cmd, policy(_frame(10), _map(3)), stamp)
+        assert rig.counter('commands') >= 5 or rig.wait_counter('commands', 5)
+
+
+def test_onnx_backend_gives_the_same_command(models):
+    """The ONNX export run by the node gives the checkpoint's command within 1e-4."""
+    policy = Policy.load(models['pt'])
+    with Probe('monet_probe_onnx') as probe, NodeProcess('monet', params={
+            'model_path': str(models['onnx']), 'num_threads': 1,
+            'model_sha256': file_sha256(models['onnx'])}):
+        rig = Rig(probe)
+        for seed in (0, 1):
+            stamp, cmd = rig.drive(_frame(seed), _map(seed))
+            expected = policy(_frame(seed), _map(seed))
+            steering, throttle, got_stamp = conv.msg_to_command(cmd)
+            assert got_stamp == stamp
+            assert steering == pytest.approx(expected.steering, abs=1e-4)
+            assert throttle == pytest.approx(expected.throttle, abs=1e-4)
+
+
+def test_non_finite_network_output_is_never_published(models):
+    """A network that outputs NaN: no command, an invalid_commands diagnostic, node alive."""
+    with Probe('monet_probe_nan') as probe, NodeProcess('monet', params={
+            'model_path': str(models['nan']), 'num_threads': 1}) as node:
+        rig = Rig(probe)
+        deadline = time.monotonic() + 25.0
+        while rig.counter('invalid_commands') < 2 and time.monotonic() < deadline:
+            stamp = rig.now()
+            rig.send_map(_map(0), stamp)
+            rig.send_frame(_frame(0), stamp)
+            time.sleep(0.3)
+        assert rig.counter('invalid_commands') >= 2
+        assert not probe.messages(CMD) and rig.counter('commands') == 0
+        assert node.alive()
+
+
+@pytest.mark.parametrize('case', ['missing', 'not_a_checkpoint', 'sha_mismatch', 'unset'])
+def test_unusable_model_fails_at_start_with_one_line(models, tmp_path, case):
+    """Missing file, foreign file, SHA mismatch, no model_path: exit 1, one line naming it."""
+    params = {'model_path': str(tmp_path / 'absent.pt')}
+    if case == 'not_a_checkpoint':
+        (tmp_path / 'junk.pt').write_text('hello')
+        params = {'model_path': str(tmp_path / 'junk.pt')}
+    elif case == 'sha_mismatch':
+        params = {'model_path': str(models['pt']), 'model_sha256': 'ab' * 32}
+    elif case == 'unset':
+        params = {}
+    with NodeProcess('monet', params=params) as node:
+        assert node.wait(timeout=30.0) == 1
+    lines = [line for line in node.output.splitlines() if line.strip()]
+    fatal = [line for line in lines if line.startswith('[FATAL]')]
+    assert len(fatal) == 1 and 'Traceback' not in node.output, node.output
+    assert (params.get('model_path') or 'model_path') in fatal[0]
