@@ -9,6 +9,7 @@ package_name = 'monet_ros'
 console_scripts = [
     'monet-ros = monet_ros.cli:main',
     'monet = monet_ros.nodes.monet:main',
+    'interpreter = monet_ros.nodes.interpreter:main',
     'camera = monet_ros.nodes.camera:main',
 ]
 

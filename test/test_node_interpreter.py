@@ -1,0 +1,125 @@
+"""interpreter node contract: the real node over loopback DDS, fed latent decisions by a probe."""
+import math
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import Float32, Float32MultiArray, String
+
+from monet_ros.interpret.decoder import fit_decoder
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from ros_harness import NodeProcess, Probe
+
+SHA = 'c0ffee' * 10 + 'beef'
+CLASSES = ('ST', 'LT', 'RT', 'CA')
+DIM = 16
+PROB, ENT, LABEL, CLS, DIAG = ('/monet/decision/probabilities', '/monet/decision/entropy',
+                               '/monet/decision/label', '/monet/decision/classes',
+                               '/diagnostics')
+
+
+def _clusters(n_per_class, seed):
+    """Gaussian clusters in DIM dimensions around one fixed, well-separated centre per class."""
+    centres = np.random.default_rng(123).normal(0.0, 4.0, (len(CLASSES), DIM))
+    rng = np.random.default_rng(seed)
+    x = np.concatenate([c + rng.normal(0.0, 1.0, (n_per_class, DIM)) for c in centres])
+    return x, np.repeat(CLASSES, n_per_class), centres
+
+
+@pytest.fixture(scope='module')
+def decoder_file(tmp_path_factory):
+    """A decoder fitted on synthetic clusters, saved as JSON; returns (path, decoder)."""
+    x, y, _ = _clusters(25, seed=0)
+    decoder = fit_decoder(x, y, checkpoint_sha256=SHA, checkpoint_name='m.pt', classes=CLASSES,
+                          c_grid=(0.1, 1.0), n_folds=3)
+    path = tmp_path_factory.mktemp('interpreter') / 'decoder.json'
+    decoder.save(path)
+    return path, decoder
+
+
+def _counter(probe, key):
+    for msg in reversed(probe.messages(DIAG)):
+        for status in msg.status:
+            if status.name == 'interpreter':
+                values = {kv.key: kv.value for kv in status.values}
+                if key in values:
+                    return int(values[key])
+    return -1
+
+
+def test_outputs_equal_the_decoder_and_bad_vectors_are_refused(decoder_file):
+    """Probabilities (labelled), entropy (nats) and label equal the decoder's; classes latched.
+
+    A vector of the wrong length or with NaN publishes nothing and is counted; the node stays up.
+    """
+    path, decoder = decoder_file
+    with Probe('interp_probe') as probe, NodeProcess('interpreter', params={
+            'decoder_path': str(path), 'checkpoint_sha256': SHA}) as node:
+        subs = [probe.subscribe(t, topic, qos.DECISION) for t, topic in (
+            (Float32MultiArray, PROB), (Float32, ENT), (String, LABEL))]
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        pub = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        # Reliable topics: once both ends are matched, nothing published is lost.
+        assert probe.wait_for(lambda: pub.get_subscription_count() > 0
+                              and all(s.get_publisher_count() > 0 for s in subs), 30.0), \
+            node.output
+        # A late subscriber to the latched topic still gets the class names.
+        probe.subscribe(String, CLS, qos.LATCHED)
+        classes = probe.wait_for_messages(CLS, 1, timeout=20.0)
+        assert [m.data for m in classes] == [','.join(CLASSES)]
+
+        _, _, centres = _clusters(1, seed=0)
+        x, y, _ = _clusters(2, seed=5)
+        # Cluster samples, an ambiguous point between two centres, and a far-out one.
+        vectors = [*x, (centres[0] + centres[1]) / 2.0, centres[2] * 10.0]
+        vectors = [np.asarray(v, np.float32) for v in vectors]
+        for i, v in enumerate(vectors):
+            pub.publish(conv.float_array(v))
+            for topic in (PROB, ENT, LABEL):
+                assert len(probe.wait_for_messages(topic, i + 1, timeout=20.0)) == i + 1, topic
+        for i, v in enumerate(vectors):
+            expected = decoder.predict_proba(v)
+            values, labels = conv.float_array_values(probe.messages(PROB)[i])
+            assert labels == list(CLASSES)
+            np.testing.assert_allclose(values, expected, rtol=1e-6, atol=1e-7)
+            assert values.sum() == pytest.approx(1.0, abs=1e-5)
+            entropy = probe.messages(ENT)[i].data
+            assert entropy == pytest.approx(decoder.entropy(expected), rel=1e-5, abs=1e-6)
+            assert 0.0 <= entropy <= math.log(len(CLASSES)) + 1e-6
+            assert probe.messages(LABEL)[i].data == decoder.label(expected)
+        # The decoder reads the clusters: each sample's label is its cluster's class.
+        assert [m.data for m in probe.messages(LABEL)[:len(x)]] == list(y)
+        assert probe.messages(ENT)[len(x)].data > max(m.data for m in probe.messages(ENT)[:len(x)])
+
+        n = len(vectors)
+        for bad in (np.zeros(DIM // 2, np.float32), np.full(DIM, np.nan, np.float32)):
+            pub.publish(conv.float_array(bad))
+        assert probe.wait_for(lambda: _counter(probe, 'rejected') >= 2, 20.0), node.output
+        pub.publish(conv.float_array(vectors[0]))
+        assert len(probe.wait_for_messages(LABEL, n + 1, timeout=20.0)) == n + 1
+        # Exactly one more output of each: the bad vectors produced none.
+        assert probe.wait_for(lambda: _counter(probe, 'decisions') >= n + 1, 20.0)
+        assert len(probe.messages(PROB)) == len(probe.messages(ENT)) == n + 1
+        assert probe.messages(LABEL)[-1].data == y[0]
+        assert node.alive()
+
+
+@pytest.mark.parametrize('case', ['missing', 'not_json', 'sha_mismatch', 'unset'])
+def test_unusable_decoder_fails_at_start_with_one_line(decoder_file, tmp_path, case):
+    """Missing or malformed file, another checkpoint's decoder, no path: exit 1, one line."""
+    path, _ = decoder_file
+    params = {'decoder_path': str(tmp_path / 'absent.json')}
+    expect = 'not found'
+    if case == 'not_json':
+        (tmp_path / 'bad.json').write_text('{"format": ')
+        params, expect = {'decoder_path': str(tmp_path / 'bad.json')}, 'not valid JSON'
+    elif case == 'sha_mismatch':
+        params, expect = {'decoder_path': str(path), 'checkpoint_sha256': 'ab' * 32}, SHA
+    elif case == 'unset':
+        params, expect = {}, 'decoder_path'
+    with NodeProcess('interpreter', params=params) as node:
+        assert node.wait(timeout=30.0) == 1
+    fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
+    assert len(fatal) == 1 and 'Traceback' not in node.output, node.output
+    assert expect in fatal[0] and params.get('decoder_path', 'decoder_path') in fatal[0]
