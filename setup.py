@@ -11,6 +11,7 @@ console_scripts = [
     'monet = monet_ros.nodes.monet:main',
     'interpreter = monet_ros.nodes.interpreter:main',
     'camera = monet_ros.nodes.camera:main',
+    'pose = monet_ros.nodes.pose:main',
 ]
 
 setup(

@@ -1,0 +1,146 @@
+"""Pose node contract: simulated scans at known poses -> /localization/pose within 0.1 m."""
+import math
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from sensor_msgs.msg import LaserScan
+
+from monet_ros.navigation.map_files import save_occupancy_map
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.sim.lidar import Lidar
+from monet_ros.sim.world import load_world
+from ros_harness import NodeProcess, Probe
+
+POSE = '/localization/pose'
+
+
+def _status(probe):
+    for msg in reversed(probe.messages('/diagnostics')):
+        for s in msg.status:
+            if s.name == 'pose':
+                return {kv.key: kv.value for kv in s.values}, s.message
+    return {}, ''
+
+
+def _scan_msg(lidar, pose, stamp_ns):
+    s = lidar.scan(pose)
+    return conv.scan_to_msg(s.ranges, angle_min=s.angle_min, angle_increment=s.angle_increment,
+                            range_min=s.range_min, range_max=s.range_max, stamp_ns=stamp_ns)
+
+
+def _drive(probe, pub, lidar, poses, period_s=0.05):
+    """Publish one scan per pose, stamped now; return {stamp_ns: true pose}."""
+    truth = {}
+    for pose in poses:
+        stamp = probe.node.get_clock().now().nanoseconds
+        truth[stamp] = pose
+        pub.publish(_scan_msg(lidar, pose, stamp))
+        time.sleep(period_s)
+    return truth
+
+
+def _errors(probe, truth):
+    out = []
+    for m in probe.messages(POSE):
+        x, y, yaw, stamp = conv.msg_to_pose(m)
+        assert m.header.frame_id == 'map'
+        assert stamp in truth, 'pose stamp must be the scan stamp'
+        tx, ty, tyaw = truth[stamp]
+        out.append((math.hypot(x - tx, y - ty), abs(math.remainder(yaw - tyaw, 2 * math.pi))))
+    return out
+
+
+def _wait_subscribed(probe, pub, timeout=20.0):
+    return probe.wait_for(lambda: pub.get_subscription_count() > 0, timeout)
+
+
+def test_world_spawn_track_within_10cm():
+    """From the world's spawn, scans along a path give poses within 0.1 m, stamped as the scans."""
+    world = load_world('env1', seed=0)
+    lidar = Lidar(world)
+    x0, y0, _ = world.spawn_pose('start')
+    poses = [(x0 + 0.04 * k, y0 + 0.005 * k, 0.01 * k) for k in range(25)]
+    with Probe('pose_probe') as probe:
+        probe.subscribe(PoseStamped, POSE, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        pub = probe.publisher(LaserScan, '/scan', qos.SENSOR)
+        with NodeProcess('pose', params={'world': 'env1', 'seed': 0}) as node:
+            assert _wait_subscribed(probe, pub), node.output
+            truth = _drive(probe, pub, lidar, poses)
+            probe.wait_for(lambda: len(probe.messages(POSE)) >= 20, 20.0)
+            probe.wait_for(lambda: 'quality' in _status(probe)[0], 10.0)
+            assert node.alive(), node.output
+    errors = _errors(probe, truth)
+    assert len(errors) >= 20, node.output
+    assert max(e for e, _ in errors) < 0.1
+    assert max(a for _, a in errors) < math.radians(3)
+    values, _ = _status(probe)
+    assert float(values['quality']) > 0.5 and values['state'] == 'localising'
+
+
+def test_map_file_initialpose_and_bad_input(tmp_path):
+    """A map file and /initialpose; bad and stale scans give diagnostics, the node stays up."""
+    world = load_world('env1', seed=0)
+    grid = world.occupancy_grid(0.05)
+    map_yaml = save_occupancy_map(tmp_path / 'env1.yaml', grid.data, resolution=grid.resolution,
+                                  origin=(grid.origin_x, grid.origin_y))
+    lidar = Lidar(world)
+    true_pose = (35.0, 8.0, 0.0)
+    with Probe('pose_probe') as probe:
+        probe.subscribe(PoseStamped, POSE, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        pub = probe.publisher(LaserScan, '/scan', qos.SENSOR)
+        init = probe.publisher(PoseWithCovarianceStamped, '/initialpose', qos.COMMAND)
+        with NodeProcess('pose', params={'map_file': str(map_yaml)}) as node:
+            assert _wait_subscribed(probe, pub), node.output
+            # No initial pose yet: nothing is published.
+            _drive(probe, pub, lidar, [true_pose] * 3)
+            assert probe.wait_for(
+                lambda: _status(probe)[0].get('state') == 'waiting for /initialpose', 10.0)
+            assert probe.messages(POSE) == []
+            # Malformed and stale scans.
+            bad = _scan_msg(lidar, true_pose, probe.node.get_clock().now().nanoseconds)
+            bad.angle_increment = float('nan')
+            stale = _scan_msg(lidar, true_pose,
+                              probe.node.get_clock().now().nanoseconds - 30 * 10**9)
+            # An estimate 0.25 m and 5 deg off: the correlative search must pull it in.
+            est = PoseWithCovarianceStamped()
+            est.header.frame_id = 'map'
+            est.pose.pose.position.x, est.pose.pose.position.y = 35.25, 7.9
+            est.pose.pose.orientation.z = math.sin(math.radians(5) / 2)
+            est.pose.pose.orientation.w = math.cos(math.radians(5) / 2)
+            assert probe.wait_for(lambda: init.get_subscription_count() > 0, 10.0)
+            init.publish(est)
+            time.sleep(0.3)
+            pub.publish(bad)
+            time.sleep(0.2)
+            pub.publish(stale)
+            time.sleep(0.2)
+            truth = _drive(probe, pub, lidar, [true_pose] * 10)
+            probe.wait_for(lambda: len(probe.messages(POSE)) >= 8, 20.0)
+            probe.wait_for(lambda: int(_status(probe)[0].get('stale_scans', 0)) >= 1, 10.0)
+            assert node.alive(), node.output
+    errors = _errors(probe, truth)
+    assert len(errors) >= 8
+    assert max(e for e, _ in errors[-5:]) < 0.1
+    values, _ = _status(probe)
+    assert int(values['bad_scans']) >= 1 and int(values['stale_scans']) >= 1
+    assert int(values['initial_poses']) == 1 and int(values['searches']) >= 1
+
+
+def test_missing_map_file_is_one_line(tmp_path):
+    """A missing map file fails at start-up with one line naming it."""
+    missing = tmp_path / 'nomap.yaml'
+    with NodeProcess('pose', params={'map_file': str(missing)}) as node:
+        assert node.wait(20.0) == 1
+    lines = [ln for ln in node.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(missing) in lines[0]
+
+
+def test_unknown_spawn_is_one_line():
+    """A spawn the world does not have is a start-up error naming it."""
+    with NodeProcess('pose', params={'spawn': 'nowhere'}) as node:
+        assert node.wait(20.0) == 1
+    assert 'nowhere' in node.output and 'Traceback' not in node.output
