@@ -1,4 +1,4 @@
-"""Map files the pose and topology-map nodes load: an occupancy grid (.npy + YAML) and a road graph.
+"""Map files for the pose and topology-map nodes: an occupancy grid (.npy + YAML), a road graph.
 
 Occupancy map YAML (like map_server's, with a numpy array instead of an image)::
 

@@ -37,9 +37,9 @@ class PoseParams:
     world: str = field(default='env1', metadata=param(
         'Simulator world whose occupancy grid is the map (unused with map_file)'))
     seed: int = field(default=0, metadata=param(
-        'World seed (box obstacles); must equal the sim node\'s', range=(0, 2**31 - 1)))
+        "World seed (box obstacles); must equal the sim node's", range=(0, 2**31 - 1)))
     obstacle_count: int = field(default=-1, metadata=param(
-        'Boxes in the world (-1: as the world file says); must equal the sim node\'s',
+        "Boxes in the world (-1: as the world file says); must equal the sim node's",
         range=(-1, 1000)))
     map_resolution: float = field(default=0.05, metadata=param(
         'Cell size of the grid rasterised from the world, metres', range=(0.005, 1.0)))
