@@ -10,6 +10,7 @@ console_scripts = [
     'monet-ros = monet_ros.cli:main',
     'monet = monet_ros.nodes.monet:main',
     'interpreter = monet_ros.nodes.interpreter:main',
+    'serial_bridge = monet_ros.nodes.serial_bridge:main',
     'camera = monet_ros.nodes.camera:main',
     'pose = monet_ros.nodes.pose:main',
 ]

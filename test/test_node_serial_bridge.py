@@ -1,0 +1,217 @@
+"""serial_bridge node contract: the real node over loopback DDS, a virtual Arduino on a pty."""
+import math
+import threading
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import TwistStamped
+from std_msgs.msg import Bool, String
+
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.vehicle.protocol import command_to_us, Mode
+from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
+from ros_harness import NodeProcess, Probe
+
+NEUTRAL = (1500, 1500)
+# Short link timeouts so that unplug and reconnect take a fraction of a second.
+FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
+        'backoff_max_s': 0.2}
+
+
+def _us(steering, throttle):
+    return (command_to_us(round(steering * 1000)), command_to_us(round(throttle * 1000)))
+
+
+class Streamer:
+    """Publishes one command again and again at 50 Hz, fresh stamp each time, until told."""
+
+    def __init__(self, probe, topic):
+        self._probe = probe
+        self._pub = probe.publisher(TwistStamped, topic, qos.COMMAND)
+        self._value = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def send(self, steering, throttle):
+        self._value = (steering, throttle)
+
+    def pause(self):
+        self._value = None
+
+    def _run(self):
+        while not self._stop.wait(0.02):
+            value = self._value
+            if value is not None:
+                stamp = self._probe.node.get_clock().now().nanoseconds
+                self._pub.publish(conv.command_to_msg(*value, stamp_ns=stamp))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+class Rig:
+    """The probe's side of the bridge: command streams, arm switch, what the bridge reports."""
+
+    def __init__(self, probe):
+        self.probe = probe
+        probe.subscribe(TwistStamped, '/rc/command', qos.COMMAND)
+        probe.subscribe(String, '/vehicle/mode', qos.LATCHED)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        self.model = Streamer(probe, '/monet/command')
+        self.human = Streamer(probe, '/teleop/command')
+        self.arm_pub = probe.publisher(Bool, '/vehicle/arm', qos.COMMAND)
+
+    def mode(self):
+        msgs = self.probe.messages('/vehicle/mode')
+        return msgs[-1].data if msgs else None
+
+    def wait_mode(self, mode, timeout=20.0):
+        return self.probe.wait_for(lambda: self.mode() == mode, timeout)
+
+    def diag(self, key):
+        for msg in reversed(self.probe.messages('/diagnostics')):
+            for status in msg.status:
+                if status.name == 'serial_bridge':
+                    values = {kv.key: kv.value for kv in status.values}
+                    if key in values:
+                        return values[key]
+        return None
+
+    def close(self):
+        self.model.close()
+        self.human.close()
+
+
+@pytest.fixture
+def arduino():
+    va = VirtualArduino(VirtualArduinoConfig(boot_delay_s=0.03))
+    va.start()
+    try:
+        yield va
+    finally:
+        va.stop()
+
+
+def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
+    """Commands reach PWM; stale, NaN and out-of-range commands give neutral (board still armed).
+
+    Then: RC readings come back on /rc/command, the mode on /vehicle/mode; the human override
+    wins and, released, leaves the car disarmed until /vehicle/arm; unplug is reported and the
+    bridge reconnects and drives again; a second bridge on the same port exits with one line.
+    """
+    va = arduino
+    with Probe('bridge_probe') as probe, NodeProcess('serial_bridge', params={
+            'port': va.port, 'arm_on_start': True, **FAST}) as node:
+        rig = Rig(probe)
+        try:
+            assert va.wait_for(lambda v: v.mode is Mode.ARMED, 20.0), node.output
+            assert rig.wait_mode('armed')
+            rig.model.send(0.5, 0.2)
+            assert va.wait_for(lambda v: v.output_us == _us(0.5, 0.2), 20.0), node.output
+            rig.model.send(-1.0, 1.0)
+            assert va.wait_for(lambda v: v.output_us == (1000, 2000), 5.0)
+            # One frame per tick at 50 Hz whether or not the command changes (loose bounds:
+            # the machine is shared; the exact schedule is BridgeCore's own test).
+            t0 = time.monotonic()
+            time.sleep(1.0)
+            t1 = time.monotonic()
+            frames = [t for t, _, _ in va.received() if t0 <= t <= t1]
+            assert 25 <= len(frames) <= 60, len(frames)
+
+            # Stall: the bridge itself sends neutral; the board stays armed (no watchdog trip).
+            rig.model.pause()
+            t0 = time.monotonic()
+            assert va.wait_for(lambda v: v.output_us == NEUTRAL, 5.0)
+            assert time.monotonic() - t0 >= 0.1
+            assert va.mode is Mode.ARMED and va.counters()['watchdog_trips'] == 0
+
+            # Non-finite and out-of-range commands: neutral while they keep coming, not clipped.
+            for bad in ((math.nan, 0.3), (0.2, math.inf), (1.5, 0.0)):
+                rig.model.send(0.3, 0.3)
+                assert va.wait_for(lambda v: v.output_us == _us(0.3, 0.3), 5.0)
+                rig.model.send(*bad)
+                assert va.wait_for(lambda v: v.output_us == NEUTRAL, 5.0), bad
+                time.sleep(0.2)
+                assert va.output_us == NEUTRAL and va.mode is Mode.ARMED, bad
+            assert probe.wait_for(lambda: int(rig.diag('invalid_commands') or 0) >= 3
+                                  and int(rig.diag('neutral_non_finite') or 0) > 0
+                                  and int(rig.diag('neutral_out_of_range') or 0) > 0, 20.0)
+
+            # The RC receiver's sticks, as the board reports them, come back normalised.
+            va.set_rc(steering_us=1600, throttle_us=1400)
+            assert probe.wait_for(lambda: any(
+                abs(m.twist.angular.z - 0.2) < 1e-9 and abs(m.twist.linear.x + 0.2) < 1e-9
+                for m in probe.messages('/rc/command')), 20.0)
+            rc = probe.messages('/rc/command')[-1]
+            now = probe.node.get_clock().now().nanoseconds
+            assert rc.header.frame_id == 'base_link'
+            assert 0 <= now - conv.stamp_to_ns(rc.header.stamp) < 5_000_000_000
+
+            # The human override wins over the model ...
+            rig.model.send(0.5, 0.2)
+            rig.human.send(-0.4, 0.1)
+            assert va.wait_for(lambda v: v.output_us == _us(-0.4, 0.1), 5.0)
+            # ... and when it is released the car is disarmed, whatever the model says.
+            rig.human.pause()
+            assert va.wait_for(lambda v: v.mode is Mode.DISARMED, 5.0)
+            assert rig.wait_mode('disarmed')
+            time.sleep(0.3)
+            assert va.output_us == NEUTRAL
+            rig.arm_pub.publish(Bool(data=True))
+            assert va.wait_for(lambda v: v.output_us == _us(0.5, 0.2), 20.0)
+
+            # Unplug: reported; replug: the board resets, the bridge re-arms and drives again.
+            va.unplug()
+            assert rig.wait_mode('disconnected')
+            assert va.wait_for(lambda v: v.output_us == NEUTRAL, 5.0)
+            hellos = va.hellos_sent
+            va.replug()
+            assert va.wait_for(lambda v: v.hellos_sent > hellos, 20.0)
+            assert va.wait_for(lambda v: v.output_us == _us(0.5, 0.2), 20.0), node.output
+            assert rig.wait_mode('armed')
+
+            with NodeProcess('serial_bridge', params={'port': va.port}) as second:
+                assert second.wait(timeout=30.0) == 1
+            fatal = [line for line in second.output.splitlines() if line.startswith('[FATAL]')]
+            assert len(fatal) == 1 and va.port in fatal[0] and 'already open' in fatal[0]
+            assert node.alive() and va.output_us == _us(0.5, 0.2)
+            assert va.counters()['err_crc'] == 0
+        finally:
+            rig.close()
+    # Stopping the node disarms the board at once rather than leaving it to the watchdog.
+    assert va.wait_for(lambda v: v.mode is Mode.DISARMED, 5.0)
+    assert va.counters()['watchdog_trips'] == 0
+
+
+def test_dry_run_never_opens_the_port(arduino):
+    """Dry-run: decisions are made and counted, the port is never opened, zero bytes written."""
+    va = arduino
+    with Probe('bridge_probe_dry') as probe, NodeProcess('serial_bridge', params={
+            'port': va.port, 'dry_run': True, 'arm_on_start': True}) as node:
+        rig = Rig(probe)
+        try:
+            rig.model.send(0.5, 0.5)
+            assert rig.wait_mode('dry_run'), node.output
+            assert probe.wait_for(lambda: int(rig.diag('commands_in') or 0) > 10
+                                  and int(rig.diag('action_command') or 0) > 10, 20.0)
+            assert rig.diag('bytes_written') == '0' and rig.diag('dry_run') == 'True'
+            assert va.host_opens == 0 and va.received() == []
+        finally:
+            rig.close()
+
+
+@pytest.mark.parametrize('params, expect', [
+    ({'port': '/dev/does-not-exist-monet', 'fail_if_absent': True}, '/dev/does-not-exist-monet'),
+    ({'use_sim_time': True}, 'dry_run'),
+    ({'rate_hz': 0.0}, 'rate_hz'),
+])
+def test_start_up_errors_are_one_line(params, expect):
+    """An absent port (when told to fail), sim time on hardware, a bad rate: exit 1, one line."""
+    with NodeProcess('serial_bridge', params=params) as node:
+        assert node.wait(timeout=30.0) == 1
+    fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
+    assert len(fatal) == 1 and expect in fatal[0] and 'Traceback' not in node.output, node.output
