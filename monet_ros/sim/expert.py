@@ -1,0 +1,293 @@
+"""The privileged expert driver: pure pursuit on the route, shifted laterally around boxes.
+
+It knows the world (walls and boxes) and the route of each observation. The pursuit path is the
+route polyline offset sideways by a smooth profile that passes every box blocking the route on
+its freer side and returns to the centre line after it; the look-ahead distance grows with speed;
+speed drops before turns, beside boxes and towards the goal. For data collection it can add
+seeded Gaussian noise to its commands and occasional perturbations (a quick sideways shift of
+the pursuit path, held for a moment, then released) so recordings contain recoveries.
+"""
+from dataclasses import dataclass
+from typing import Tuple
+
+import numpy as np
+
+from monet_ros.sim.geometry import WALL
+from monet_ros.sim.tasks import box_extents, vertex_turns
+from monet_ros.sim.vehicle import VehicleConfig
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Speeds, pursuit geometry, avoidance clearances and the imperfection options."""
+
+    cruise_speed: float = 1.0
+    turn_speed: float = 0.55
+    avoid_speed: float = 0.65
+    # Slow down for route vertices turning at least this much, from this far before the
+    # look-ahead point up to this far behind the car.
+    turn_slow_deg: float = 30.0
+    turn_slow_ahead_m: float = 2.5
+    turn_slow_behind_m: float = 0.5
+    # Stop at the end of the route: speed <= sqrt(2 * goal_decel * distance left).
+    stop_at_goal: bool = True
+    goal_decel: float = 0.6
+    lookahead_min_m: float = 0.6
+    lookahead_time_s: float = 0.6
+    lookahead_max_m: float = 1.6
+    # Lateral clearance kept from a box (car half width 0.15 m + 0.25 m) and from a wall.
+    clearance_m: float = 0.4
+    wall_margin_m: float = 0.35
+    # The shift is fully applied from avoid_before_m before a box's near edge to avoid_after_m
+    # past its far edge, and ramps in and out over avoid_ramp_m.
+    avoid_before_m: float = 0.9
+    avoid_after_m: float = 0.5
+    avoid_ramp_m: float = 1.5
+    path_horizon_m: float = 5.0
+    path_step_m: float = 0.1
+    # Human-like imperfection for data collection (all off by default, seeded).
+    steering_noise_std: float = 0.0
+    throttle_noise_std: float = 0.0
+    perturb_rate_hz: float = 0.0
+    perturb_offset_m: Tuple[float, float] = (0.25, 0.5)
+    perturb_hold_s: Tuple[float, float] = (1.0, 2.0)
+    perturb_ramp_m: float = 0.3
+    recover_ramp_m: float = 1.5
+    # Perturb only with no turn, box or goal within this distance ahead.
+    perturb_clear_m: float = 5.0
+    seed: int = 0
+
+    def __post_init__(self):
+        for name in ('cruise_speed', 'turn_speed', 'avoid_speed', 'lookahead_min_m',
+                     'lookahead_max_m', 'clearance_m', 'path_horizon_m', 'path_step_m',
+                     'avoid_ramp_m', 'perturb_ramp_m', 'recover_ramp_m', 'goal_decel'):
+            if not getattr(self, name) > 0:
+                raise ValueError(f'expert.{name} must be > 0, got {getattr(self, name)}')
+        for name in ('steering_noise_std', 'throttle_noise_std', 'perturb_rate_hz',
+                     'wall_margin_m', 'lookahead_time_s'):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f'expert.{name} must be >= 0, got {getattr(self, name)}')
+        if self.lookahead_max_m < self.lookahead_min_m:
+            raise ValueError('expert.lookahead_max_m must be >= lookahead_min_m')
+        for name in ('perturb_offset_m', 'perturb_hold_s'):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f'expert.{name} must be 0 <= lo <= hi, got {(lo, hi)}')
+
+
+@dataclass(frozen=True)
+class AvoidanceShift:
+    """A lateral offset (m, + = left) of the pursuit path, fully held over [s_start, s_end]."""
+
+    s_start: float
+    s_end: float
+    offset: float
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class _RouteGeometry:
+    """Per-route cache: vertex turns, segment frames and the avoidance shifts."""
+
+    def __init__(self, route, world, cfg):
+        self.route = route
+        self.turn_s, self.turn_angle = vertex_turns(route)
+        d = np.diff(route.points, axis=0)  # (M, 2) -> (M - 1, 2)
+        if len(d) == 0:
+            raise ValueError('the expert needs a route with at least two distinct points')
+        self.axes = d / np.hypot(d[:, 0], d[:, 1])[:, None]
+        self.normals = np.stack([-self.axes[:, 1], self.axes[:, 0]], axis=1)
+        self.world = world
+        self.cfg = cfg
+        shifts = [self._shift_for(ext) for box in world.boxes
+                  for ext in box_extents(route, box.corners())]
+        self.shifts = tuple(s for s in shifts if s is not None)
+
+    def frame(self, s):
+        """Return route points, unit axes and left normals at ``s`` (extended past the end)."""
+        route = self.route
+        s = np.asarray(s, dtype=float)
+        k = np.clip(np.searchsorted(route.arc_length, s, side='right') - 1, 0, len(self.axes) - 1)
+        base = route.points[k] + (s - route.arc_length[k])[:, None] * self.axes[k]
+        return base, self.axes[k], self.normals[k]
+
+    def room(self, s):
+        """Free distance (left, right) from the route point at ``s`` to the walls."""
+        base, _, normal = self.frame(np.array([s]))
+        dirs = np.stack([normal[0], -normal[0]])
+        hits = self.world.cast_rays(base[0], dirs, max_range=10.0, kind=WALL)
+        return float(hits.distance[0]), float(hits.distance[1])
+
+    def _shift_for(self, ext):
+        cfg = self.cfg
+        c = cfg.clearance_m
+        if not (ext.lat_lo < c and ext.lat_hi > -c):
+            return None
+        if ext.s_hi < 0 or ext.s_lo > self.route.length:
+            return None
+        rooms = [self.room(s) for s in (ext.s_lo, ext.s_center, ext.s_hi)]
+        left = min(r[0] for r in rooms) - cfg.wall_margin_m
+        right = min(r[1] for r in rooms) - cfg.wall_margin_m
+        # Feasible centre-line offsets passing left of the box and passing right of it.
+        options = [(ext.lat_hi + c, left), (-right, ext.lat_lo - c)]
+        feasible = [(lo, hi) for lo, hi in options if lo <= hi]
+        if feasible:
+            offset = min((float(np.clip(0.0, lo, hi)) for lo, hi in feasible), key=abs)
+        else:
+            # No side has the full clearance: drive through the middle of the wider gap.
+            wall = cfg.wall_margin_m
+            gaps = [(left + wall, ext.lat_hi), (ext.lat_lo, -right - wall)]
+            hi, lo = max(gaps, key=lambda g: g[0] - g[1])
+            offset = 0.5 * (hi + lo)
+        return AvoidanceShift(s_start=ext.s_lo - cfg.avoid_before_m,
+                              s_end=ext.s_hi + cfg.avoid_after_m, offset=float(offset))
+
+    def avoidance_offset(self, s):
+        """Return the blended lateral offset of all avoidance shifts at arc lengths ``s``."""
+        s = np.asarray(s, dtype=float)
+        ramp = self.cfg.avoid_ramp_m
+        total = np.zeros_like(s)
+        weight = np.zeros_like(s)
+        for sh in self.shifts:
+            w = (_smoothstep((s - (sh.s_start - ramp)) / ramp)
+                 * _smoothstep(((sh.s_end + ramp) - s) / ramp))
+            total += w * sh.offset
+            weight += w
+        # Overlapping ramps of two boxes blend; never more than the largest shift.
+        return total / np.maximum(weight, 1.0)
+
+    def turning(self, s_lo, s_hi, min_angle):
+        """Whether the route turns by at least ``min_angle`` (rad) at a vertex in [s_lo, s_hi]."""
+        sel = (self.turn_s >= s_lo) & (self.turn_s <= s_hi)
+        return bool(np.any(np.abs(self.turn_angle[sel]) >= min_angle))
+
+    def avoiding(self, s_lo, s_hi):
+        """Whether an avoidance shift (with its ramps) overlaps [s_lo, s_hi]."""
+        ramp = self.cfg.avoid_ramp_m
+        return any(sh.s_start - ramp <= s_hi and s_lo <= sh.s_end + ramp for sh in self.shifts)
+
+
+class Expert:
+    """Policy ``act(observation) -> (steering, throttle)`` driving the observation's route.
+
+    ``world`` is the privileged ground truth (walls and boxes); ``vehicle_cfg`` gives the
+    wheelbase, steering limit and top speed that map geometry to normalised commands.
+    ``perturbing`` is True while a perturbation pushes the car off the path (the recovery after
+    it is ordinary driving), so a recorder can drop or tag those frames.
+    """
+
+    def __init__(self, world, *, cfg=ExpertConfig(), vehicle_cfg=VehicleConfig(), seed=None):
+        self.world = world
+        self.cfg = cfg
+        self.vehicle_cfg = vehicle_cfg
+        self._rng = np.random.default_rng(cfg.seed if seed is None else seed)
+        self._geometry = None
+        self._last_stamp = None
+        self._perturbation = None
+        self.perturbing = False
+        self.last_target = None
+
+    def geometry(self, route):
+        """Return the cached turns, frames and avoidance shifts for ``route``."""
+        if self._geometry is None or self._geometry.route is not route:
+            self._geometry = _RouteGeometry(route, self.world, self.cfg)
+            self._perturbation = None
+        return self._geometry
+
+    def act(self, obs):
+        """Return normalised (steering, throttle) for the observation."""
+        cfg = self.cfg
+        geo = self.geometry(obs.route)
+        route = obs.route
+        s = float(obs.route_s)
+        x, y, yaw = (float(v) for v in obs.pose)
+        speed = max(float(obs.speed), 0.0)
+        dt = 0.0 if self._last_stamp is None else (obs.stamp_ns - self._last_stamp) * 1e-9
+        self._last_stamp = obs.stamp_ns
+        lookahead = float(np.clip(cfg.lookahead_min_m + cfg.lookahead_time_s * speed,
+                                  cfg.lookahead_min_m, cfg.lookahead_max_m))
+        self._update_perturbation(geo, s, obs.stamp_ns, dt)
+
+        # Pursuit path: route samples ahead of the anchor, shifted sideways.
+        samples = s + np.arange(0.0, cfg.path_horizon_m + cfg.path_step_m, cfg.path_step_m)
+        base, _, normal = geo.frame(samples)
+        offset = geo.avoidance_offset(samples) + self._perturbation_offset(samples)
+        path = base + offset[:, None] * normal  # (K, 2)
+        dist = np.hypot(path[:, 0] - x, path[:, 1] - y)
+        ahead = np.flatnonzero(dist >= lookahead)
+        target = path[ahead[0]] if len(ahead) else path[-1]
+        self.last_target = target
+        dx, dy = target[0] - x, target[1] - y
+        c, sn = np.cos(yaw), np.sin(yaw)
+        fwd, left = c * dx + sn * dy, -sn * dx + c * dy
+        curvature = 2.0 * left / max(fwd * fwd + left * left, 1e-9)
+        delta = np.arctan(curvature * self.vehicle_cfg.wheelbase)
+        steering = delta / np.deg2rad(self.vehicle_cfg.max_steering_deg)
+
+        v = cfg.cruise_speed
+        if geo.turning(s - cfg.turn_slow_behind_m, s + lookahead + cfg.turn_slow_ahead_m,
+                       np.deg2rad(cfg.turn_slow_deg)):
+            v = min(v, cfg.turn_speed)
+        if geo.avoiding(s, s + lookahead + 1.0):
+            v = min(v, cfg.avoid_speed)
+        if cfg.stop_at_goal:
+            v = min(v, float(np.sqrt(2.0 * cfg.goal_decel * max(route.length - s, 0.0))))
+        throttle = v / self.vehicle_cfg.max_speed if self.vehicle_cfg.max_speed > 0 else 0.0
+
+        if cfg.steering_noise_std > 0:
+            steering += self._rng.normal(0.0, cfg.steering_noise_std)
+        if cfg.throttle_noise_std > 0:
+            throttle += self._rng.normal(0.0, cfg.throttle_noise_std)
+        return float(np.clip(steering, -1.0, 1.0)), float(np.clip(throttle, -1.0, 1.0))
+
+    # ----- perturbations --------------------------------------------------------------------
+    def _update_perturbation(self, geo, s, stamp_ns, dt):
+        cfg = self.cfg
+        p = self._perturbation
+        if p is not None:
+            if p['release_s'] is None and stamp_ns >= p['release_ns']:
+                p['release_s'] = s
+            if p['release_s'] is not None and s > p['release_s'] + cfg.recover_ramp_m:
+                self._perturbation = None
+        elif cfg.perturb_rate_hz > 0 and dt > 0:
+            if self._rng.random() < 1.0 - np.exp(-cfg.perturb_rate_hz * dt):
+                self._start_perturbation(geo, s, stamp_ns)
+        p = self._perturbation
+        self.perturbing = p is not None and p['release_s'] is None
+
+    def _start_perturbation(self, geo, s, stamp_ns):
+        cfg = self.cfg
+        clear = cfg.perturb_clear_m
+        if (geo.route.length - s < clear + cfg.recover_ramp_m
+                or geo.turning(s - 1.0, s + clear, np.deg2rad(cfg.turn_slow_deg))
+                or geo.avoiding(s - 1.0, s + clear)):
+            return
+        rooms = [geo.room(q) for q in np.arange(s, s + clear, 0.5)]
+        side = 1.0 if self._rng.random() < 0.5 else -1.0
+        room = min(r[0 if side > 0 else 1] for r in rooms) - cfg.wall_margin_m
+        lo, hi = cfg.perturb_offset_m
+        magnitude = min(float(self._rng.uniform(lo, hi)), room)
+        hold = float(self._rng.uniform(*cfg.perturb_hold_s))
+        if magnitude < lo or magnitude <= 0:
+            return
+        self._perturbation = {'s0': s, 'offset': side * magnitude,
+                              'release_ns': stamp_ns + int(hold * 1e9), 'release_s': None}
+
+    def _perturbation_offset(self, s):
+        p = self._perturbation
+        if p is None:
+            return np.zeros_like(s)
+        w = _smoothstep((s - p['s0']) / self.cfg.perturb_ramp_m)
+        if p['release_s'] is not None:
+            w = w * (1.0 - _smoothstep((s - p['release_s']) / self.cfg.recover_ramp_m))
+        return w * p['offset']
+
+
+def expert_factory(cfg=ExpertConfig()):
+    """Return ``factory(car, seed) -> Expert`` for the evaluator and data collection."""
+    def factory(car, seed):
+        return Expert(car.world, cfg=cfg, vehicle_cfg=car.vehicle.cfg, seed=seed)
+    return factory
