@@ -13,6 +13,7 @@ console_scripts = [
     'serial_bridge = monet_ros.nodes.serial_bridge:main',
     'camera = monet_ros.nodes.camera:main',
     'pose = monet_ros.nodes.pose:main',
+    'topology_map = monet_ros.nodes.topology_map:main',
 ]
 
 setup(

@@ -1,0 +1,152 @@
+"""Topology-map node: pose + road graph + /route/goal -> /topology_map (rgb8 64x64, ego-centric).
+
+The goal snaps to the nearest graph node and the route is planned and tracked by
+navigation.route_tracker; navigation.topology_map renders one map per pose, stamped with the
+pose's stamp so the inference node can pair it with the camera frame.
+"""
+from dataclasses import dataclass, field
+import math
+import sys
+
+from geometry_msgs.msg import PoseStamped
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from sensor_msgs.msg import Image
+
+from monet_ros.navigation.map_files import load_road_graph, MapFileError
+from monet_ros.navigation.route_tracker import GoalRejected, RouteTracker, RouteTrackerConfig
+from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.nodes.diagnostics import Diagnostics
+from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.runner import spin_node, StartupError
+
+NODE_NAME = 'topology_map'
+POSE_TOPIC = '/localization/pose'
+GOAL_TOPIC = '/route/goal'
+MAP_TOPIC = '/topology_map'
+
+
+@dataclass
+class TopologyMapParams:
+    """Where the road graph comes from and which frames and stamps are accepted."""
+
+    world: str = field(default='env1', metadata=param(
+        'Simulator world whose road graph is used (unused with graph_file)'))
+    graph_file: str = field(default='', metadata=param(
+        'Road-graph YAML (nodes, edges); when set the world is not used'))
+    map_frame: str = field(default='map', metadata=param(
+        'Frame of poses and goals (an empty frame_id is taken as this one)'))
+    output_frame_id: str = field(default='base_link', metadata=param(
+        'frame_id of the ego-centric topology map'))
+    max_pose_age_s: float = field(default=1.0, metadata=param(
+        'Poses whose stamp is further than this from the node clock are skipped (0: no check)',
+        range=(0.0, 3600.0)))
+
+
+PARAMS = (TopologyMapParams, RouteTrackerConfig, TopologyMapConfig)
+
+
+class TopologyMapNode(Node):
+    """Renders one topology map per pose along the route to the latest accepted goal."""
+
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        try:
+            self.params = p = declare_params(self, TopologyMapParams)
+            tracker_cfg = declare_params(self, RouteTrackerConfig)
+            self._map_cfg = declare_params(self, TopologyMapConfig)
+        except (ParameterException, ValueError) as exc:
+            raise StartupError(f'topology_map: parameter: {exc}') from None
+        graph, source = self._load_graph(p)
+        self._graph = graph
+        self._tracker = RouteTracker(graph, config=tracker_cfg)
+        self._diag = Diagnostics(self)
+        self._diag.set('graph', source)
+        self._diag.set('goal_node', 'none')
+        self._pub = self.create_publisher(Image, MAP_TOPIC, qos.SENSOR)
+        # Poses and maps are sensor-like: a late pose is worth less than the next one. One map
+        # costs about 1 ms, so it is rendered in the callback (goal and pose stay serialised).
+        self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose, qos.SENSOR)
+        self.create_subscription(PoseStamped, GOAL_TOPIC, self._on_goal, qos.LATCHED)
+        self.get_logger().info(f'road graph from {source}: {graph.num_nodes} nodes, '
+                               f'{graph.num_edges} edges; waiting for {GOAL_TOPIC}')
+
+    def _load_graph(self, p):
+        if p.graph_file:
+            try:
+                return load_road_graph(p.graph_file), f'graph file {p.graph_file}'
+            except MapFileError as exc:
+                raise StartupError(f'topology_map: {exc}') from None
+        from monet_ros.sim.world import load_world
+        try:
+            world = load_world(p.world)
+        except (OSError, ValueError) as exc:
+            raise StartupError(f'topology_map: world {p.world!r}: {exc}') from None
+        return world.road_graph(), f'world {world.name}'
+
+    def _frame_ok(self, msg, what):
+        frame = msg.header.frame_id
+        if frame not in ('', self.params.map_frame):
+            self._diag.problem(f'{what} in frame {frame!r}, expected '
+                               f'{self.params.map_frame!r}; ignored')
+            return False
+        return True
+
+    def _on_goal(self, msg):
+        if not self._frame_ok(msg, 'goal'):
+            return
+        x, y, _, _ = conv.msg_to_pose(msg)
+        try:
+            node, distance = self._tracker.set_goal((x, y))
+        except GoalRejected as exc:
+            self._diag.count('rejected_goals')
+            self._diag.problem(str(exc))
+            return
+        self._diag.count('goals')
+        self._diag.clear()
+        self._diag.set('goal_node', node)
+        self.get_logger().info(f'goal ({x:.2f}, {y:.2f}) -> graph node {node} '
+                               f'({distance:.2f} m away)')
+
+    def _on_pose(self, msg):
+        if not self._frame_ok(msg, 'pose'):
+            return
+        x, y, yaw, stamp_ns = conv.msg_to_pose(msg)
+        if not all(math.isfinite(v) for v in (x, y, yaw)):
+            self._diag.count('bad_poses')
+            self._diag.problem('pose is not finite; no map')
+            return
+        age = abs(self.get_clock().now().nanoseconds - stamp_ns) / 1e9
+        limit = self.params.max_pose_age_s
+        if limit > 0 and age > limit:
+            self._diag.count('stale_poses')
+            self._diag.problem(f'pose stamp is {age:.2f} s from the node clock (limit '
+                               f'{limit:g} s); no map')
+            return
+        try:
+            state = self._tracker.update((x, y, yaw))
+        except GoalRejected as exc:
+            self._diag.count('rejected_goals')
+            self._diag.problem(str(exc))
+            state = self._tracker.update((x, y, yaw))
+        if state.replanned:
+            self._diag.count('replans')
+            self._diag.set('route_m', f'{state.route.length:.2f}')
+        pixels = render_topology_map((x, y, yaw), self._graph, state.route, self._map_cfg,
+                                     route_window=state.window)
+        self._pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns, encoding='rgb8',
+                                              frame_id=self.params.output_frame_id))
+        self._diag.count('maps')
+        if state.route is not None:
+            self._diag.set('anchor_distance_m', f'{state.anchor_distance:.2f}')
+
+
+def main(args=None):
+    """Entry point: ``ros2 run monet_ros topology_map``."""
+    sys.exit(spin_node(TopologyMapNode, args))
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,126 @@
+"""Topology-map node contract: pose + goal -> the renderer's exact image, replans, bad goals."""
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped
+import numpy as np
+from sensor_msgs.msg import Image
+
+from monet_ros.navigation.map_files import save_road_graph
+from monet_ros.navigation.topology_map import ego_pixel, render_topology_map
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.sim.world import load_world
+from ros_harness import NodeProcess, Probe
+
+MAP = '/topology_map'
+POSE = (3.0, 1.0, 0.0)          # env1 spawn 'start', heading east along the south corridor
+
+
+def _status(probe):
+    for msg in reversed(probe.messages('/diagnostics')):
+        for s in msg.status:
+            if s.name == 'topology_map':
+                return {kv.key: kv.value for kv in s.values}, s.message
+    return {}, ''
+
+
+def _pose_msg(probe, xy_yaw):
+    return conv.pose_to_msg(*xy_yaw, stamp_ns=probe.node.get_clock().now().nanoseconds)
+
+
+def _map_for(probe, pub, pose, timeout=10.0):
+    """Publish ``pose`` until a map with its stamp arrives; return (map pixels, stamp)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        msg = _pose_msg(probe, pose)
+        stamp = conv.stamp_to_ns(msg.header.stamp)
+        pub.publish(msg)
+        for _ in range(10):
+            for m in probe.messages(MAP):
+                if conv.stamp_to_ns(m.header.stamp) == stamp:
+                    return conv.image_to_numpy(m, encoding='rgb8', height=64, width=64), m
+            time.sleep(0.02)
+    raise AssertionError(f'no topology map for pose {pose}')
+
+
+def _map_until(probe, pub, pose, expected, timeout=15.0):
+    """Publish ``pose`` until the map equals ``expected`` (a goal is handled asynchronously)."""
+    deadline = time.monotonic() + timeout
+    pixels, msg = _map_for(probe, pub, pose)
+    while not np.array_equal(pixels, expected) and time.monotonic() < deadline:
+        pixels, msg = _map_for(probe, pub, pose)
+    return pixels, msg
+
+
+def test_pose_and_goal_render_replan_and_reject(tmp_path):
+    """Ego green, route red; a new goal replans; a goal off the graph warns and keeps the route."""
+    graph = load_world('env1').road_graph()
+    graph_file = save_road_graph(tmp_path / 'env1_graph.yaml', graph)
+    with Probe('topomap_probe') as probe:
+        probe.subscribe(Image, MAP, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        poses = probe.publisher(PoseStamped, '/localization/pose', qos.SENSOR)
+        goals = probe.publisher(PoseStamped, '/route/goal', qos.LATCHED)
+        # Latched goal published before the node exists: a late joiner still gets it.
+        goals.publish(conv.pose_to_msg(70.2, 1.1, 0.0, stamp_ns=0))   # node 5, straight ahead
+        with NodeProcess('topology_map', params={'graph_file': str(graph_file)}) as node:
+            assert probe.wait_for(lambda: poses.get_subscription_count() > 0, 20.0), node.output
+            expected = render_topology_map(POSE, graph, graph.route(POSE, 5))
+            east, msg = _map_until(probe, poses, POSE, expected)
+            assert msg.encoding == 'rgb8' and msg.header.frame_id == 'base_link'
+            np.testing.assert_array_equal(east, expected)
+            r, c = (int(round(v)) for v in ego_pixel())
+            assert tuple(east[r, c]) == (0, 255, 0)
+            ahead = east[5:30, c]                          # straight ahead: red route
+            assert np.all(ahead[:, 0] > 200) and np.all(ahead[:, 1] < 60)
+
+            # A new goal behind the car, (1, 15) via node 0: the route turns back, then north.
+            goals.publish(conv.pose_to_msg(1.0, 14.0, 0.0, stamp_ns=0))  # node 6
+            expected = render_topology_map(POSE, graph, graph.route(POSE, 6))
+            north, _ = _map_until(probe, poses, POSE, expected)
+            np.testing.assert_array_equal(north, expected)
+
+            # Off the graph: a warning and a diagnostic; the route to node 6 stays.
+            goals.publish(conv.pose_to_msg(500.0, 500.0, 0.0, stamp_ns=0))
+            assert probe.wait_for(lambda: 'rejected_goals' in _status(probe)[0], 10.0)
+            kept, _ = _map_for(probe, poses, POSE)
+            np.testing.assert_array_equal(kept, north)
+            values, message = _status(probe)
+            assert 'nearest road-graph node' in message and values['goal_node'] == '6'
+            assert int(values['replans']) == 2
+            assert node.alive()
+    assert not np.array_equal(north, east)
+    assert 'nearest road-graph node' in node.output   # logged as a warning too
+
+
+def test_no_goal_bad_and_stale_poses():
+    """Without a goal the map has roads and ego only; non-finite and stale poses give no map."""
+    graph = load_world('env1').road_graph()
+    with Probe('topomap_probe') as probe:
+        probe.subscribe(Image, MAP, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        poses = probe.publisher(PoseStamped, '/localization/pose', qos.SENSOR)
+        with NodeProcess('topology_map', params={'world': 'env1'}) as node:
+            assert probe.wait_for(lambda: poses.get_subscription_count() > 0, 20.0), node.output
+            plain, _ = _map_for(probe, poses, POSE)
+            np.testing.assert_array_equal(plain, render_topology_map(POSE, graph, None))
+            assert not np.any((plain[:, :, 0] > 200) & (plain[:, :, 1] < 60))   # no red
+            count = len(probe.messages(MAP))
+            poses.publish(_pose_msg(probe, (float('nan'), 1.0, 0.0)))
+            stale = conv.pose_to_msg(*POSE, stamp_ns=probe.node.get_clock().now().nanoseconds
+                                     - 60 * 10**9)
+            poses.publish(stale)
+            assert probe.wait_for(lambda: {'bad_poses', 'stale_poses'}
+                                  <= set(_status(probe)[0]), 10.0), node.output
+            assert len(probe.messages(MAP)) == count
+            assert node.alive()
+
+
+def test_missing_graph_file_is_one_line(tmp_path):
+    """A missing graph file fails at start-up, one line naming it."""
+    missing = tmp_path / 'none.yaml'
+    with NodeProcess('topology_map', params={'graph_file': str(missing)}) as node:
+        assert node.wait(20.0) == 1
+    lines = [ln for ln in node.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(missing) in lines[0]
