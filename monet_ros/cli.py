@@ -20,6 +20,7 @@ SUBCOMMANDS = {
                     'Export a checkpoint to ONNX and check it against torch'),
     'evaluate': ('monet_ros.sim.evaluate',
                  'Closed-loop success rate per task (ST/SI/LT/RT/CA) on scripted scenarios'),
+    'up': ('monet_ros.bringup', 'Start the stack (robot, sim, replay BAG): a process per node'),
 }
 
 
