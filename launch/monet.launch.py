@@ -1,0 +1,42 @@
+"""``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH]``.
+
+The same node set as ``monet-ros up`` (monet_ros.bringup.MODES), one process per node, each with
+its config/<name>.yaml from the package share folder. Replay mode has no serial bridge.
+"""
+import os
+
+from ament_index_python.packages import get_package_share_directory
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+from monet_ros.bringup import MODES
+
+
+def _nodes(context):
+    mode = LaunchConfiguration('mode').perform(context)
+    if mode not in MODES:
+        raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
+    share = get_package_share_directory('monet_ros')
+    bag = LaunchConfiguration('bag').perform(context)
+    if mode == 'replay' and not bag:
+        raise RuntimeError('mode:=replay needs bag:=PATH')
+    nodes = []
+    for name in MODES[mode]:
+        parameters = [os.path.join(share, 'config', f'{name}.yaml')]
+        if name == 'replay':
+            parameters.append({'bag': bag})
+        nodes.append(Node(package='monet_ros', executable=name, name=name, output='screen',
+                          parameters=parameters))
+    return nodes
+
+
+def generate_launch_description():
+    """Declare the mode and bag arguments and the mode's nodes."""
+    return LaunchDescription([
+        DeclareLaunchArgument('mode', default_value='sim',
+                              description='robot, sim or replay'),
+        DeclareLaunchArgument('bag', default_value='', description='bag to play (replay)'),
+        OpaqueFunction(function=_nodes),
+    ])
