@@ -4,7 +4,7 @@ import subprocess
 import sys
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TARGETS = [t for t in ('monet_ros', 'test', 'setup.py', 'tools') if (ROOT / t).exists()]
+TARGETS = [t for t in ('monet_ros', 'test', 'launch', 'setup.py', 'tools') if (ROOT / t).exists()]
 
 
 def test_flake8():
