@@ -1,0 +1,702 @@
+"""Bags -> training shards: pair each camera frame with its topology map and driver command.
+
+Matching, time-block split and provenance are here; ``monet-ros build-dataset`` (cli_build_
+dataset.py) wires them to the command line. Each bag is read twice: stamps and the small
+messages first (to match and split), then the images (to preprocess and write).
+
+Matching, per camera frame at stamp t (header stamps by default):
+- map: the /topology_map message nearest to t within ``map_tolerance_s``; a bag without one
+  (as recorded on the car) has it rendered from /localization/pose (interpolated at t) and the
+  road graph of ``world``, along the route the car drove in hindsight (see ``DrivenRoute``);
+- command: the latest command at or before t, at most ``command_tolerance_s`` old;
+- task: the /sim/task label nearest t (bag time, String has no header), -1 when absent;
+- perturbation: frames the sim driver flagged on /sim/perturbing are dropped (configurable).
+Frames that miss a match are dropped and counted by reason. The train/val split assigns whole
+blocks of ``block_s`` seconds (never single frames) to val with a seeded rule (``split_blocks``).
+"""
+from collections import deque
+from dataclasses import dataclass, field
+import hashlib
+import math
+import pathlib
+import struct
+import time
+
+import numpy as np
+import yaml
+
+from monet_ros import configio
+from monet_ros.bags import messages as bagmsg
+from monet_ros.bags.reader import BagError, open_bag
+from monet_ros.navigation.road_graph import Route
+from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
+from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
+from monet_ros.training.data import TASK_NAMES
+from monet_ros.training.shards import ShardError, ShardWriter
+
+MAP_SOURCES = ('auto', 'topic', 'render')
+STAMP_SOURCES = ('header', 'bag')
+SOURCE_HASHES = ('sha256', 'stat')
+DROP_REASONS = ('no_map', 'no_pose', 'no_command', 'stale_command', 'bad_command',
+                'perturbation', 'bad_image', 'bad_map')
+# The file collect writes beside metadata.yaml; copied into the manifest for provenance.
+RECORDING_FILE = 'collect.yaml'
+_NS = 1_000_000_000
+
+
+class DatasetError(ValueError):
+    """Bags and settings that cannot make a data set; the text names the bag or setting."""
+
+
+@dataclass
+class TopicsConfig:
+    """Topic names: the same command then works on sim recordings and on the car's bags."""
+
+    camera: str = '/camera/image_raw'
+    topology_map: str = '/topology_map'
+    command: str = '/rc/command'
+    pose: str = '/localization/pose'
+    task: str = '/sim/task'
+    # std_msgs/Bool per frame, true while the sim driver deliberately steers off its path.
+    perturbing: str = '/sim/perturbing'
+
+
+@dataclass
+class MatchConfig:
+    """How far apart (seconds) a frame and what it is paired with may be."""
+
+    map_tolerance_s: float = 0.05
+    command_tolerance_s: float = 0.1
+    pose_tolerance_s: float = 0.05
+    task_tolerance_s: float = 0.05
+    # 'header': message header stamps (sensor time); 'bag': the recorder's receive time.
+    stamps: str = 'header'
+
+    def __post_init__(self):
+        for name in ('map_tolerance_s', 'command_tolerance_s', 'pose_tolerance_s',
+                     'task_tolerance_s'):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f'match.{name} must be >= 0, got {getattr(self, name)}')
+        if self.stamps not in STAMP_SOURCES:
+            raise ValueError(f'match.stamps {self.stamps!r} is not one of {STAMP_SOURCES}')
+
+
+@dataclass
+class SplitConfig:
+    """The time-block train/val split."""
+
+    val_fraction: float = 0.2
+    block_s: float = 10.0
+    seed: int = 0
+
+    def __post_init__(self):
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise ValueError(f'split.val_fraction must be in [0, 1), got {self.val_fraction}')
+        if not self.block_s > 0:
+            raise ValueError(f'split.block_s must be > 0, got {self.block_s}')
+
+
+@dataclass
+class DatasetConfig:
+    """Everything build-dataset needs; the resolved copy goes into the manifest."""
+
+    topics: TopicsConfig = field(default_factory=TopicsConfig)
+    match: MatchConfig = field(default_factory=MatchConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    # 'auto': the map topic when the bag has it, else render from poses; 'topic'; 'render'.
+    map_source: str = 'auto'
+    # World (shipped name or YAML path) whose road graph renders maps from poses.
+    world: str = ''
+    topology_map: TopologyMapConfig = field(default_factory=TopologyMapConfig)
+    # The one preprocessing function's settings; output_size is the shards' image size.
+    preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
+    # Drop frames flagged on topics.perturbing: their commands steer away from the path on
+    # purpose (the recovery after it is kept). Bags without the topic lose nothing.
+    drop_perturbed: bool = True
+    # How sources are identified in the manifest: SHA-256 of every file, or size + mtime.
+    source_hash: str = 'sha256'
+    # Samples per append to the shard files.
+    write_batch: int = 256
+
+    def __post_init__(self):
+        if self.map_source not in MAP_SOURCES:
+            raise ValueError(f'map_source {self.map_source!r} is not one of {MAP_SOURCES}')
+        if self.source_hash not in SOURCE_HASHES:
+            raise ValueError(f'source_hash {self.source_hash!r} is not one of {SOURCE_HASHES}')
+        if self.write_batch < 1:
+            raise ValueError('write_batch must be >= 1')
+
+
+def load_dataset_config(path=None, overrides=None):
+    """Defaults, then the YAML at ``path``, then a nested ``overrides`` mapping."""
+    return configio.load(DatasetConfig, path, overrides)
+
+
+# ---- stamps and matching (pure) -------------------------------------------------------------
+
+def header_stamp_ns(raw):
+    """Stamp (int ns) of the std_msgs/Header that starts a CDR message, read without decoding.
+
+    Image, LaserScan, PoseStamped and TwistStamped all begin with a Header, whose stamp is an
+    int32 sec and a uint32 nanosec right after the 4-byte encapsulation header.
+    """
+    if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
+        raise BagError(f'message of {len(raw)} bytes has no CDR header stamp')
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    return sec * _NS + nanosec
+
+
+def match_latest(queries, stamps, tolerance_ns):
+    """For each query stamp, the index of the latest ``stamps`` entry at or before it.
+
+    Returns (index (Q,) int64, -1 for none; reason (Q,) int8: 0 matched, 1 none at or before,
+    2 older than ``tolerance_ns``). ``stamps`` need not be sorted; among equal stamps the last
+    one wins (the command that was in effect).
+    """
+    queries = np.asarray(queries, dtype=np.int64)
+    stamps = np.asarray(stamps, dtype=np.int64)
+    index = np.full(queries.shape, -1, dtype=np.int64)
+    reason = np.ones(queries.shape, dtype=np.int8)
+    if stamps.size == 0:
+        return index, reason
+    order = np.argsort(stamps, kind='stable')
+    sorted_stamps = stamps[order]
+    pos = np.searchsorted(sorted_stamps, queries, side='right') - 1
+    found = pos >= 0
+    age = queries - sorted_stamps[np.maximum(pos, 0)]
+    fresh = found & (age <= tolerance_ns)
+    index[fresh] = order[pos[fresh]]
+    reason[fresh] = 0
+    reason[found & ~fresh] = 2
+    return index, reason
+
+
+def match_nearest(queries, stamps, tolerance_ns):
+    """For each query stamp, the index of the nearest ``stamps`` entry within the tolerance.
+
+    Returns index (Q,) int64 with -1 where nothing lies within ``tolerance_ns``; on a tie the
+    earlier stamp wins.
+    """
+    queries = np.asarray(queries, dtype=np.int64)
+    stamps = np.asarray(stamps, dtype=np.int64)
+    index = np.full(queries.shape, -1, dtype=np.int64)
+    if stamps.size == 0:
+        return index
+    order = np.argsort(stamps, kind='stable')
+    s = stamps[order]
+    right = np.clip(np.searchsorted(s, queries, side='left'), 0, s.size - 1)
+    left = np.clip(right - 1, 0, s.size - 1)
+    d_left = np.abs(queries - s[left])
+    d_right = np.abs(s[right] - queries)
+    pick = np.where(d_left <= d_right, left, right)
+    ok = np.minimum(d_left, d_right) <= tolerance_ns
+    index[ok] = order[pick[ok]]
+    return index
+
+
+def interpolate_poses(queries, stamps, poses, tolerance_ns):
+    """Poses (Q, 3) at the query stamps and a (Q,) mask of those found.
+
+    Between two poses that both lie within the tolerance the pose is interpolated (yaw the short
+    way round); otherwise the nearest pose within the tolerance is taken.
+    """
+    queries = np.asarray(queries, dtype=np.int64)
+    stamps = np.asarray(stamps, dtype=np.int64)
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((queries.size, 3))
+    ok = np.zeros(queries.size, dtype=bool)
+    if stamps.size == 0:
+        return out, ok
+    order = np.argsort(stamps, kind='stable')
+    s, p = stamps[order], poses[order]
+    nearest = match_nearest(queries, s, tolerance_ns)
+    ok = nearest >= 0
+    out[ok] = p[nearest[ok]]
+    hi = np.searchsorted(s, queries, side='left')
+    lo = hi - 1
+    both = ((lo >= 0) & (hi < s.size))
+    lo_c, hi_c = np.clip(lo, 0, s.size - 1), np.clip(hi, 0, s.size - 1)
+    both &= (queries - s[lo_c] <= tolerance_ns) & (s[hi_c] - queries <= tolerance_ns)
+    both &= s[hi_c] > s[lo_c]
+    if np.any(both):
+        a, b = p[lo_c[both]], p[hi_c[both]]
+        w = ((queries[both] - s[lo_c[both]]) / (s[hi_c[both]] - s[lo_c[both]]))[:, None]
+        dyaw = (b[:, 2] - a[:, 2] + np.pi) % (2.0 * np.pi) - np.pi
+        mixed = a + w * (b - a)
+        mixed[:, 2] = (a[:, 2] + w[:, 0] * dyaw + np.pi) % (2.0 * np.pi) - np.pi
+        out[both] = mixed
+        ok[both] = True
+    return out, ok
+
+
+def split_blocks(blocks, val_fraction, seed):
+    """Choose the val blocks: {block key: 'train' | 'val'} for ``blocks`` {key: frame count}.
+
+    The rule: the keys in sorted order, permuted by ``numpy.random.default_rng(seed)``, go to
+    val one by one while that brings the val share of frames closer to ``val_fraction``. With
+    two or more non-empty blocks and a fraction > 0 at least one block is val and one is train.
+    """
+    keys = sorted(blocks)
+    total = sum(blocks[k] for k in keys)
+    split = {k: 'train' for k in keys}
+    nonempty = [k for k in keys if blocks[k] > 0]
+    if val_fraction <= 0 or len(nonempty) < 2:
+        return split
+    target = val_fraction * total
+    order = np.random.default_rng(seed).permutation(len(keys))
+    val = 0
+    chosen = 0
+    for i in order:
+        k = keys[int(i)]
+        n = blocks[k]
+        if n == 0:
+            continue
+        if chosen == len(nonempty) - 1:
+            break  # keep one block for training
+        if chosen and abs(val + n - target) >= abs(val - target):
+            continue
+        split[k] = 'val'
+        val += n
+        chosen += 1
+    return split
+
+
+class DrivenRoute:
+    """The route the car drove, in hindsight: its poses snapped onto the road graph.
+
+    Each pose is projected onto the nearest edge; where consecutive poses sit on two edges that
+    share a node, the node is inserted, so the line follows the centre lines round corners. For
+    a frame at time t, ``route_at(t)`` is this line from the car onward: what the route planner
+    would have drawn for a goal at the end of the drive, without needing the goal.
+    """
+
+    def __init__(self, graph, stamps, positions, *, min_spacing_m=0.1):
+        stamps = np.asarray(stamps, dtype=np.int64)
+        positions = np.asarray(positions, dtype=np.float64).reshape(-1, 2)
+        if stamps.size == 0:
+            raise ValueError('no poses to build the driven route from')
+        if graph.num_edges == 0:
+            raise ValueError('the road graph has no edges')
+        order = np.argsort(stamps, kind='stable')
+        stamps, positions = stamps[order], positions[order]
+        a = graph.nodes[graph.edges[:, 0]]  # (E, 2)
+        b = graph.nodes[graph.edges[:, 1]]
+        seg = b - a
+        len2 = np.maximum(np.einsum('ij,ij->i', seg, seg), 1e-12)
+        snapped = np.empty_like(positions)
+        edge = np.empty(len(positions), dtype=np.int64)
+        for lo in range(0, len(positions), 8192):
+            p = positions[lo:lo + 8192]
+            # (P, 1, 2) - (1, E, 2) -> (P, E, 2); t (P, E)
+            t = np.clip(np.einsum('pej,ej->pe', p[:, None, :] - a[None], seg) / len2, 0, 1)
+            closest = a[None] + t[..., None] * seg[None]  # (P, E, 2)
+            dist = np.hypot(*(closest - p[:, None, :]).transpose(2, 0, 1))
+            k = np.argmin(dist, axis=1)
+            edge[lo:lo + 8192] = k
+            snapped[lo:lo + 8192] = closest[np.arange(len(p)), k]
+        points, times = [snapped[0]], [stamps[0]]
+        for i in range(1, len(snapped)):
+            if edge[i] != edge[i - 1]:
+                shared = (set(graph.edges[edge[i]].tolist())
+                          & set(graph.edges[edge[i - 1]].tolist()))
+                if shared:
+                    points.append(graph.nodes[shared.pop()])
+                    times.append(stamps[i])
+                points.append(snapped[i])
+                times.append(stamps[i])
+            elif np.hypot(*(snapped[i] - points[-1])) >= min_spacing_m:
+                points.append(snapped[i])
+                times.append(stamps[i])
+        self.points = np.array(points)
+        self.times = np.array(times, dtype=np.int64)
+        step = np.hypot(*np.diff(self.points, axis=0).T)
+        self.arc = np.concatenate([[0.0], np.cumsum(step)])
+
+    def route_at(self, stamp_ns, lookahead_m, behind_m=0.0):
+        """Return (Route, anchor window (s_min, s_max)) of the driven line around ``stamp_ns``."""
+        j = int(np.clip(np.searchsorted(self.times, stamp_ns, side='right') - 1, 0,
+                        len(self.times) - 1))
+        s0 = self.arc[j]
+        first = max(0, int(np.searchsorted(self.arc, s0 - behind_m - 1.0, side='right')) - 1)
+        last = int(np.searchsorted(self.arc, s0 + lookahead_m + 1.0, side='left')) + 1
+        pts = self.points[first:last + 1]
+        here = s0 - self.arc[first]
+        # The anchor stays next to the car's own stretch, even where the drive later passes by
+        # the same place again (a loop or an out-and-back corridor).
+        return Route(pts), (max(0.0, here - 1.0), here + 1.5)
+
+
+# ---- sources --------------------------------------------------------------------------------
+
+def describe_source(path, how='sha256'):
+    """Identify a bag for the manifest: its files with SHA-256 (or size + mtime)."""
+    path = pathlib.Path(path)
+    files = sorted(p for p in path.iterdir() if p.is_file()) if path.is_dir() else [path]
+    out = []
+    for p in files:
+        st = p.stat()
+        entry = {'name': p.name, 'size': st.st_size}
+        if how == 'sha256':
+            digest = hashlib.sha256()
+            with open(p, 'rb') as f:
+                for block in iter(lambda: f.read(1 << 22), b''):
+                    digest.update(block)
+            entry['sha256'] = digest.hexdigest()
+        else:
+            entry['mtime_ns'] = st.st_mtime_ns
+        out.append(entry)
+    info = {'path': str(path.resolve()), 'files': out}
+    recording = path / RECORDING_FILE if path.is_dir() else None
+    if recording is not None and recording.is_file():
+        try:
+            info['recording'] = yaml.safe_load(recording.read_text(encoding='utf-8'))
+        except (OSError, yaml.YAMLError) as exc:
+            info['recording_error'] = f'{recording}: {exc}'
+    return info
+
+
+@dataclass
+class _Plan:
+    """What pass 1 found in one bag and decided for each of its camera frames."""
+
+    path: pathlib.Path
+    map_mode: str
+    has_task: bool
+    stamps: np.ndarray          # (F,) camera stamps, bag order
+    reasons: list               # (F,) '' kept or the drop reason
+    actions: np.ndarray         # (F, 2)
+    tasks: np.ndarray           # (F,) int
+    map_index: np.ndarray       # (F,) index into the bag's map messages (topic mode)
+    poses: np.ndarray           # (F, 3) (render mode)
+    route: object = None
+    splits: list = None
+    unknown_labels: dict = field(default_factory=dict)
+
+
+def _task_ids(labels):
+    ids = np.full(len(labels), -1, dtype=np.int64)
+    unknown = {}
+    for i, text in enumerate(labels):
+        if text in TASK_NAMES:
+            ids[i] = TASK_NAMES.index(text)
+        else:
+            unknown[text] = unknown.get(text, 0) + 1
+    return ids, unknown
+
+
+def _plan_bag(path, cfg, graph):
+    """Pass 1: read stamps and small messages of one bag and match every camera frame."""
+    topics, match = cfg.topics, cfg.match
+    with open_bag(path) as bag:
+        have = bag.topics
+        for role, name in (('camera', topics.camera), ('command', topics.command)):
+            if name not in have:
+                raise DatasetError(f'{path}: no {role} topic {name!r} (the bag has '
+                                   f'{sorted(have)}); set the topic name option')
+        has_map = topics.topology_map in have
+        if cfg.map_source == 'topic' and not has_map:
+            raise DatasetError(f'{path}: no map topic {topics.topology_map!r} (map_source '
+                               f'topic); the bag has {sorted(have)}')
+        map_mode = 'topic' if has_map and cfg.map_source != 'render' else 'render'
+        if map_mode == 'render':
+            if graph is None:
+                raise DatasetError(
+                    f'{path}: has no {topics.topology_map!r} to take maps from; pass --world '
+                    'W to render them from the poses with the road graph of that world')
+            if topics.pose not in have:
+                raise DatasetError(f'{path}: cannot render maps: no pose topic '
+                                   f'{topics.pose!r} (the bag has {sorted(have)})')
+        has_task = topics.task in have
+        has_flag = cfg.drop_perturbed and topics.perturbing in have
+        wanted = [topics.camera, topics.command]
+        wanted += [topics.topology_map] if map_mode == 'topic' else [topics.pose]
+        wanted += [topics.task] if has_task else []
+        wanted += [topics.perturbing] if has_flag else []
+        use_header = match.stamps == 'header'
+        cam, maps, cmd, cmd_t, cmd_ok, poses, pose_t, task_t, labels, flag_t, flags = (
+            [] for _ in range(11))
+        for m in bag.messages(wanted):
+            if m.topic == topics.camera:
+                cam.append(header_stamp_ns(m.data) if use_header else m.stamp_ns)
+            elif m.topic == topics.topology_map:
+                maps.append(header_stamp_ns(m.data) if use_header else m.stamp_ns)
+            elif m.topic == topics.command:
+                steer, throttle, stamp = bagmsg.msg_to_command(m.decode())
+                cmd.append((steer, throttle))
+                cmd_t.append(stamp if use_header else m.stamp_ns)
+                cmd_ok.append(all(math.isfinite(v) and abs(v) <= 1.0 for v in (steer, throttle)))
+            elif m.topic == topics.pose:
+                x, y, yaw, stamp = bagmsg.msg_to_pose(m.decode())
+                poses.append((x, y, yaw))
+                pose_t.append(stamp if use_header else m.stamp_ns)
+            elif m.topic == topics.task:
+                task_t.append(m.stamp_ns)
+                labels.append(m.decode().data)
+            else:
+                flag_t.append(m.stamp_ns)
+                flags.append(bool(m.decode().data))
+    stamps = np.asarray(cam, dtype=np.int64)
+    n = stamps.size
+    reasons = [''] * n
+    tol = lambda s: int(round(s * _NS))  # noqa: E731 - local shorthand
+    cmd_arr = np.asarray(cmd, dtype=np.float64).reshape(-1, 2)
+    ci, creason = match_latest(stamps, cmd_t, tol(match.command_tolerance_s))
+    actions = np.zeros((n, 2), dtype=np.float32)
+    cmd_ok = np.asarray(cmd_ok, dtype=bool)
+    map_index = np.full(n, -1, dtype=np.int64)
+    pose_out = np.zeros((n, 3))
+    route = None
+    if map_mode == 'topic':
+        map_index = match_nearest(stamps, maps, tol(match.map_tolerance_s))
+        map_found = map_index >= 0
+    else:
+        pose_out, map_found = interpolate_poses(stamps, pose_t, poses,
+                                                tol(match.pose_tolerance_s))
+        if pose_t:
+            route = DrivenRoute(graph, pose_t, np.asarray(poses)[:, :2])
+    perturbed = np.zeros(n, dtype=bool)
+    if flags:
+        fi = match_nearest(stamps, flag_t, tol(match.task_tolerance_s))
+        perturbed[fi >= 0] = np.asarray(flags)[fi[fi >= 0]]
+    for i in range(n):
+        if not map_found[i]:
+            reasons[i] = 'no_map' if map_mode == 'topic' else 'no_pose'
+        elif creason[i] == 1:
+            reasons[i] = 'no_command'
+        elif creason[i] == 2:
+            reasons[i] = 'stale_command'
+        elif not cmd_ok[ci[i]]:
+            reasons[i] = 'bad_command'
+        elif perturbed[i]:
+            reasons[i] = 'perturbation'
+        else:
+            actions[i] = cmd_arr[ci[i]]
+    tasks = np.full(n, -1, dtype=np.int64)
+    unknown = {}
+    if has_task and labels:
+        ids, unknown = _task_ids(labels)
+        ti = match_nearest(stamps, task_t, tol(match.task_tolerance_s))
+        tasks[ti >= 0] = ids[ti[ti >= 0]]
+    return _Plan(path=pathlib.Path(path), map_mode=map_mode, has_task=has_task, stamps=stamps,
+                 reasons=reasons, actions=actions, tasks=tasks, map_index=map_index,
+                 poses=pose_out, route=route, unknown_labels=unknown)
+
+
+def _assign_splits(plans, split_cfg):
+    blocks = {}
+    keys = []
+    block_ns = split_cfg.block_s * _NS
+    for b, plan in enumerate(plans):
+        kept = [i for i, r in enumerate(plan.reasons) if not r]
+        start = int(plan.stamps.min()) if plan.stamps.size else 0
+        plan_keys = [(b, int((int(s) - start) // block_ns)) for s in plan.stamps]
+        for k in plan_keys:
+            blocks.setdefault(k, 0)
+        for i in kept:
+            blocks[plan_keys[i]] += 1
+        keys.append(plan_keys)
+    chosen = split_blocks(blocks, split_cfg.val_fraction, split_cfg.seed)
+    for plan, plan_keys in zip(plans, keys):
+        plan.splits = [chosen[k] for k in plan_keys]
+    return chosen
+
+
+class _Batches:
+    """Collects samples per split and appends them to the ShardWriter in batches."""
+
+    def __init__(self, writer, size):
+        self.writer = writer
+        self.size = size
+        self.rows = {'train': [], 'val': []}
+
+    def add(self, split, image, topology_map, action, stamp, task):
+        rows = self.rows[split]
+        rows.append((image, topology_map, action, stamp, task))
+        if len(rows) >= self.size:
+            self.flush(split)
+
+    def flush(self, split=None):
+        for s in ([split] if split else list(self.rows)):
+            rows = self.rows[s]
+            if not rows:
+                continue
+            images, maps, actions, stamps, tasks = zip(*rows)
+            self.writer.append_batch(s, images=np.stack(images), maps=np.stack(maps),
+                                     actions=np.stack(actions),
+                                     stamps=np.asarray(stamps, dtype=np.int64),
+                                     tasks=np.asarray(tasks))
+            self.rows[s] = []
+
+
+def _image(msg, cfg):
+    pixels = bagmsg.image_to_numpy(msg, encoding='mono8', height=cfg.raw_height,
+                                   width=cfg.raw_width)
+    return to_uint8(preprocess_image(pixels, cfg))
+
+
+def _map(msg, size):
+    return bagmsg.image_to_numpy(msg, encoding='rgb8', height=size, width=size)
+
+
+def _write_bag(plan, cfg, graph, batches, counts, first_errors):
+    """Pass 2: decode, preprocess and write the kept frames of one bag, in bag order."""
+    topics = cfg.topics
+    pre, tm = cfg.preprocess, cfg.topology_map
+    kept = [i for i, r in enumerate(plan.reasons) if not r]
+    wanted = [topics.camera] + ([topics.topology_map] if plan.map_mode == 'topic' else [])
+    # Frames still to write per map: a map is kept in memory only while a frame needs it.
+    needed_maps = {}
+    for i in kept:
+        needed_maps[int(plan.map_index[i])] = needed_maps.get(int(plan.map_index[i]), 0) + 1
+    kept_set = set(kept)
+    maps = {}
+    pending = deque()
+    frame = map_no = 0
+
+    def drop(i, reason, detail):
+        plan.reasons[i] = reason
+        first_errors.setdefault(reason, f'{plan.path}: frame {i}: {detail}')
+
+    def emit(i, image, topology_map):
+        split = plan.splits[i]
+        batches.add(split, image, topology_map, plan.actions[i], int(plan.stamps[i]),
+                    int(plan.tasks[i]))
+        counts[split][int(plan.tasks[i])] = counts[split].get(int(plan.tasks[i]), 0) + 1
+
+    def release(i):
+        m = int(plan.map_index[i])
+        needed_maps[m] -= 1
+        if not needed_maps[m]:
+            del needed_maps[m]
+            maps.pop(m, None)
+
+    with open_bag(plan.path) as bag:
+        for m in bag.messages(wanted):
+            if m.topic == topics.camera:
+                i, frame = frame, frame + 1
+                if i not in kept_set:
+                    continue
+                try:
+                    image = _image(m.decode(), pre)
+                except (ValueError, BagError) as exc:
+                    drop(i, 'bad_image', exc)
+                    release(i)
+                    continue
+                if plan.map_mode == 'render':
+                    route, window = plan.route.route_at(int(plan.stamps[i]), tm.lookahead_m,
+                                                        tm.route_behind_m)
+                    emit(i, image, render_topology_map(plan.poses[i], graph, route, tm,
+                                                       route_window=window))
+                else:
+                    pending.append((i, image))
+            else:
+                j, map_no = map_no, map_no + 1
+                if j not in needed_maps:
+                    continue
+                try:
+                    maps[j] = _map(m.decode(), tm.output_size)
+                except (ValueError, BagError) as exc:
+                    maps[j] = exc
+            # Frames leave in bag order, each once the map it was matched to has been read.
+            while pending and int(plan.map_index[pending[0][0]]) in maps:
+                i, image = pending.popleft()
+                topology_map = maps[int(plan.map_index[i])]
+                if isinstance(topology_map, Exception):
+                    drop(i, 'bad_map', topology_map)
+                else:
+                    emit(i, image, topology_map)
+                release(i)
+    if pending or frame != plan.stamps.size:
+        raise DatasetError(f'{plan.path}: changed while it was read (the second pass found '
+                           f'{frame} frames, the first {plan.stamps.size})')
+
+
+def build_dataset(bags, out_dir, cfg=None, *, overwrite=False, log=None):
+    """Build a shard directory at ``out_dir`` from the rosbag2 ``bags``; return its manifest meta.
+
+    Raises DatasetError (bad settings or topics), BagError (an unreadable bag: the text names
+    the file and byte offset) or ShardError (output exists); nothing is left at ``out_dir`` then.
+    """
+    cfg = cfg or DatasetConfig()
+    log = log or (lambda text: None)
+    bags = [pathlib.Path(b) for b in bags]
+    if not bags:
+        raise DatasetError('no bags given')
+    out_dir = pathlib.Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise ShardError(f'{out_dir}: already exists (pass overwrite to replace it)')
+    if len(set(b.resolve() for b in bags)) != len(bags):
+        raise DatasetError('the same bag is given twice')
+    graph = None
+    if cfg.world:
+        from monet_ros.sim.world import load_world, WorldError
+        try:
+            graph = load_world(cfg.world).road_graph()
+        except (WorldError, configio.ConfigError) as exc:
+            raise DatasetError(f'world {cfg.world!r}: {exc}') from None
+    t0 = time.monotonic()
+    plans = []
+    for path in bags:
+        plans.append(_plan_bag(path, cfg, graph))
+        log(f'{path}: {plans[-1].stamps.size} camera frames, maps from {plans[-1].map_mode}')
+    chosen = _assign_splits(plans, cfg.split)
+    counts = {'train': {}, 'val': {}}
+    first_errors = {}
+    writer = ShardWriter(out_dir, image_size=cfg.preprocess.output_size,
+                         map_size=cfg.topology_map.output_size, task_names=list(TASK_NAMES),
+                         overwrite=overwrite)
+    with writer:
+        batches = _Batches(writer, cfg.write_batch)
+        for plan in plans:
+            _write_bag(plan, cfg, graph, batches, counts, first_errors)
+            log(f'{plan.path}: written')
+        batches.flush()
+        meta = _summary(plans, cfg, counts, chosen, first_errors)
+        total = sum(meta['counts'][s]['total'] for s in ('train', 'val'))
+        if total == 0:
+            raise DatasetError('no frame could be matched: dropped ' + ', '.join(
+                f'{k} {v}' for k, v in meta['dropped'].items() if v) + '; first problems: '
+                + '; '.join(first_errors.values()))
+        meta['build_s'] = round(time.monotonic() - t0, 3)
+        writer.meta = meta
+    return meta
+
+
+def _summary(plans, cfg, counts, chosen, first_errors):
+    def names(task_counts):
+        out = {name: task_counts.get(i, 0) for i, name in enumerate(TASK_NAMES)}
+        out['unknown'] = task_counts.get(-1, 0)
+        return out
+
+    dropped = {r: 0 for r in DROP_REASONS}
+    sources = []
+    unknown = {}
+    for plan in plans:
+        mine = {r: 0 for r in DROP_REASONS}
+        for r in plan.reasons:
+            if r:
+                mine[r] += 1
+                dropped[r] += 1
+        for k, v in plan.unknown_labels.items():
+            unknown[k] = unknown.get(k, 0) + v
+        info = describe_source(plan.path, cfg.source_hash)
+        info.update({
+            'frames_in': int(plan.stamps.size),
+            'frames_out': int(sum(1 for r in plan.reasons if not r)),
+            'dropped': mine, 'map_source': plan.map_mode, 'has_task': plan.has_task,
+            'first_stamp_ns': int(plan.stamps.min()) if plan.stamps.size else None,
+            'last_stamp_ns': int(plan.stamps.max()) if plan.stamps.size else None,
+        })
+        sources.append(info)
+    val_blocks = sorted([list(k) for k, v in chosen.items() if v == 'val'])
+    return {
+        'sources': sources,
+        'frames_in': int(sum(p.stamps.size for p in plans)),
+        'counts': {s: {'total': int(sum(counts[s].values())), 'tasks': names(counts[s])}
+                   for s in ('train', 'val')},
+        'dropped': dropped,
+        'first_drop_reasons': first_errors,
+        'unknown_task_labels': unknown,
+        'blocks': {'total': len(chosen), 'val': val_blocks},
+        'config': configio.to_dict(cfg),
+    }
