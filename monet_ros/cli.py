@@ -18,6 +18,8 @@ SUBCOMMANDS = {
               'Train a network (MoNet or a variant) on synthetic data or dataset shards'),
     'export-onnx': ('monet_ros.training.cli_export',
                     'Export a checkpoint to ONNX and check it against torch'),
+    'build-dataset': ('monet_ros.training.cli_build_dataset',
+                      'Turn rosbag2 recordings into training shards (matched, time-block split)'),
     'evaluate': ('monet_ros.sim.evaluate',
                  'Closed-loop success rate per task (ST/SI/LT/RT/CA) on scripted scenarios'),
     'up': ('monet_ros.bringup', 'Start the stack (robot, sim, replay BAG): a process per node'),
