@@ -18,6 +18,8 @@ SUBCOMMANDS = {
               'Train a network (MoNet or a variant) on synthetic data or dataset shards'),
     'export-onnx': ('monet_ros.training.cli_export',
                     'Export a checkpoint to ONNX and check it against torch'),
+    'collect': ('monet_ros.sim.cli_collect',
+                'Drive the expert in the simulator and record a rosbag2 (sim time)'),
     'build-dataset': ('monet_ros.training.cli_build_dataset',
                       'Turn rosbag2 recordings into training shards (matched, time-block split)'),
     'evaluate': ('monet_ros.sim.evaluate',

@@ -1,0 +1,398 @@
+"""Data collection: the expert drives random chained routes in the simulator into a rosbag2.
+
+``collect(cfg, out)`` records what the car records (camera, scan, pose, topology map, the
+driver's command) plus the sim-only task label and perturbation flag, all stamped with sim time,
+and writes the resolved config beside metadata.yaml (collect.yaml) so a recording can be
+reproduced. ``monet-ros collect`` (cli_collect.py) is its command line.
+
+Driving: from a random spawn the car follows a route chained through random goal nodes
+(GoalChain), re-planned from the car just past each goal with the goals still ahead kept, so it
+never stops between goals; the expert adds its command noise and perturbations. A stalled car
+gets a fresh route from where it stands; after a collision it respawns ``restart_gap_s`` later
+(sim time runs on; the gap shows in the recording).
+"""
+from dataclasses import dataclass, field
+import pathlib
+import sys
+import time
+from typing import Optional
+
+import numpy as np
+import yaml
+
+from monet_ros import configio
+from monet_ros.bags import messages as bagmsg
+from monet_ros.bags.writer import BagWriter, WriterConfig
+from monet_ros.navigation.road_graph import Route
+from monet_ros.sim.episode import EpisodeConfig, SimCar
+from monet_ros.sim.expert import Expert, ExpertConfig
+from monet_ros.sim.world import load_world
+
+RECORDING_FILE = 'collect.yaml'
+BOOL = 'std_msgs/msg/Bool'
+_NS = 1_000_000_000
+
+
+def _default_episode():
+    # The real infrared stream arrives at about 12 Hz (88,326 pairs over 2 h); 120 Hz physics
+    # divides both 12 Hz and the 40 Hz LiDAR.
+    return EpisodeConfig(control_hz=12.0)
+
+
+def _default_expert():
+    # Human-like imperfection: jittery commands and a perturbation (then a recovery) every
+    # 20 s on average.
+    return ExpertConfig(steering_noise_std=0.04, throttle_noise_std=0.02, perturb_rate_hz=0.05)
+
+
+@dataclass
+class CollectTopics:
+    """Topic names of the recording (the car's names; the last two exist only in the sim)."""
+
+    camera: str = '/camera/image_raw'
+    scan: str = '/scan'
+    pose: str = '/localization/pose'
+    topology_map: str = '/topology_map'
+    command: str = '/rc/command'
+    task: str = '/sim/task'
+    perturbing: str = '/sim/perturbing'
+
+
+@dataclass
+class CollectConfig:
+    """A recording: world, seed, sim duration, driving and bag settings."""
+
+    world: str = 'env1'
+    # Seeds the routes, the expert's noise and the sensors; also the world's boxes unless
+    # world_seed is set.
+    seed: int = 0
+    world_seed: Optional[int] = None
+    minutes: float = 10.0
+    storage: str = 'mcap'
+    compression: str = 'none'
+    fsync: bool = True
+    # Goals: each leg of a route at least this long; dead-end nodes are never goals.
+    min_leg_m: float = 8.0
+    # Routes reach at least horizon_m ahead (the topology map shows 25 m); the car re-plans
+    # pass_goal_m after each goal, keeping the goals still ahead.
+    horizon_m: float = 40.0
+    pass_goal_m: float = 1.0
+    # A new route starts when the car has not moved stall_m in stall_s seconds.
+    stall_s: float = 5.0
+    stall_m: float = 0.05
+    # Sim time between a collision and the respawn (the recording shows the gap).
+    restart_gap_s: float = 1.0
+    topics: CollectTopics = field(default_factory=CollectTopics)
+    episode: EpisodeConfig = field(default_factory=_default_episode)
+    expert: ExpertConfig = field(default_factory=_default_expert)
+
+    def __post_init__(self):
+        if not self.minutes > 0:
+            raise ValueError(f'minutes must be > 0, got {self.minutes}')
+        if self.storage not in ('mcap', 'sqlite3'):
+            raise ValueError(f'storage must be mcap or sqlite3, got {self.storage!r}')
+        if not 0 <= self.seed < 2 ** 32:
+            raise ValueError(f'seed must be in [0, 2**32), got {self.seed}')
+        for name in ('min_leg_m', 'stall_s', 'restart_gap_s', 'horizon_m'):
+            if not getattr(self, name) > 0:
+                raise ValueError(f'{name} must be > 0, got {getattr(self, name)}')
+
+
+def load_collect_config(path=None, overrides=None):
+    """Defaults, then the YAML at ``path`` (a collect.yaml written beside a bag also works)."""
+    cfg = CollectConfig()
+    if path is not None:
+        data = configio.load_yaml(path)
+        if 'config' in data and 'summary' in data:
+            data = data['config']  # a recording's collect.yaml: reproduce it
+        cfg = configio.merge(CollectConfig, cfg, data)
+    if overrides:
+        cfg = configio.merge(CollectConfig, cfg, overrides)
+    return cfg
+
+
+class RouteError(RuntimeError):
+    """No route could be planned from a pose (a world without usable goals)."""
+
+
+class GoalChain:
+    """Random goal nodes chained into one route that is cut and extended as the car drives.
+
+    Goals are nodes of degree >= 2 (a dead end would force a U-turn); a leg is at least
+    ``min_leg_m`` long and never starts back along the edge the previous leg arrived on; the
+    first leg from a pose must leave the way the car faces (within 60 deg). ``advance`` keeps
+    the route ahead of the car exactly as it was (what the topology map shows does not jump)
+    and appends goals until the route reaches ``horizon_m`` past the next goal.
+    """
+
+    def __init__(self, graph, rng, *, min_leg_m, horizon_m):
+        self.graph = graph
+        self.rng = rng
+        self.min_leg_m = float(min_leg_m)
+        self.horizon_m = float(horizon_m)
+        degree = np.zeros(graph.num_nodes, dtype=int)
+        for i, j in graph.edges:
+            degree[i] += 1
+            degree[j] += 1
+        self.candidates = np.flatnonzero(degree >= 2)
+        if self.candidates.size == 0:
+            raise RouteError('the road graph has no node of degree >= 2 to use as a goal')
+        self.goals = []
+        self.goal_s = []      # arc length of each goal on the current route
+        self._points = None
+        self._previous = None  # the node before the last goal (no U-turn there)
+
+    def start(self, pose):
+        """Return a new Route from ``pose``; the queue restarts."""
+        yaw = float(pose[2])
+        heading = np.array([np.cos(yaw), np.sin(yaw)])
+        for g in (int(g) for g in self.rng.permutation(self.candidates)):
+            try:
+                leg = self.graph.route(pose, g)
+            except ValueError:
+                continue
+            probe = leg.point_at(min(0.5, leg.length)) - leg.point_at(0.0)
+            if leg.length < self.min_leg_m or probe @ heading < 0.5 * np.hypot(*probe):
+                continue
+            break
+        else:
+            raise RouteError(f'no goal at least {self.min_leg_m} m ahead of pose '
+                             f'({float(pose[0]):.2f}, {float(pose[1]):.2f}, '
+                             f'{np.rad2deg(yaw):.0f} deg)')
+        path = list(leg.node_path)
+        if len(path) >= 2:
+            self._previous = path[-2]
+        else:
+            edge = self.graph.edges[self.graph.project(pose).edge]
+            self._previous = int(edge[0] if edge[1] == path[-1] else edge[1])
+        self.goals, self.goal_s = [g], [leg.length]
+        self._points = leg.points
+        return self._extend()
+
+    def advance(self, route, s):
+        """Return ``route`` from arc length ``s`` on (past the first goal), extended."""
+        self.goals.pop(0)
+        self.goal_s = [g - s for g in self.goal_s[1:]]
+        self._points = route.between(s, route.length)
+        return self._extend()
+
+    def _extend(self):
+        length = float(np.sum(np.hypot(*np.diff(self._points, axis=0).T)))
+        points = [self._points]
+        # Always horizon_m past the first goal: when the car re-plans there, the route it sees
+        # ahead is already planned.
+        while length - self.goal_s[0] < self.horizon_m:
+            here = self.goals[-1]
+            for g in (int(g) for g in self.rng.permutation(self.candidates)):
+                if g == here:
+                    continue
+                p, d = self.graph.shortest_path(here, g)
+                if d >= self.min_leg_m and p[1] != self._previous:
+                    break
+            else:
+                break  # nowhere to go on from here: the car stops at the last goal
+            points.append(self.graph.nodes[p[1:]])
+            self._previous = p[-2]
+            length += d
+            self.goals.append(g)
+            self.goal_s.append(length)
+        self._points = np.vstack(points)
+        return Route(self._points, goal=self.goals[-1])
+
+
+@dataclass
+class CollectSummary:
+    """What a recording holds and how fast it was made."""
+
+    frames: int = 0
+    scans: int = 0
+    sim_s: float = 0.0
+    wall_s: float = 0.0
+    frames_per_wall_s: float = 0.0
+    distance_m: float = 0.0
+    goals: int = 0
+    collisions: int = 0
+    stalls: int = 0
+    perturbed_frames: int = 0
+    tasks: dict = field(default_factory=dict)
+    bag_bytes: int = 0
+    complete: bool = False
+
+
+class _Recording:
+    """The bag and the message builders, one call per recorded item."""
+
+    def __init__(self, writer, topics):
+        self.w = writer
+        self.t = topics
+        self.bool_type = bagmsg.typestore().types[BOOL]
+        for name, msgtype, qos in ((topics.camera, bagmsg.IMAGE, 'sensor'),
+                                   (topics.scan, bagmsg.LASER_SCAN, 'sensor'),
+                                   (topics.pose, bagmsg.POSE_STAMPED, 'sensor'),
+                                   (topics.topology_map, bagmsg.IMAGE, 'sensor'),
+                                   (topics.command, bagmsg.TWIST_STAMPED, 'command'),
+                                   (topics.task, bagmsg.STRING, 'decision'),
+                                   (topics.perturbing, BOOL, 'decision')):
+            writer.add_topic(name, msgtype, qos)
+
+    def frame(self, stamp, obs, steering, throttle, perturbing):
+        t, w = self.t, self.w
+        w.write(t.camera, stamp, bagmsg.numpy_to_image(obs.camera, stamp_ns=stamp,
+                                                       frame_id='camera'))
+        w.write(t.topology_map, stamp, bagmsg.numpy_to_image(obs.topology_map, stamp_ns=stamp,
+                                                             frame_id='base_link'))
+        w.write(t.task, stamp, bagmsg.string_to_msg(obs.task))
+        w.write(t.perturbing, stamp, self.bool_type(data=bool(perturbing)))
+        # Stamped with the frame it was computed from: the command in effect from then on.
+        w.write(t.command, stamp, bagmsg.command_to_msg(steering, throttle, stamp_ns=stamp))
+
+    def scan(self, stamp, scan, pose):
+        t, w = self.t, self.w
+        w.write(t.scan, stamp, bagmsg.scan_to_msg(
+            scan.ranges, angle_min=scan.angle_min, angle_increment=scan.angle_increment,
+            range_min=scan.range_min, range_max=scan.range_max, stamp_ns=stamp,
+            frame_id='laser', scan_time=scan.scan_time))
+        w.write(t.pose, stamp, bagmsg.pose_to_msg(pose[0], pose[1], pose[2], stamp_ns=stamp,
+                                                  frame_id='map'))
+
+
+def collect(cfg, out, *, log=None):
+    """Record ``cfg.minutes`` of sim time into a new bag directory ``out``; return a summary.
+
+    Raises BagError if ``out`` exists or cannot be written, WorldError / RouteError for a world
+    that cannot be driven. If recording stops early (an error, Ctrl-C) the bag is still closed,
+    so it is readable, and its collect.yaml says ``complete: false``.
+    """
+    log = log or (lambda text: None)
+    out = pathlib.Path(out)
+    world_seed = cfg.seed if cfg.world_seed is None else cfg.world_seed
+    world = load_world(cfg.world, world_seed)
+    spawns = [world.spawn_pose(name) for name in sorted(world.spawns)]
+    if not spawns:
+        raise RouteError(f'world {world.name!r} has no spawn poses')
+    summary = CollectSummary()
+    writer = BagWriter(out, config=WriterConfig(storage=cfg.storage, fsync=cfg.fsync,
+                                                compression=cfg.compression))
+    writer.open()  # refuses an existing path before anything is written there
+    started = time.monotonic()
+    try:
+        try:
+            _record(cfg, world, spawns, _Recording(writer, cfg.topics), summary, log, started)
+        finally:
+            # What was written is a valid recording even when the loop stopped early.
+            writer.close()
+        summary.complete = True
+    finally:
+        summary.distance_m = round(summary.distance_m, 3)
+        summary.wall_s = round(time.monotonic() - started, 3)
+        summary.frames_per_wall_s = round(summary.frames / max(summary.wall_s, 1e-9), 2)
+        summary.bag_bytes = sum(p.stat().st_size for p in out.iterdir() if p.is_file())
+        write_recording_file(out, cfg, world, world_seed, summary)
+    return summary
+
+
+def _record(cfg, world, spawns, rec, summary, log, started):
+    """Drive and record for ``collect``: routes, cars, re-plans, respawns."""
+    graph = world.road_graph()
+    # Independent streams for routes, the expert and the sensors, all from one seed.
+    route_rng = np.random.default_rng([cfg.seed, 1])
+    chain = GoalChain(graph, route_rng, min_leg_m=cfg.min_leg_m, horizon_m=cfg.horizon_m)
+    hz = cfg.episode.control_hz
+    total_frames = int(round(cfg.minutes * 60.0 * hz))
+    log_every = max(1, int(round(60 * hz)))
+
+    def tick():
+        if summary.frames % log_every == 0:
+            log(f'{summary.frames}/{total_frames} frames, '
+                f'{time.monotonic() - started:.0f} s wall')
+
+    offset = 0
+    pose = spawns[int(route_rng.integers(len(spawns)))]
+    route = expert = state = None  # state: (speed, steering) kept across a re-plan
+    plans = 0
+    while summary.frames < total_frames:
+        if route is None:
+            try:
+                route = chain.start(pose)
+            except RouteError:
+                # Nowhere to go from here (stalled facing a wall): start over at a spawn.
+                pose = spawns[int(route_rng.integers(len(spawns)))]
+                route = chain.start(pose)
+        car = SimCar(world, route, start_pose=pose, cfg=cfg.episode,
+                     seed=int(np.random.SeedSequence([cfg.seed, 2, plans]).generate_state(1)[0]))
+        plans += 1
+        if expert is None:
+            expert = Expert(world, cfg=cfg.expert, vehicle_cfg=car.vehicle.cfg,
+                            seed=[cfg.seed, 3, summary.collisions])
+        if state is not None:
+            # Re-planning is not a stop: the car keeps its speed and steering.
+            car.vehicle.speed, car.vehicle.steering_angle = state
+        outcome = _drive(car, expert, rec, offset, total_frames, summary, cfg, tick,
+                         switch_s=chain.goal_s[0] + cfg.pass_goal_m)
+        offset += car.stamp_ns
+        summary.sim_s = offset / _NS
+        summary.distance_m += float(car.distance)
+        state = None
+        if outcome == 'collision':
+            summary.collisions += 1
+            offset += int(round(cfg.restart_gap_s * _NS))
+            pose = spawns[int(route_rng.integers(len(spawns)))]
+            route = expert = None
+            log(f'collision at t={summary.sim_s:.1f} s; respawning')
+        elif outcome == 'switch':
+            summary.goals += 1
+            route = chain.advance(route, car.progress.s)
+            pose = car.pose
+            state = (float(car.vehicle.speed), float(car.vehicle.steering_angle))
+        elif outcome == 'stall':
+            summary.stalls += 1
+            route = None
+            pose = car.pose
+
+
+def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s):
+    """Drive one route until the first goal is passed, a stall or collision, or time is up."""
+    hz = cfg.episode.control_hz
+    stall_frames = max(1, int(round(cfg.stall_s * hz)))
+    history = []
+
+    def on_scan(stamp, scan):
+        rec.scan(offset + stamp, scan, car.vehicle.pose)
+        summary.scans += 1
+
+    while summary.frames < total_frames:
+        obs = car.observe()
+        steering, throttle = expert.act(obs)
+        rec.frame(offset + obs.stamp_ns, obs, steering, throttle, expert.perturbing)
+        summary.frames += 1
+        summary.perturbed_frames += int(expert.perturbing)
+        summary.tasks[obs.task] = summary.tasks.get(obs.task, 0) + 1
+        tick()
+        if car.step(steering, throttle, on_scan=on_scan):
+            return 'collision'
+        # Only a goal with another after it: at the last one the car stops (then stalls).
+        if car.progress.s > switch_s and car.route.length - car.progress.s > 1.0:
+            return 'switch'
+        history.append(car.distance)
+        if len(history) > stall_frames:
+            history.pop(0)
+            if history[-1] - history[0] < cfg.stall_m:
+                return 'stall'
+    return 'time'
+
+
+def write_recording_file(out, cfg, world, world_seed, summary):
+    """Write collect.yaml (resolved config, world, summary) beside the bag's metadata.yaml."""
+    data = {
+        'note': 'written by monet-ros collect; reproduce with: monet-ros collect --config '
+                'THIS_FILE --out NEW_BAG',
+        'world': {'name': world.name, 'seed': int(world_seed),
+                  'boxes': len(world.boxes)},
+        'config': configio.to_dict(cfg),
+        'summary': configio.to_dict(summary),
+        'python': sys.version.split()[0],
+    }
+    path = pathlib.Path(out) / RECORDING_FILE
+    with open(path, 'w', encoding='utf-8') as f:
+        yaml.safe_dump(data, f, sort_keys=False)
+    return path
