@@ -48,29 +48,29 @@ def short(sc, **changes):
 
 # ----- outcomes -------------------------------------------------------------------------------
 def test_driving_into_the_wall_is_a_collision(heldout):
-    result, _ = run_scenario(constant(1.0, 0.6), heldout['st_link_narrow'])
+    result = run_scenario(constant(1.0, 0.6), heldout['st_link_narrow'])
     assert result.outcome == 'collision'
     assert result.time_s < 5.0
 
 
 def test_standing_still_times_out(heldout):
     sc = short(heldout['st_link_narrow'], time_limit=1.0)
-    result, steps = run_scenario(constant(0.0, 0.0), sc)
+    result = run_scenario(constant(0.0, 0.0), sc)
     assert result.outcome == 'timeout'
     assert result.distance_m == 0.0
-    assert steps == 15                      # 1 s at 15 Hz
+    assert result.steps == 15               # 1 s at 15 Hz
     assert result.time_s == pytest.approx(1.0)
 
 
 def test_going_straight_where_the_route_turns_is_off_route(heldout):
     # The route turns left into the spine at x = 20; the south corridor goes on east.
-    result, _ = run_scenario(constant(0.0, 0.6), heldout['lt_south_to_spine'])
+    result = run_scenario(constant(0.0, 0.6), heldout['lt_south_to_spine'])
     assert result.outcome == 'off_route'
     assert result.max_deviation_m > heldout['lt_south_to_spine'].spec.max_route_deviation
 
 
 def test_non_finite_command_is_invalid(heldout):
-    result, _ = run_scenario(constant(float('nan'), 0.5), heldout['st_link_narrow'])
+    result = run_scenario(constant(float('nan'), 0.5), heldout['st_link_narrow'])
     assert result.outcome == 'invalid_action'
 
 
@@ -98,6 +98,19 @@ def test_expert_succeeds_and_results_count_per_task(world, heldout):
 def test_scenarios_from_another_world_are_refused(heldout):
     with pytest.raises(ValueError, match='heldout'):
         evaluate(expert_factory(), 'env1', [heldout['si_t_east']])
+
+
+def test_evaluate_builds_a_scenario_file_by_path(tmp_path):
+    path = tmp_path / 'two.yaml'
+    path.write_text('world: env1\nscenarios:\n'
+                    '  - {name: a, task: ST, spawn: start, route: [[15, 1]], goal: [6, 1]}\n'
+                    '  - {name: b, task: ST, spawn: start, route: [[15, 1]], goal: [6, 1], '
+                    'time_limit: 0.5}\n')
+    res = evaluate(expert_factory(), 'env1', str(path), seed=1)
+    assert res.world == 'env1'
+    assert [r.outcome for r in res.scenarios] == ['success', 'timeout']
+    assert res.per_task()['ST'] == {'success': 1, 'total': 2, 'rate': 0.5}
+    assert res.sim_steps == sum(r.steps for r in res.scenarios)
 
 
 # ----- the episode stepper --------------------------------------------------------------------

@@ -6,6 +6,7 @@ import pytest
 
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.episode import SimCar
+from monet_ros.sim import expert as expert_module
 from monet_ros.sim.evaluate import run_scenario
 from monet_ros.sim.expert import Expert, ExpertConfig, expert_factory
 from monet_ros.sim.scenarios import load_scenarios, with_boxes
@@ -42,12 +43,21 @@ def test_expert_succeeds_on_heldout_subset_without_camera(heldout, task):
     for name in SUBSET[task]:
         sc = heldout[name]
         assert sc.task == task
-        result, steps = run_scenario(recording_factory(cars), sc, seed=0)
+        result = run_scenario(recording_factory(cars), sc, seed=0)
         assert result.outcome == 'success', (name, result)
         assert result.max_deviation_m < sc.spec.max_route_deviation
         assert result.label_steps.get(task, 0) > 0
     # Nothing rendered a camera frame: the expert and the evaluator never asked for one.
     assert all(car._camera is None for car in cars)
+
+
+def test_every_heldout_ca_scenario_needs_the_avoidance(heldout, monkeypatch):
+    # Without its lateral shifts the expert drives into every scripted box: the CA scenarios
+    # block the corridor, and the subset test above would fail if avoidance broke.
+    monkeypatch.setattr(expert_module._RouteGeometry, '_shift_for', lambda self, ext: None)
+    for sc in heldout.values():
+        if sc.task == 'CA':
+            assert run_scenario(expert_factory(), sc).outcome == 'collision', sc.name
 
 
 def corridor_world(boxes=()):

@@ -96,7 +96,7 @@ def scenario_seed(seed, index):
 
 
 def run_scenario(policy_factory, scenario, seed=0, *, cfg=None, record_labels=True):
-    """Drive one scenario to its end; return (ScenarioResult, number of control steps)."""
+    """Drive one scenario to its end with a fresh policy; return its ScenarioResult."""
     from monet_ros.sim.episode import SimCar
     car = SimCar(scenario.world, scenario.route, start_pose=scenario.start_pose, cfg=cfg,
                  seed=seed)
@@ -132,20 +132,27 @@ def run_scenario(policy_factory, scenario, seed=0, *, cfg=None, record_labels=Tr
         break
     goal_left = float(np.hypot(*(car.pose[:2] - scenario.goal_point)))
     result = ScenarioResult(name=scenario.name, task=scenario.task, outcome=outcome,
-                            time_s=car.time_s, distance_m=car.distance,
+                            time_s=float(car.time_s), distance_m=float(car.distance),
                             progress_m=float(car.progress.s), goal_m=goal_left,
                             max_deviation_m=float(max_dev), steps=steps,
                             label_steps={k: v for k, v in labels.items() if v})
-    return result, steps
+    return result
 
 
 def evaluate(policy_factory, world, scenarios, seed=0, *, cfg=None, policy_name='policy',
              progress=None):
-    """Run ``policy_factory`` over ``scenarios`` (built Scenario objects) and collect results.
+    """Run ``policy_factory`` over ``scenarios`` and collect the results.
 
-    ``world`` names the world in the results (a World or its name; each Scenario carries its
-    own copy with the scenario's boxes); ``progress(result)`` is called after each scenario.
+    ``scenarios`` is a list of built Scenario objects (each carries its own copy of the world
+    with the scenario's boxes), or a scenario file name or path, built here in ``world`` (a
+    World or a world name) with ``seed``. ``progress(result)`` is called after each scenario.
     """
+    if isinstance(scenarios, (str, pathlib.Path)):
+        from monet_ros.sim.scenarios import load_scenarios
+        from monet_ros.sim.world import load_world
+        if not hasattr(world, 'name'):
+            world = load_world(world, seed)
+        scenarios = load_scenarios(scenarios, world, seed)
     world_name = getattr(world, 'name', str(world))
     for sc in scenarios:
         if sc.world.name != world_name:
@@ -155,9 +162,9 @@ def evaluate(policy_factory, world, scenarios, seed=0, *, cfg=None, policy_name=
     total_steps = 0
     t0 = time.perf_counter()
     for k, sc in enumerate(scenarios):
-        result, steps = run_scenario(policy_factory, sc, scenario_seed(seed, k), cfg=cfg)
+        result = run_scenario(policy_factory, sc, scenario_seed(seed, k), cfg=cfg)
         rows.append(result)
-        total_steps += steps
+        total_steps += result.steps
         if progress is not None:
             progress(result)
     return EvaluationResults(world=world_name, seed=int(seed), policy=policy_name,

@@ -80,7 +80,7 @@ scenarios:
     start: [22, 10, 0]
     route: [[40, 10]]
     goal: [36, 10]
-    obstacles: [{x: 30, y: 9.5, length: 0.35, width: 0.4, yaw_deg: 5, height: 0.5}]
+    obstacles: [{x: 30, y: 9.75, length: 0.35, width: 0.4, yaw_deg: 0, height: 0.5}]
   - name: ca_upper_narrow
     task: CA
     spawn: upper_west
