@@ -20,6 +20,7 @@ split:
   seed: 0                        # seeds the rule that picks the val blocks
 map_source: auto                 # auto (topic if present, else render), topic or render
 world: ''                        # world whose road graph renders maps (name or YAML path)
+min_route_ahead_m: 12.0          # rendering: drop frames with less driven route ahead (bag end)
 topology_map:
   # TopologyMapConfig, used only when rendering (config/navigation.yaml has the same values).
   px_per_m: 10.0

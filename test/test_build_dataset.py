@@ -319,38 +319,43 @@ def test_existing_output_is_refused(sim_bag, tmp_path):
     assert (out / 'keep').read_text() == 'x'
 
 
-def _write_car_bag(path, world):
+CAR_S, CAR_HZ = 15.0, 4
+
+
+def _car_x(stamp):
+    return 3.0 + (stamp - NS) / NS
+
+
+def _write_car_bag(path):
     """A car-style bag: camera, /rc/command, /localization/pose at 40 Hz, no map, no task.
 
-    The car drives east along env1's south corridor (y = 1) at 1 m/s from x = 3.
+    The car drives east along env1's south corridor (y = 1) at 1 m/s from x = 3 for 15 s,
+    through the T junction at x = 15; the camera runs at 4 Hz (1 ms after the poses).
     """
     cfg = WriterConfig(fsync=False)
-    poses = []
     with BagWriter(path, config=cfg) as w:
         w.add_topic('/camera/infra1/image_rect_raw', m.IMAGE, 'sensor')
         w.add_topic('/rc/command', m.TWIST_STAMPED, 'command')
         w.add_topic('/localization/pose', m.POSE_STAMPED, 'sensor')
-        events = [(NS + k * NS // 40, 0, k) for k in range(4 * 40)]
-        events += [(NS + k * NS // 10 + MS, 1, k) for k in range(40)]
-        events += [(NS + k * NS // 50, 2, k) for k in range(4 * 50)]
+        events = [(NS + k * NS // 40, 0, k) for k in range(int(CAR_S * 40))]
+        events += [(NS + k * NS // CAR_HZ + MS, 1, k) for k in range(int(CAR_S * CAR_HZ))]
+        events += [(NS + k * NS // 50, 2, k) for k in range(int(CAR_S * 50))]
         for stamp, kind, k in sorted(events):
             if kind == 0:
-                x = 3.0 + (stamp - NS) / NS
-                poses.append((stamp, x))
-                w.write('/localization/pose', stamp, m.pose_to_msg(x, 1.0, 0.0, stamp_ns=stamp))
+                w.write('/localization/pose', stamp, m.pose_to_msg(_car_x(stamp), 1.0, 0.0,
+                                                                   stamp_ns=stamp))
             elif kind == 1:
                 w.write('/camera/infra1/image_rect_raw', stamp, m.numpy_to_image(
                     _frame(k), stamp_ns=stamp, frame_id='camera'))
             else:
                 w.write('/rc/command', stamp, m.command_to_msg(0.0, 0.4, stamp_ns=stamp))
-    return poses
 
 
 def test_car_bag_renders_maps_from_poses(tmp_path, capsys):
     """No /topology_map and no /sim/task: maps drawn from the poses along the driven route."""
     world = load_world('env1')
     bag = tmp_path / 'car'
-    _write_car_bag(bag, world)
+    _write_car_bag(bag)
     out = tmp_path / 'ds'
     args = ['build-dataset', str(bag), '--out', str(out), '--image-size', '32',
             '--camera-topic', '/camera/infra1/image_rect_raw', '--block-s', '1', '--quiet']
@@ -359,27 +364,30 @@ def test_car_bag_renders_maps_from_poses(tmp_path, capsys):
     assert cli.main(args + ['--world', 'env1']) == 0
     assert 'frames in' in capsys.readouterr().out
     manifest = json.loads((out / 'manifest.json').read_text())
-    assert manifest['meta']['sources'][0]['map_source'] == 'render'
+    meta = manifest['meta']
+    assert meta['sources'][0]['map_source'] == 'render'
+    x_end = _car_x(NS + (CAR_S * 40 - 1) * NS // 40)
+    frames = [NS + k * NS // CAR_HZ + MS for k in range(int(CAR_S * CAR_HZ))]
+    # The driven route ahead of the last frames is too short to draw the map's window.
+    short = sum(1 for f in frames if x_end - _car_x(f) < 12.0)
+    assert abs(meta['dropped']['route_ends'] - short) <= 1
+    assert sum(meta['dropped'].values()) == meta['dropped']['route_ends']
     graph = world.road_graph()
     total = 0
     for split in ('train', 'val'):
         arrays = _read_split(out, split)
         assert np.all(arrays['tasks'] == -1)
         for stamp, topology_map in zip(arrays['stamps'], arrays['maps']):
-            x = 3.0 + (int(stamp) - NS) / NS
+            x = _car_x(int(stamp))
             # The route the car went on to drive: along the corridor to where the bag ends.
-            expected = render_topology_map((x, 1.0, 0.0), graph,
-                                           Route([[x, 1.0], [3.0 + 159 / 40, 1.0]]))
+            expected = render_topology_map((x, 1.0, 0.0), graph, Route([[x, 1.0], [x_end, 1.0]]))
             diff = np.abs(topology_map.astype(int) - expected.astype(int))
             assert diff.mean() < 1.0, diff.mean()
+            red = (topology_map[..., 0] > 200) & (topology_map[..., 1] < 60)
+            assert red[:30].any()  # the route ahead is drawn
             total += 1
-        red = (arrays['maps'][..., 0] > 200) & (arrays['maps'][..., 1] < 60)
-        assert np.all(red.reshape(len(red), -1).any(axis=1) | (arrays['stamps'] > 4.5 * NS))
-    # Frames after the last pose within tolerance are dropped as no_pose, the rest kept.
-    assert manifest['meta']['dropped']['no_pose'] == 0
-    assert total == 40
-    assert manifest['meta']['counts']['train']['tasks']['unknown'] == \
-        manifest['splits']['train']['count']
+    assert abs(total - (len(frames) - short)) <= 1
+    assert meta['counts']['train']['tasks']['unknown'] == manifest['splits']['train']['count']
 
 
 def test_missing_topic_and_bad_settings_are_clear(sim_bag, tmp_path):

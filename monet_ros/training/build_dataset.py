@@ -37,8 +37,8 @@ from monet_ros.training.shards import ShardError, ShardWriter
 MAP_SOURCES = ('auto', 'topic', 'render')
 STAMP_SOURCES = ('header', 'bag')
 SOURCE_HASHES = ('sha256', 'stat')
-DROP_REASONS = ('no_map', 'no_pose', 'no_command', 'stale_command', 'bad_command',
-                'perturbation', 'bad_image', 'bad_map')
+DROP_REASONS = ('no_map', 'no_pose', 'route_ends', 'no_command', 'stale_command',
+                'bad_command', 'perturbation', 'bad_image', 'bad_map')
 # The file collect writes beside metadata.yaml; copied into the manifest for provenance.
 RECORDING_FILE = 'collect.yaml'
 _NS = 1_000_000_000
@@ -107,6 +107,10 @@ class DatasetConfig:
     map_source: str = 'auto'
     # World (shipped name or YAML path) whose road graph renders maps from poses.
     world: str = ''
+    # Rendering from poses, the route is what the car drove after the frame; near the end of a
+    # bag that is cut short. Frames with less driven route ahead than this are dropped: 12 m
+    # covers the map's window (6 m ahead, 5 m to the side).
+    min_route_ahead_m: float = 12.0
     topology_map: TopologyMapConfig = field(default_factory=TopologyMapConfig)
     # The one preprocessing function's settings; output_size is the shards' image size.
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
@@ -125,6 +129,8 @@ class DatasetConfig:
             raise ValueError(f'source_hash {self.source_hash!r} is not one of {SOURCE_HASHES}')
         if self.write_batch < 1:
             raise ValueError('write_batch must be >= 1')
+        if self.min_route_ahead_m < 0:
+            raise ValueError('min_route_ahead_m must be >= 0')
 
 
 def load_dataset_config(path=None, overrides=None):
@@ -312,10 +318,17 @@ class DrivenRoute:
         step = np.hypot(*np.diff(self.points, axis=0).T)
         self.arc = np.concatenate([[0.0], np.cumsum(step)])
 
+    def _vertex(self, stamp_ns):
+        return np.clip(np.searchsorted(self.times, stamp_ns, side='right') - 1, 0,
+                       len(self.times) - 1)
+
+    def ahead_m(self, stamps_ns):
+        """Driven route left after each stamp, metres (from the line's vertex at that time)."""
+        return self.arc[-1] - self.arc[self._vertex(np.asarray(stamps_ns, dtype=np.int64))]
+
     def route_at(self, stamp_ns, lookahead_m, behind_m=0.0):
         """Return (Route, anchor window (s_min, s_max)) of the driven line around ``stamp_ns``."""
-        j = int(np.clip(np.searchsorted(self.times, stamp_ns, side='right') - 1, 0,
-                        len(self.times) - 1))
+        j = int(self._vertex(stamp_ns))
         s0 = self.arc[j]
         first = max(0, int(np.searchsorted(self.arc, s0 - behind_m - 1.0, side='right')) - 1)
         last = int(np.searchsorted(self.arc, s0 + lookahead_m + 1.0, side='left')) + 1
@@ -446,6 +459,7 @@ def _plan_bag(path, cfg, graph):
     map_index = np.full(n, -1, dtype=np.int64)
     pose_out = np.zeros((n, 3))
     route = None
+    short = np.zeros(n, dtype=bool)
     if map_mode == 'topic':
         map_index = match_nearest(stamps, maps, tol(match.map_tolerance_s))
         map_found = map_index >= 0
@@ -454,6 +468,7 @@ def _plan_bag(path, cfg, graph):
                                                 tol(match.pose_tolerance_s))
         if pose_t:
             route = DrivenRoute(graph, pose_t, np.asarray(poses)[:, :2])
+            short = route.ahead_m(stamps) < cfg.min_route_ahead_m
     perturbed = np.zeros(n, dtype=bool)
     if flags:
         fi = match_nearest(stamps, flag_t, tol(match.task_tolerance_s))
@@ -461,6 +476,8 @@ def _plan_bag(path, cfg, graph):
     for i in range(n):
         if not map_found[i]:
             reasons[i] = 'no_map' if map_mode == 'topic' else 'no_pose'
+        elif map_mode == 'render' and short[i]:
+            reasons[i] = 'route_ends'
         elif creason[i] == 1:
             reasons[i] = 'no_command'
         elif creason[i] == 2:
