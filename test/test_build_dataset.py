@@ -45,7 +45,8 @@ def _steer(i):
     return float(np.sin(0.05 * i))
 
 
-def _write_sim_bag(path, *, seconds=12.0, with_map=True, with_task=True, gaps=True):
+def _write_sim_bag(path, *, seconds=12.0, with_map=True, with_task=True, gaps=True,
+                   perturbed=None):
     """A sim-style bag with known gaps; returns the truth each frame should produce.
 
     Camera at 10 Hz from t = 1 s (header = bag stamps); maps 3 ms after each frame except the
@@ -69,6 +70,9 @@ def _write_sim_bag(path, *, seconds=12.0, with_map=True, with_task=True, gaps=Tr
             w.add_topic('/topology_map', m.IMAGE, 'sensor')
         if with_task:
             w.add_topic('/sim/task', m.STRING, 'decision')
+        if perturbed is not None:
+            w.add_topic('/sim/perturbing', 'std_msgs/msg/Bool', 'decision')
+            flag = m.typestore().types['std_msgs/msg/Bool']
         events = [(s, 0, k) for k, s in enumerate(cam)] + [(s, 1, i) for i, s in enumerate(cmds)]
         if with_map:
             events += [(s, 2, j) for j, s in enumerate(maps)]
@@ -78,6 +82,8 @@ def _write_sim_bag(path, *, seconds=12.0, with_map=True, with_task=True, gaps=Tr
                     _frame(idx), stamp_ns=stamp, frame_id='camera'))
                 if with_task:
                     w.write('/sim/task', stamp, m.string_to_msg(TASK_NAMES[idx % 5]))
+                if perturbed is not None:
+                    w.write('/sim/perturbing', stamp, flag(data=idx in perturbed))
             elif kind == 1:
                 steer = math.nan if gaps and stamp == 9_000 * MS else _steer(idx)
                 w.write('/rc/command', stamp, m.command_to_msg(steer, 0.5, stamp_ns=stamp))
@@ -306,6 +312,24 @@ def test_failure_while_writing_leaves_nothing(sim_bag, tmp_path, monkeypatch):
         bd.build_dataset([path], out, cfg)
     assert calls['n'] == 31
     assert list((tmp_path / 'out').iterdir()) == []
+
+
+def test_perturbed_frames_are_dropped_unless_asked_to_keep(tmp_path):
+    """Frames flagged on /sim/perturbing go (counted); with drop_perturbed off they stay."""
+    path = tmp_path / 'flagged'
+    flagged = set(range(20, 32))
+    _, truth = _write_sim_bag(path, seconds=4.0, gaps=False, perturbed=flagged)
+    cfg = bd.load_dataset_config(overrides=SMALL)
+    meta = bd.build_dataset([path], tmp_path / 'a', cfg)
+    assert meta['dropped']['perturbation'] == len(flagged)
+    assert meta['dropped']['no_command'] == 3 and sum(meta['dropped'].values()) == 15
+    kept = _read_split(tmp_path / 'a', 'train')['stamps'].tolist() + \
+        _read_split(tmp_path / 'a', 'val')['stamps'].tolist()
+    assert not {NS + k * NS // CAMERA_HZ for k in flagged} & set(kept)
+    cfg = bd.load_dataset_config(overrides={**SMALL, 'drop_perturbed': False})
+    meta = bd.build_dataset([path], tmp_path / 'b', cfg)
+    assert meta['dropped']['perturbation'] == 0
+    assert meta['counts']['train']['total'] + meta['counts']['val']['total'] == 40 - 3
 
 
 def test_existing_output_is_refused(sim_bag, tmp_path):
