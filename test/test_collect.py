@@ -1,4 +1,5 @@
 """collect: the recorded bag (topics, types, rates, QoS, stamps), determinism, routes, CLI."""
+import hashlib
 import pathlib
 
 import numpy as np
@@ -110,6 +111,9 @@ def test_recording_file_reproduces_the_config(recording, tmp_path):
     out, cfg, summary = recording
     data = yaml.safe_load((out / col.RECORDING_FILE).read_text())
     assert data['world']['name'] == 'env1' and data['world']['seed'] == 5
+    world_file = pathlib.Path(data['world']['file'])
+    assert world_file.name == 'env1.yaml'
+    assert data['world']['sha256'] == hashlib.sha256(world_file.read_bytes()).hexdigest()
     assert data['summary']['frames'] == summary.frames and data['summary']['complete']
     again = col.load_collect_config(out / col.RECORDING_FILE)
     assert configio.to_dict(again) == configio.to_dict(cfg)

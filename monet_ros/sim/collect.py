@@ -12,6 +12,7 @@ gets a fresh route from where it stands; after a collision it respawns ``restart
 (sim time runs on; the gap shows in the recording).
 """
 from dataclasses import dataclass, field
+import hashlib
 import pathlib
 import sys
 import time
@@ -26,7 +27,7 @@ from monet_ros.bags.writer import BagWriter, WriterConfig
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.episode import EpisodeConfig, SimCar
 from monet_ros.sim.expert import Expert, ExpertConfig
-from monet_ros.sim.world import load_world
+from monet_ros.sim.world import load_world, WORLDS_DIR
 
 RECORDING_FILE = 'collect.yaml'
 BOOL = 'std_msgs/msg/Bool'
@@ -381,13 +382,23 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
     return 'time'
 
 
+def _world_file(name_or_path):
+    # As load_world resolves it: the recording names the exact description it was driven in.
+    text = str(name_or_path)
+    path = pathlib.Path(text)
+    if not (text.endswith(('.yaml', '.yml')) or '/' in text):
+        path = WORLDS_DIR / f'{text}.yaml'
+    return {'file': str(path.resolve()),
+            'sha256': hashlib.sha256(path.read_bytes()).hexdigest()}
+
+
 def write_recording_file(out, cfg, world, world_seed, summary):
     """Write collect.yaml (resolved config, world, summary) beside the bag's metadata.yaml."""
     data = {
         'note': 'written by monet-ros collect; reproduce with: monet-ros collect --config '
                 'THIS_FILE --out NEW_BAG',
-        'world': {'name': world.name, 'seed': int(world_seed),
-                  'boxes': len(world.boxes)},
+        'world': {'name': world.name, 'seed': int(world_seed), 'boxes': len(world.boxes),
+                  **_world_file(cfg.world)},
         'config': configio.to_dict(cfg),
         'summary': configio.to_dict(summary),
         'python': sys.version.split()[0],
