@@ -60,11 +60,13 @@ class Rig:
             probe.subscribe(msg_type, topic, profile)
         self.image_pub = probe.publisher(Image, '/camera/image_raw', qos.SENSOR)
         self.map_pub = probe.publisher(Image, '/topology_map', qos.SENSOR)
+        self.newest_map_ns = 0
 
     def now(self):
         return self.probe.node.get_clock().now().nanoseconds
 
     def send_map(self, pixels, stamp_ns):
+        self.newest_map_ns = max(self.newest_map_ns, stamp_ns)
         self.map_pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns, frame_id='map'))
 
     def send_frame(self, frame, stamp_ns, **fields):
@@ -91,9 +93,15 @@ class Rig:
         return self.probe.wait_for(lambda: self.counter(key) >= at_least, timeout)
 
     def drive(self, frame, topology_map, timeout=25.0):
-        """Send map + frame under one fresh stamp (again, in case of loss) until a command."""
+        """Send map + frame under one fresh stamp (again, in case of loss) until a command.
+
+        Every earlier map is first let age past the node's 0.2 s tolerance, so a frame that
+        overtakes its map finds none (and is sent again) instead of pairing with an old one.
+        """
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
+            while self.now() - self.newest_map_ns < 300_000_000:
+                time.sleep(0.02)
             stamp = self.now()
             self.send_map(topology_map, stamp)
             self.send_frame(frame, stamp)
@@ -115,8 +123,8 @@ def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
     """Outputs equal Policy on the same inputs, stamped with the frame; bad frames publish nothing.
 
     Then: the map nearest in stamp is the one used; wrong encoding, size and step and a stale
-    frame give no command and a diagnostic; no map within the tolerance gives none either; the
-    node is still alive and still drives afterwards.
+    frame give no command and a diagnostic; no map within the tolerance gives none either, nor
+    does a refused map; the node is still alive and still drives afterwards.
     """
     policy = Policy.load(models['pt'])
     with Probe('monet_probe') as probe, NodeProcess('monet', params={
@@ -175,6 +183,15 @@ def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
         bad.append(stamp)
         assert rig.wait_counter('no_map', no_map + 1)
         assert not any(rig.stamped(CMD, s) or rig.stamped(SAL, s) for s in bad)
+        # A map of the wrong size or encoding is refused before it can be matched.
+        rejected_maps = rig.counter('rejected_maps')
+        stamp = rig.now()
+        rig.send_map(_map(0)[:32, :32], stamp)
+        rig.send_map(_map(0)[:, :, 0], stamp)
+        assert rig.wait_counter('rejected_maps', rejected_maps + 2)
+        rig.send_frame(_frame(11), stamp)
+        assert rig.wait_counter('no_map', no_map + 2)
+        assert not rig.stamped(CMD, stamp)
 
         assert node.alive()
         stamp, cmd = rig.drive(_frame(10), _map(3))
