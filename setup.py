@@ -14,6 +14,7 @@ console_scripts = [
     'camera = monet_ros.nodes.camera:main',
     'pose = monet_ros.nodes.pose:main',
     'topology_map = monet_ros.nodes.topology_map:main',
+    'replay = monet_ros.nodes.replay:main',
 ]
 
 setup(

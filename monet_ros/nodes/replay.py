@@ -1,0 +1,253 @@
+"""Replay node: a rosbag2 bag's messages republished as recorded (raw CDR, never decoded).
+
+Pacing, looping, topic selection and remapping are bags.replay's Pacer; this node creates one
+publisher per replayed topic with the type and QoS the bag recorded, publishes each message's
+bytes unchanged, optionally drives /clock from the bag time, and exits 0 at the end of the bag
+(unless looping). An unreadable or corrupt bag is one clear line and exit status 1.
+"""
+from dataclasses import dataclass, field
+import importlib
+import sys
+import threading
+import time
+
+from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from monet_ros.bags.reader import BagError, open_bag
+from monet_ros.bags.replay import replay_bag, replay_topics, ReplayConfig
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.nodes.diagnostics import Diagnostics, ERROR
+from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.runner import spin_node, StartupError
+
+NODE_NAME = 'replay'
+CLOCK_TOPIC = '/clock'
+
+# Where a bag recorded no QoS: what rclpy publishers default to (reliable, volatile).
+_FALLBACK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
+@dataclass
+class ReplayParams:
+    """Which bag, how fast, which topics.
+
+    Lists are comma-separated strings: an empty list cannot be declared as a typed parameter.
+    """
+
+    bag: str = field(default='', metadata=param('The bag: a rosbag2 directory or one .mcap/.db3'))
+    rate: float = field(default=1.0, metadata=param(
+        'Rate factor: 1 = recorded pace, 2 = twice as fast, 0 = as fast as possible',
+        range=(0.0, 1000.0)))
+    loop: bool = field(default=False, metadata=param('Start again at the end of the bag'))
+    max_loops: int = field(default=0, metadata=param(
+        'With loop: stop after this many passes (0 = forever)', range=(0, 1000000)))
+    topics: str = field(default='', metadata=param(
+        'Recorded topics to replay, comma-separated (empty: all)'))
+    remap: str = field(default='', metadata=param(
+        'Comma-separated /old:=/new pairs, applied after the topic selection'))
+    publish_clock: bool = field(default=False, metadata=param(
+        'Publish /clock from the bag time (for nodes run with use_sim_time)'))
+    clock_rate_hz: float = field(default=100.0, metadata=param(
+        '/clock rate between messages', range=(1.0, 1000.0)))
+    min_queue_depth: int = field(default=10, metadata=param(
+        'Publisher queues are at least this deep (the recorded depth may be 1; depth does not '
+        'affect QoS matching)', range=(1, 100000)))
+    wait_for_subscribers: int = field(default=0, metadata=param(
+        'Before the first message, wait until every replayed topic has this many subscribers',
+        range=(0, 1000)))
+    wait_timeout_s: float = field(default=10.0, metadata=param(
+        'Give up waiting for subscribers after this long and replay anyway',
+        range=(0.0, 3600.0)))
+    ack_timeout_s: float = field(default=5.0, metadata=param(
+        'At the end, wait up to this long for reliable subscribers to acknowledge everything',
+        range=(0.0, 3600.0)))
+
+
+PARAMS = ReplayParams
+
+
+def _split(text):
+    return tuple(s.strip() for s in text.split(',') if s.strip())
+
+
+def message_class(msgtype):
+    """Return the rclpy message class for a bag type name 'pkg/msg/Name'."""
+    parts = msgtype.split('/')
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'{msgtype!r} is not a pkg/msg/Name type name')
+    try:
+        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
+    except (ImportError, AttributeError):
+        raise ValueError(f'message type {msgtype} is not installed') from None
+
+
+def profile_from_recorded(offered, min_depth):
+    """Return the rclpy QoSProfile for republishing what the bag's publishers offered.
+
+    Reliability and durability are the recorded ones (with several publishers: reliable and
+    transient-local only if all offered it, as rosbag2 does); depth is at least ``min_depth``.
+    """
+    if not offered:
+        return QoSProfile(depth=max(_FALLBACK.depth, min_depth), reliability=_FALLBACK.reliability,
+                          durability=_FALLBACK.durability, history=HistoryPolicy.KEEP_LAST)
+    # rosbags enums carry the rmw values: reliability 1 reliable / 2 best effort, durability
+    # 1 transient local / 2 volatile (0 = system default, taken as the rmw default).
+    reliable = all(q.reliability.value in (0, 1) for q in offered)
+    latched = all(q.durability.value == 1 for q in offered)
+    depth = max([int(q.depth) for q in offered] + [min_depth])
+    return QoSProfile(
+        depth=depth, history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+class ReplayNode(Node):
+    """Plays one bag in a thread; shuts the process down when the bag is done."""
+
+    def __init__(self):
+        super().__init__(NODE_NAME)
+        try:
+            self.params = p = declare_params(self, ReplayParams)
+            cfg = ReplayConfig(rate=p.rate, loop=p.loop, max_loops=p.max_loops,
+                               topics=_split(p.topics), remap=_split(p.remap))
+        except (ParameterException, ValueError) as exc:
+            raise StartupError(f'replay: parameter: {exc}') from None
+        if not p.bag:
+            raise StartupError('replay: no bag given (set the parameter bag:=/path/to/bag)')
+        self.exit_code = 0
+        try:
+            self._bag = open_bag(p.bag)
+        except BagError as exc:
+            raise StartupError(f'replay: {exc}') from None
+        try:
+            topics = replay_topics(self._bag, cfg)
+            self._pacer = replay_bag(self._bag, cfg)
+            self._pubs = {}
+            for name, (msgtype, offered) in topics.items():
+                profile = profile_from_recorded(offered, p.min_queue_depth)
+                self._pubs[name] = self.create_publisher(message_class(msgtype), name, profile)
+        except (BagError, ValueError) as exc:
+            self._bag.close()
+            raise StartupError(f'replay: {p.bag}: {exc}') from None
+        self._diag = Diagnostics(self)
+        self._diag.set('bag', p.bag)
+        self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, qos.SENSOR) \
+            if p.publish_clock else None
+        self._last = None          # (recorded stamp, wall deadline, loop) of the newest message
+        self._end_ns = self._bag.end_ns or 0
+        self._clock_lock = threading.Lock()
+        self._clock_ns, self._clock_loop = 0, -1
+        self._lock = threading.Lock()
+        if self._clock_pub is not None:
+            self.create_timer(1.0 / p.clock_rate_hz, self._tick_clock)
+        self._done = threading.Event()
+        self._thread = threading.Thread(target=self._play, name='replay', daemon=True)
+        self._thread.start()
+        self.get_logger().info(f'replaying {self._bag.message_count} messages of {p.bag} on '
+                               f'{sorted(self._pubs)} at rate {p.rate:g}'
+                               + (' (looping)' if p.loop else ''))
+
+    def _wait_for_subscribers(self):
+        want = self.params.wait_for_subscribers
+        deadline = time.monotonic() + self.params.wait_timeout_s
+        while not self._done.is_set():
+            short = [n for n, pub in self._pubs.items() if pub.get_subscription_count() < want]
+            if not short:
+                return
+            if time.monotonic() > deadline:
+                self.get_logger().warning(f'replaying without {want} subscriber(s) on {short}')
+                return
+            time.sleep(0.02)
+
+    def _play(self):
+        try:
+            if self.params.wait_for_subscribers:
+                self._wait_for_subscribers()
+            for item in self._pacer:
+                with self._lock:
+                    self._last = (item.recorded_stamp_ns, item.wall_deadline, item.loop)
+                if self._clock_pub is not None:
+                    self._publish_clock(item.recorded_stamp_ns, item.loop)
+                self._pubs[item.topic].publish(item.data)
+                self._diag.count('messages')
+            with self._lock:
+                self._last = None          # the bag is over: /clock stops with it
+            self._diag.set('state', 'finished')
+            self._diag.set('late_messages', self._pacer.late)
+            self._diag.set('max_lag_ms', f'{1000.0 * self._pacer.max_lag_s:.1f}')
+        except BagError as exc:
+            # A chunk that fails its CRC mid-bag, a truncated record: one line, exit status 1.
+            self.exit_code = 1
+            self._diag.problem(str(exc), ERROR)
+            print(f'[FATAL] replay: {exc}', file=sys.stderr, flush=True)
+        if self._done.is_set():
+            return
+        self._finish()
+
+    def _finish(self):
+        # Readers acknowledge on the writer's heartbeat (Fast DDS: every 3 s), so this can take
+        # that long; one deadline for all publishers.
+        deadline = time.monotonic() + self.params.ack_timeout_s
+        for pub in self._pubs.values():
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                left = max(0.0, deadline - time.monotonic())
+                if not pub.wait_for_all_acked(Duration(seconds=left)):
+                    self.get_logger().warning(f'{pub.topic_name}: not every subscriber '
+                                              'acknowledged the last messages')
+        self._diag.publish()
+        if self.exit_code == 0:
+            self.get_logger().info(f'end of bag after {self._pacer.published} messages')
+        self.context.try_shutdown()
+
+    def _publish_clock(self, stamp_ns, loop):
+        # Two threads publish (messages, timer): the clock never runs back within a pass; it
+        # jumps back once per loop, to the bag's first stamp.
+        with self._clock_lock:
+            if loop == self._clock_loop:
+                stamp_ns = max(stamp_ns, self._clock_ns)
+            self._clock_ns, self._clock_loop = stamp_ns, loop
+            msg = Clock()
+            msg.clock = conv.ns_to_stamp(stamp_ns)
+            self._clock_pub.publish(msg)
+
+    def _tick_clock(self):
+        with self._lock:
+            last = self._last
+        if last is None:
+            return
+        stamp_ns, deadline, loop = last
+        # Between messages the bag time runs on at the replay rate from the last one's stamp.
+        rate = self._pacer.rate
+        ahead = max(0.0, time.monotonic() - deadline) * rate if rate > 0 else 0.0
+        # Never past the bag's end (during a loop gap or the acknowledgement wait).
+        self._publish_clock(min(stamp_ns + int(ahead * 1e9), self._end_ns), loop)
+
+    def destroy_node(self):
+        """Stop the replay thread and close the bag, then the node."""
+        self._done.set()
+        self._pacer.stop()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._bag.close()
+        super().destroy_node()
+
+
+def main(args=None):
+    """Entry point: ``ros2 run monet_ros replay --ros-args -p bag:=...``; 0 at the bag's end."""
+    nodes = []
+
+    def factory():
+        nodes.append(ReplayNode())
+        return nodes[-1]
+    code = spin_node(factory, args)
+    sys.exit(code or (nodes[0].exit_code if nodes else 0))
+
+
+if __name__ == '__main__':
+    main()
