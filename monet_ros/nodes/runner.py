@@ -2,6 +2,7 @@
 import sys
 
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 
 
@@ -20,6 +21,10 @@ def spin_node(node_factory, args=None):
         pass
     except StartupError as exc:
         print(f'[FATAL] {exc}', file=sys.stderr, flush=True)
+        return 1
+    except ParameterException as exc:
+        # An out-of-range or wrongly typed parameter: one line, not a traceback.
+        print(f'[FATAL] invalid parameter: {exc}', file=sys.stderr, flush=True)
         return 1
     finally:
         if node is not None:
