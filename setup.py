@@ -15,6 +15,7 @@ console_scripts = [
     'pose = monet_ros.nodes.pose:main',
     'topology_map = monet_ros.nodes.topology_map:main',
     'replay = monet_ros.nodes.replay:main',
+    'record = monet_ros.nodes.record:main',
 ]
 
 setup(
