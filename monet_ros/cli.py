@@ -25,6 +25,8 @@ SUBCOMMANDS = {
     'evaluate': ('monet_ros.sim.evaluate',
                  'Closed-loop success rate per task (ST/SI/LT/RT/CA) on scripted scenarios'),
     'up': ('monet_ros.bringup', 'Start the stack (robot, sim, replay BAG): a process per node'),
+    'extract-features': ('monet_ros.interpret.features',
+                         'Latent features of a checkpoint over a dataset split, with RSM scores'),
 }
 
 
