@@ -50,7 +50,7 @@ def test_extract_matches_the_forward_and_keeps_labels(shard_dir):
 
 
 def test_similarity_table_merges_si_into_st():
-    """Features that separate the four decoder classes score above the uniform 1.0."""
+    """Orthogonal class features score 4e/(e+3); random ones score near the uniform 1.0."""
     rng = np.random.default_rng(1)
     task_ids = np.repeat(np.arange(5), 20)
     centres = np.eye(4)[[0, 0, 1, 2, 3]]  # SI shares ST's direction: merged, still one class
@@ -58,7 +58,8 @@ def test_similarity_table_merges_si_into_st():
     res = similarity_table({'latent_decision': h, 'z_p': rng.standard_normal((100, 4))},
                            task_ids, TASKS)
     assert tuple(res['latent_decision'].classes) == ('ST', 'LT', 'RT', 'CA')
-    assert res['latent_decision'].score > 2.0
+    # Orthogonal classes: each row's softmax puts e / (e + 3) on the diagonal.
+    assert res['latent_decision'].score == pytest.approx(4 * np.e / (np.e + 3), abs=0.02)
     assert abs(res['z_p'].score - 1.0) < 0.2
 
 
