@@ -16,6 +16,7 @@ console_scripts = [
     'topology_map = monet_ros.nodes.topology_map:main',
     'replay = monet_ros.nodes.replay:main',
     'record = monet_ros.nodes.record:main',
+    'sim = monet_ros.nodes.sim:main',
 ]
 
 setup(
