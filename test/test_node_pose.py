@@ -30,13 +30,20 @@ def _scan_msg(lidar, pose, stamp_ns):
                             range_min=s.range_min, range_max=s.range_max, stamp_ns=stamp_ns)
 
 
-def _drive(probe, pub, lidar, poses, period_s=0.05):
-    """Publish one scan per pose, stamped now; return {stamp_ns: true pose}."""
+def _drive(probe, pub, lidar, poses, period_s=0.05, lockstep=True):
+    """Publish one scan per pose, stamped now; return {stamp_ns: true pose}.
+
+    In lock-step the next scan waits for the pose of the previous one (up to 5 s), so a busy
+    machine slows the test down instead of making the node drop scans (it keeps the newest).
+    """
     truth = {}
     for pose in poses:
         stamp = probe.node.get_clock().now().nanoseconds
         truth[stamp] = pose
         pub.publish(_scan_msg(lidar, pose, stamp))
+        if lockstep:
+            probe.wait_for(lambda: any(conv.stamp_to_ns(m.header.stamp) == stamp
+                                       for m in probe.messages(POSE)), 5.0, poll=0.005)
         time.sleep(period_s)
     return truth
 
@@ -96,7 +103,7 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
         with NodeProcess('pose', params={'map_file': str(map_yaml)}) as node:
             assert _wait_subscribed(probe, pub), node.output
             # No initial pose yet: nothing is published.
-            _drive(probe, pub, lidar, [true_pose] * 3)
+            _drive(probe, pub, lidar, [true_pose] * 3, lockstep=False)
             assert probe.wait_for(
                 lambda: _status(probe)[0].get('state') == 'waiting for /initialpose', 10.0)
             assert probe.messages(POSE) == []
