@@ -2,6 +2,7 @@
 import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from monet_ros.nodes import conversions as conv
@@ -9,6 +10,8 @@ from monet_ros.nodes import qos
 from ros_harness import NodeProcess, Probe
 
 TOPIC = '/camera/image_raw'
+# Best effort as the node offers, but deep: a probe slowed by a busy machine must not drop.
+DEEP = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def _status(probe, name='camera'):
@@ -27,7 +30,7 @@ def test_image_folder_published_in_order_with_stamps(tmp_path):
     for k, level in enumerate(levels):
         cv2.imwrite(str(folder / f'{k}.png'), np.full((6, 8, 3), level, np.uint8))
     with Probe('camera_probe') as probe:
-        probe.subscribe(Image, TOPIC, qos.SENSOR)
+        probe.subscribe(Image, TOPIC, DEEP)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         params = {'source': str(folder), 'rate_hz': 20.0, 'loop': True, 'frame_id': 'cam_test'}
         with NodeProcess('camera', params=params) as node:
@@ -41,9 +44,9 @@ def test_image_folder_published_in_order_with_stamps(tmp_path):
         assert m.encoding == 'mono8' and (m.height, m.width) == (6, 8)
         assert m.header.frame_id == 'cam_test'
         values.append(int(conv.image_to_numpy(m, encoding='mono8')[0, 0]))
-    # Best effort may lose a frame, never reorder: each value follows its predecessor's cycle.
+    # In order, round and round (the first frame may go before the probe is matched).
     start = levels.index(values[0])
-    assert values[:3] == [levels[(start + k) % 3] for k in range(3)]
+    assert values == [levels[(start + k) % 3] for k in range(len(values))]
     stamps = [conv.stamp_to_ns(m.header.stamp) for m in msgs]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
     assert abs(now_ns - stamps[-1]) < 10e9
@@ -62,7 +65,7 @@ def test_video_file_then_finished(tmp_path):
         writer.write(np.full((24, 32, 3), level, np.uint8))
     writer.release()
     with Probe('camera_probe') as probe:
-        probe.subscribe(Image, TOPIC, qos.SENSOR)
+        probe.subscribe(Image, TOPIC, DEEP)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         params = {'source': str(path), 'rate_hz': 5.0, 'wait_for_subscriber': True}
         with NodeProcess('camera', params=params) as node:

@@ -130,6 +130,20 @@ def test_corrupt_bag_is_one_line_and_exit_1(tmp_path):
     assert len(lines) == 1 and 'bag.mcap' in lines[0] and 'Traceback' not in node.output
 
 
+def test_corruption_found_while_playing_is_exit_1(tmp_path):
+    """A flipped byte in a chunk opens fine, then fails its CRC mid-replay: one line, exit 1."""
+    _write_bag(tmp_path / 'bag')
+    storage = tmp_path / 'bag' / 'bag.mcap'
+    data = bytearray(storage.read_bytes())
+    data[len(data) // 3] ^= 0xFF
+    storage.write_bytes(bytes(data))
+    with NodeProcess('replay', params={'bag': str(tmp_path / 'bag'), 'rate': 0.0}) as node:
+        assert node.wait(20.0) == 1
+    fatal = [ln for ln in node.output.splitlines() if '[FATAL]' in ln]
+    assert len(fatal) == 1 and 'bag.mcap' in fatal[0] and 'CRC' in fatal[0]
+    assert 'Traceback' not in node.output
+
+
 def test_unknown_topic_and_missing_bag(tmp_path):
     """Selecting a topic the bag lacks, or a missing bag, fails at start-up in one line."""
     _write_bag(tmp_path / 'bag')

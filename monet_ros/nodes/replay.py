@@ -148,10 +148,17 @@ class ReplayNode(Node):
             self.create_timer(1.0 / p.clock_rate_hz, self._tick_clock)
         self._done = threading.Event()
         self._thread = threading.Thread(target=self._play, name='replay', daemon=True)
-        self._thread.start()
+        # Start from the first executor tick: a bag that ends (or fails) at once must not shut
+        # the context down before rclpy.spin has built its executor.
+        self._begin_timer = self.create_timer(0.01, self._begin)
         self.get_logger().info(f'replaying {self._bag.message_count} messages of {p.bag} on '
                                f'{sorted(self._pubs)} at rate {p.rate:g}'
                                + (' (looping)' if p.loop else ''))
+
+    def _begin(self):
+        self._begin_timer.cancel()
+        if not self._thread.is_alive() and not self._done.is_set():
+            self._thread.start()
 
     def _wait_for_subscribers(self):
         want = self.params.wait_for_subscribers
@@ -232,7 +239,7 @@ class ReplayNode(Node):
         """Stop the replay thread and close the bag, then the node."""
         self._done.set()
         self._pacer.stop()
-        if self._thread is not threading.current_thread():
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
             self._thread.join(timeout=5.0)
         self._bag.close()
         super().destroy_node()
