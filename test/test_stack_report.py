@@ -1,0 +1,72 @@
+"""Reading a recorded stack run back: latency, outcomes per task, and the Fig. 7 report."""
+import json
+
+import numpy as np
+
+from monet_ros.bags import messages as m
+from monet_ros.bags.writer import BagWriter
+from monet_ros.interpret.stack_report import load_run, success_table, write_report
+
+CLASSES = ['ST', 'LT', 'RT', 'CA']
+
+
+def _write_run(path, frames=12, latency_ns=30_000_000):
+    rng = np.random.default_rng(0)
+    with BagWriter(path) as w:
+        w.add_topic('/camera/image_raw', m.IMAGE)
+        w.add_topic('/monet/saliency', m.IMAGE)
+        w.add_topic('/monet/command', m.TWIST_STAMPED, qos='command')
+        w.add_topic('/monet/decision/probabilities', m.FLOAT32_MULTI_ARRAY, qos='decision')
+        w.add_topic('/monet/decision/entropy', m.FLOAT32, qos='decision')
+        w.add_topic('/sim/outcome', m.STRING, qos='latched')
+        t0 = 1_000_000_000
+        for i in range(frames):
+            stamp = t0 + i * 66_666_667
+            w.write('/camera/image_raw', stamp, m.numpy_to_image(
+                rng.integers(0, 256, (480, 640), dtype=np.uint8), stamp_ns=stamp,
+                frame_id='camera'))
+            done = stamp + latency_ns
+            w.write('/monet/saliency', done, m.numpy_to_image(
+                np.full((224, 224), 8 * i, np.uint8), stamp_ns=stamp, frame_id='camera'))
+            w.write('/monet/command', done, m.command_to_msg(0.1 * (i % 3 - 1), 0.5,
+                                                             stamp_ns=stamp))
+            p = np.full(4, 0.1, np.float32)
+            p[i % 4] = 0.7
+            w.write('/monet/decision/probabilities', done + 1000, m.float_array(p, CLASSES))
+            w.write('/monet/decision/entropy', done + 1000,
+                    m.float32_to_msg(float(-(p * np.log(p)).sum())))
+        for name, task, outcome in [('a', 'ST', 'success'), ('b', 'CA', 'collision'),
+                                    ('c', 'CA', 'success')]:
+            w.write('/sim/outcome', t0 + frames * 66_666_667, m.string_to_msg(
+                json.dumps({'name': name, 'task': task, 'outcome': outcome})))
+
+
+def test_load_run_latency_and_series(tmp_path):
+    """Latency is receive time minus the camera stamp; series keep their order and labels."""
+    bag = tmp_path / 'run'
+    _write_run(bag)
+    run = load_run(bag)
+    assert run.camera_frames == 12 and run.command_t.size == 12
+    np.testing.assert_allclose(run.command_latency_ms, 30.0, atol=1e-6)
+    assert run.class_names == CLASSES and run.probabilities.shape == (12, 4)
+    assert np.argmax(run.probabilities, 1).tolist() == [i % 4 for i in range(12)]
+    assert len(run.outcomes) == 3
+
+
+def test_success_table():
+    """Outcomes are counted per task."""
+    table = success_table([{'task': 'CA', 'outcome': 'success'},
+                           {'task': 'CA', 'outcome': 'timeout'},
+                           {'task': 'ST', 'outcome': 'success'}])
+    assert table == {'CA': {'success': 1, 'total': 2}, 'ST': {'success': 1, 'total': 1}}
+
+
+def test_write_report(tmp_path):
+    """The report holds the figures and a PNG with camera + saliency snapshots is written."""
+    bag = tmp_path / 'run'
+    _write_run(bag)
+    report = write_report(bag, tmp_path / 'out')
+    assert report['command_latency']['median_ms'] == 30.0
+    assert report['success_per_task']['CA'] == {'success': 1, 'total': 2}
+    assert (tmp_path / 'out' / 'fig7.png').read_bytes()[:4] == b'\x89PNG'
+    assert json.loads((tmp_path / 'out' / 'report.json').read_text())['decisions'] == 12
