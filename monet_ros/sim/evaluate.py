@@ -6,40 +6,19 @@ SimCar and judges each episode: ``success`` (goal region reached in time), ``col
 ``invalid_action`` (a non-finite command). ``monet-ros evaluate`` is its command line.
 A policy factory is ``factory(car, seed) -> policy``; a policy has ``act(observation)``.
 """
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 import json
-import math
 import pathlib
 import sys
 import time
-from typing import Dict, List
+from typing import List
 
 import numpy as np
 
+# The outcome rules live in sim/judge.py (the sim node's scenario mode judges with them too);
+# ScenarioResult and OUTCOMES stay importable from here.
+from monet_ros.sim.judge import OUTCOMES, ScenarioJudge, ScenarioResult
 from monet_ros.sim.tasks import TASKS
-
-OUTCOMES = ('success', 'collision', 'off_route', 'timeout', 'invalid_action')
-
-
-@dataclass
-class ScenarioResult:
-    """How one scenario ended, with its time, distance and the task labels it passed through."""
-
-    name: str
-    task: str
-    outcome: str
-    time_s: float
-    distance_m: float
-    progress_m: float
-    goal_m: float
-    max_deviation_m: float
-    steps: int
-    label_steps: Dict[str, int] = field(default_factory=dict)
-
-    @property
-    def success(self):
-        """Whether the scenario succeeded."""
-        return self.outcome == 'success'
 
 
 @dataclass
@@ -101,42 +80,17 @@ def run_scenario(policy_factory, scenario, seed=0, *, cfg=None, record_labels=Tr
     car = SimCar(scenario.world, scenario.route, start_pose=scenario.start_pose, cfg=cfg,
                  seed=seed)
     policy = policy_factory(car, seed)
-    spec = scenario.spec
-    max_dev = 0.0
-    labels = {t: 0 for t in TASKS}
-    steps = 0
-    while True:
-        obs = car.observe()
-        if record_labels:
-            labels[obs.task] += 1
-        steering, throttle = policy.act(obs)
-        if not (math.isfinite(steering) and math.isfinite(throttle)):
-            outcome = 'invalid_action'
+    judge = ScenarioJudge.for_episode(scenario, car.cfg,
+                                      labeler=car.labeler if record_labels else None)
+    while not judge.done:
+        judge.observe()
+        steering, throttle = policy.act(car.observe())
+        if judge.command(steering, throttle):
             break
         collided = car.step(steering, throttle)
-        steps += 1
-        deviation = car.progress.distance
-        max_dev = max(max_dev, deviation)
-        goal_dist = float(np.hypot(*(car.pose[:2] - scenario.goal_point)))
-        if collided:
-            outcome = 'collision'
-        elif deviation > spec.max_route_deviation:
-            outcome = 'off_route'
-        elif (goal_dist <= spec.goal_radius
-              and car.progress.s >= scenario.goal_s - spec.goal_radius):
-            outcome = 'success'
-        elif car.time_s >= scenario.time_limit:
-            outcome = 'timeout'
-        else:
-            continue
-        break
-    goal_left = float(np.hypot(*(car.pose[:2] - scenario.goal_point)))
-    result = ScenarioResult(name=scenario.name, task=scenario.task, outcome=outcome,
-                            time_s=float(car.time_s), distance_m=float(car.distance),
-                            progress_m=float(car.progress.s), goal_m=goal_left,
-                            max_deviation_m=float(max_dev), steps=steps,
-                            label_steps={k: v for k, v in labels.items() if v})
-    return result
+        # SimCar tracks the route anchor with the judge's window: its projection is reused.
+        judge.update(car.pose, collided=collided, time_s=car.time_s, progress=car.progress)
+    return judge.result(pose=car.pose, time_s=car.time_s, distance_m=car.distance)
 
 
 def evaluate(policy_factory, world, scenarios, seed=0, *, cfg=None, policy_name='policy',
