@@ -36,20 +36,30 @@ class RealtimeCar:
     """The vehicle in a world with its camera and LiDAR (sensor noise seeded as SimCar does)."""
 
     def __init__(self, world, *, start_pose, cfg=None, seed=0):
-        self.world = world
         self.cfg = cfg if cfg is not None else EpisodeConfig()
-        vehicle_cfg = replace(self.cfg.vehicle, dt=1.0 / self.cfg.physics_hz)
-        self.vehicle = Vehicle(world, vehicle_cfg, pose=start_pose)
-        if world.collides(self.vehicle.pose, vehicle_cfg.footprint):
-            raise ValueError(f'start pose {tuple(np.round(self.vehicle.pose, 3))} collides in '
-                             f'world {world.name!r}')
-        # The same per-sensor seeds as episode.SimCar, so a seed means the same noise in both.
-        cam_seed, lidar_seed = np.random.SeedSequence([int(seed), 0x5eed]).generate_state(2)
-        self.camera = Camera(world, replace(self.cfg.camera, seed=int(cam_seed)))
-        self.lidar = Lidar(world, replace(self.cfg.lidar, seed=int(lidar_seed)))
         self.steps = 0
         self._per_scan = self.cfg.substeps_per_scan
         self._per_frame = self.cfg.substeps_per_control
+        self.reset(world, start_pose=start_pose, seed=seed)
+
+    def reset(self, world, *, start_pose, seed=0):
+        """Put the car at rest at ``start_pose`` in ``world`` with fresh sensors seeded ``seed``.
+
+        Time runs on (``steps`` is kept), so stamps never go back across a reset, and the
+        sensors stay on their schedule. Raises ValueError if the pose collides (the car is
+        then left as it was).
+        """
+        vehicle_cfg = replace(self.cfg.vehicle, dt=1.0 / self.cfg.physics_hz)
+        vehicle = Vehicle(world, vehicle_cfg, pose=start_pose)
+        if world.collides(vehicle.pose, vehicle_cfg.footprint):
+            raise ValueError(f'start pose {tuple(np.round(vehicle.pose, 3))} collides in '
+                             f'world {world.name!r}')
+        # The same per-sensor seeds as episode.SimCar, so a seed means the same noise in both.
+        cam_seed, lidar_seed = np.random.SeedSequence([int(seed), 0x5eed]).generate_state(2)
+        self.world = world
+        self.vehicle = vehicle
+        self.camera = Camera(world, replace(self.cfg.camera, seed=int(cam_seed)))
+        self.lidar = Lidar(world, replace(self.cfg.lidar, seed=int(lidar_seed)))
 
     @property
     def sim_ns(self):
