@@ -26,3 +26,17 @@ sim:
     # Bridge-in-the-loop: drive from a virtual Arduino's PWM (run serial_bridge on its port).
     bridge: false
     port_file: ''
+    # Scenario mode: a scenario file (shipped name or YAML path; its world = world above), run
+    # one after the other with outcomes on /sim/outcome; empty = free driving. Filters are
+    # comma-separated (empty: all).
+    scenarios: ''
+    scenario_names: ''
+    tasks: ''
+    # Neutral time after each reset before the scenario clock starts.
+    settle_s: 2.0
+    exit_when_done: false
+    # Before the first scenario: wait for pose, topology_map and a /monet/command publisher
+    # (bridge mode: the board armed), at most stack_timeout_s.
+    wait_for_stack: true
+    stack_timeout_s: 120.0
+    ack_timeout_s: 3.0

@@ -24,8 +24,9 @@ MODES = {
     'replay': ('replay', 'pose', 'topology_map', 'monet', 'interpreter'),
 }
 
-# Nodes whose normal exit ends the run without it being a failure (replay at the end of a bag).
-FINITE_NODES = frozenset({'replay'})
+# Nodes whose normal exit ends the run without it being a failure: replay at the end of a bag,
+# sim after its last scenario (exit_when_done).
+FINITE_NODES = frozenset({'replay', 'sim'})
 
 
 def config_dir():

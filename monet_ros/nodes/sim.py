@@ -5,15 +5,21 @@ publishes /scan, /sim/ground_truth_pose (and /localization/pose if asked) with s
 node clock; camera frames are rendered in a worker (newest pose wins) and published on
 /camera/image_raw. The car follows /monet/command (stale -> neutral) or, in bridge-in-the-loop
 mode, the PWM of a virtual Arduino on a pty that the serial_bridge node drives.
+In scenario mode (parameter ``scenarios``) sim.scenario_runner runs scripted scenarios one after
+another: the start pose goes out on /initialpose, the goal on /route/goal, each outcome (judged
+by the offline evaluator's rules) on /sim/outcome, and at the end a summary on /sim/summary.
 """
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+import json
+import math
 import os
 import pathlib
 import sys
 import threading
 import time
 
-from geometry_msgs.msg import PoseStamped, TwistStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image, LaserScan
@@ -26,7 +32,9 @@ from monet_ros.nodes.diagnostics import Diagnostics
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.sim.episode import EpisodeConfig
+from monet_ros.sim.judge import OUTCOMES
 from monet_ros.sim.realtime import CommandHold, NEUTRAL, RealtimeCar, StepClock
+from monet_ros.sim.scenario_runner import Event, route_goal, ScenarioRunner
 
 NODE_NAME = 'sim'
 IMAGE_TOPIC = '/camera/image_raw'
@@ -36,6 +44,15 @@ LOCALIZATION_TOPIC = '/localization/pose'
 COLLISION_TOPIC = '/sim/collision'
 COMMAND_TOPIC = '/monet/command'
 PORT_TOPIC = '/sim/serial_port'
+INITIAL_POSE_TOPIC = '/initialpose'
+GOAL_TOPIC = '/route/goal'
+SCENARIO_TOPIC = '/sim/scenario'
+OUTCOME_TOPIC = '/sim/outcome'
+SUMMARY_TOPIC = '/sim/summary'
+# Scenario mode: the start pose is announced again this often while the stack settles.
+ANNOUNCE_PERIOD_S = 0.5
+# Start-pose covariance (x, y, yaw variances): the pose is known exactly, as RViz's estimate is.
+_INITIAL_VARIANCES = (0.01, 0.01, 0.005)
 
 
 @dataclass
@@ -75,6 +92,27 @@ class SimParams:
     port_file: str = field(default='', metadata=param(
         "Bridge mode: write the virtual Arduino's port path to this file (also published "
         'latched on /sim/serial_port)'))
+    scenarios: str = field(default='', metadata=param(
+        'Scenario mode: a shipped scenario file name or a YAML path (empty: free driving); its '
+        'world must be the world parameter'))
+    scenario_names: str = field(default='', metadata=param(
+        'Scenario mode: run only these scenarios, comma-separated (empty: all)'))
+    tasks: str = field(default='', metadata=param(
+        'Scenario mode: run only scenarios of these tasks, comma-separated (empty: all)'))
+    settle_s: float = field(default=2.0, metadata=param(
+        'Scenario mode: neutral time after each reset before the scenario clock starts (the '
+        'stack re-seeds its pose and plans the route)', range=(0.0, 60.0)))
+    exit_when_done: bool = field(default=False, metadata=param(
+        'Scenario mode: exit with status 0 after the last scenario (else keep the car parked)'))
+    wait_for_stack: bool = field(default=True, metadata=param(
+        'Scenario mode: start the first settle time only once /initialpose and /route/goal '
+        'have subscribers and /monet/command a publisher (bridge mode: also the board armed)'))
+    stack_timeout_s: float = field(default=120.0, metadata=param(
+        'Scenario mode: stop waiting for the stack after this long and start anyway',
+        range=(0.0, 3600.0)))
+    ack_timeout_s: float = field(default=3.0, metadata=param(
+        'Scenario mode, exit_when_done: wait this long for subscribers to acknowledge the '
+        'outcomes and summary before exiting', range=(0.0, 60.0)))
 
 
 PARAMS = SimParams
@@ -91,8 +129,10 @@ class SimNode(Node):
                                 lidar_hz=p.lidar_rate_hz)
         except (ParameterException, ValueError) as exc:
             raise StartupError(f'sim: parameter: {exc}') from None
+        self._runner = None
         self._car = self._build_car(p, cfg)
         self._lock = threading.Lock()
+        self._invalid_pending = False
         self._hold = CommandHold(p.command_timeout_s)
         self._diag = Diagnostics(self)
         self._diag.set('world', f'{self._car.world.name} seed {p.seed}')
@@ -103,6 +143,8 @@ class SimNode(Node):
                          if p.publish_localization else None)
         self._collision_pub = self.create_publisher(Bool, COLLISION_TOPIC, qos.LATCHED)
         self._collision_pub.publish(Bool(data=False))
+        if self._runner is not None:
+            self._init_scenario_mode()
         self._arduino = None
         self._port_file = None
         if p.bridge:
@@ -114,12 +156,16 @@ class SimNode(Node):
         self._stop = threading.Event()
         self._start_ns = self.get_clock().now().nanoseconds
         self._step_clock = StepClock(p.physics_hz, time.monotonic())
+        if self._runner is not None:
+            self._publish_events()     # the first scenario's reset: start pose, goal
         self._thread = threading.Thread(target=self._run, name='sim-physics', daemon=True)
         self._thread.start()
         x, y, yaw = self._car.pose
         source = f'virtual Arduino {self._arduino.port}' if p.bridge else COMMAND_TOPIC
+        mode = (f', {len(self._runner.scenarios)} scenario(s) of {p.scenarios}'
+                if self._runner is not None else '')
         self.get_logger().info(f'{self._car.world.name}: car at ({x:.2f}, {y:.2f}, '
-                               f'{yaw:.2f} rad), driven by {source}')
+                               f'{yaw:.2f} rad), driven by {source}{mode}')
 
     def _build_car(self, p, cfg):
         from monet_ros.sim.world import load_world
@@ -128,6 +174,8 @@ class SimNode(Node):
             world = load_world(p.world, seed=p.seed, overrides=overrides)
         except (OSError, ValueError) as exc:
             raise StartupError(f'sim: world {p.world!r}: {exc}') from None
+        if p.scenarios:
+            return self._build_runner(p, cfg, world)
         if p.use_spawn_pose:
             pose = (p.spawn_x, p.spawn_y, p.spawn_yaw)
         else:
@@ -139,6 +187,56 @@ class SimNode(Node):
             return RealtimeCar(world, start_pose=pose, cfg=cfg, seed=p.seed)
         except ValueError as exc:
             raise StartupError(f'sim: {exc}') from None
+
+    def _build_runner(self, p, cfg, world):
+        from monet_ros.sim.scenarios import load_scenario_file, load_scenarios
+        tasks = [t.upper() for t in _split(p.tasks)] or None
+        try:
+            written_for = load_scenario_file(p.scenarios).world
+            if written_for != world.name:
+                raise StartupError(
+                    f'sim: scenarios {p.scenarios!r} are written for world {written_for!r}, '
+                    f'not {world.name!r}: set world:={written_for} (on the pose and '
+                    'topology_map nodes too)')
+            scenarios = load_scenarios(p.scenarios, world, p.seed, tasks=tasks)
+        except (OSError, ValueError) as exc:
+            raise StartupError(f'sim: scenarios {p.scenarios!r}: {exc}') from None
+        names = _split(p.scenario_names)
+        if names:
+            known = {sc.name: sc for sc in scenarios}
+            unknown = [n for n in names if n not in known]
+            if unknown:
+                raise StartupError(f'sim: scenarios {p.scenarios!r}: no scenario(s) {unknown}'
+                                   + (f' of tasks {tasks}' if tasks else '')
+                                   + f'; there are {sorted(known)}')
+            scenarios = [known[n] for n in names]
+        if not scenarios:
+            raise StartupError(f'sim: scenarios {p.scenarios!r}: none of tasks {tasks}')
+        try:
+            self._runner = ScenarioRunner(scenarios, cfg=cfg, seed=p.seed, settle_s=p.settle_s,
+                                          announce_period_s=ANNOUNCE_PERIOD_S,
+                                          wait=p.wait_for_stack)
+        except ValueError as exc:
+            raise StartupError(f'sim: scenarios {p.scenarios!r}: {exc}') from None
+        return self._runner.car
+
+    def _init_scenario_mode(self):
+        self._initial_pose_pub = self.create_publisher(PoseWithCovarianceStamped,
+                                                       INITIAL_POSE_TOPIC, qos.COMMAND)
+        self._goal_pub = self.create_publisher(PoseStamped, GOAL_TOPIC, qos.LATCHED)
+        self._scenario_pub = self.create_publisher(String, SCENARIO_TOPIC, qos.LATCHED)
+        self._outcome_pub = self.create_publisher(String, OUTCOME_TOPIC, qos.DECISION)
+        self._summary_pub = self.create_publisher(String, SUMMARY_TOPIC, qos.LATCHED)
+        self._scenarios_started = time.monotonic()
+        self._next_stack_check = 0.0
+        # Every key the physics thread reports is registered here, before the diagnostics
+        # timer first iterates them.
+        self._diag.set('scenarios', self.params.scenarios)
+        self._diag.set('scenario', 'none')
+        self._diag.set('stack', 'waiting' if self._runner.waiting else 'not awaited')
+        self._diag.set('success_rate', '')
+        for key in (*OUTCOMES, 'scenarios_done'):
+            self._diag.count(key, 0)
 
     def _start_arduino(self, p):
         from monet_ros.vehicle.virtual_arduino import VirtualArduino
@@ -164,6 +262,11 @@ class SimNode(Node):
     # ----- commands ------------------------------------------------------------------------
     def _on_command(self, msg):
         steering, throttle, stamp_ns = conv.msg_to_command(msg)
+        if self._runner is not None and not (math.isfinite(steering)
+                                             and math.isfinite(throttle)):
+            # The evaluator's invalid_action: a non-finite command ends a running scenario.
+            with self._lock:
+                self._invalid_pending = True
         age = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9
         if age > self.params.command_timeout_s:
             self._diag.count('stale_commands')
@@ -199,11 +302,19 @@ class SimNode(Node):
         while not self._stop.is_set():
             now = time.monotonic()
             n = clock.due(car.steps, now)
+            stepper = self._runner if self._runner is not None else car
             for _ in range(n):
                 command, state = self._command(now)
-                tick = car.step(*command)
+                if self._runner is not None:
+                    if self._runner.waiting:
+                        self._check_stack(now)
+                    if self._take_invalid():
+                        self._runner.invalid_action()
+                tick = stepper.step(*command)
                 if tick.scan_due or tick.frame_due or tick.collided:
                     self._publish_tick(tick)
+                if self._runner is not None:
+                    self._publish_events()
             if n:
                 self._diag.set('command_state', state)
                 self._diag.set('overruns', clock.overruns)
@@ -221,7 +332,8 @@ class SimNode(Node):
                 frame_id=p.laser_frame_id, scan_time=s.scan_time))
             self._diag.count('scans')
         if tick.frame_due and p.publish_camera:
-            if self._renderer.submit((pose, stamp_ns)):
+            # The camera of this moment: a scenario reset swaps in the next world's camera.
+            if self._renderer.submit((self._car.camera, pose, stamp_ns)):
                 self._diag.count('dropped_frames')
         if tick.scan_due or tick.frame_due:
             # Poses at every scan and every frame: each camera frame has a pose of its stamp.
@@ -236,12 +348,132 @@ class SimNode(Node):
                                'stopped')
 
     def _render(self, item):
-        pose, stamp_ns = item
-        pixels = self._car.render(pose)
+        camera, pose, stamp_ns = item
+        pixels = camera.render(pose)
         self._image_pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns,
                                                     frame_id=self.params.camera_frame_id))
         self._diag.count('frames')
         self._diag.set('render_ms', f'{1000.0 * self._renderer.last_duration_s:.1f}')
+
+    # ----- scenario mode (published from the physics thread, as the sensors are) ------------
+    def _take_invalid(self):
+        with self._lock:
+            invalid, self._invalid_pending = self._invalid_pending, False
+        return invalid
+
+    def _check_stack(self, now):
+        if now < self._next_stack_check:
+            return
+        self._next_stack_check = now + 0.1     # graph queries are not free: 10 Hz is enough
+        missing = []
+        if self._initial_pose_pub.get_subscription_count() < 1:
+            missing.append(f'a subscriber of {INITIAL_POSE_TOPIC} (pose)')
+        if self._goal_pub.get_subscription_count() < 1:
+            missing.append(f'a subscriber of {GOAL_TOPIC} (topology_map)')
+        if self.count_publishers(COMMAND_TOPIC) < 1:
+            missing.append(f'a publisher of {COMMAND_TOPIC} (monet)')
+        if self._arduino is not None:
+            from monet_ros.vehicle.protocol import Mode
+            if self._arduino.mode is not Mode.ARMED:
+                missing.append('the virtual Arduino armed (serial_bridge, /vehicle/arm)')
+        waited = now - self._scenarios_started
+        if missing and waited < self.params.stack_timeout_s:
+            self._diag.set('stack', 'waiting for ' + ', '.join(missing))
+            return
+        if missing:
+            self._diag.problem(f'started the scenarios after {waited:.0f} s without '
+                               + ', '.join(missing))
+        self._diag.set('stack', 'ready' if not missing else 'timed out')
+        self.get_logger().info(f'stack ready after {waited:.1f} s: the first scenario settles '
+                               f'{self.params.settle_s:g} s, then its clock starts')
+        self._runner.release()
+
+    def _stamp_now(self):
+        return self.get_clock().now().nanoseconds
+
+    def _publish_events(self):
+        for event in self._runner.events():
+            getattr(self, f'_on_{event.kind}')(event)
+
+    def _scenario_state(self, event, phase):
+        sc = event.scenario
+        gx, gy, _ = route_goal(sc)
+        state = {'index': event.index, 'total': len(self._runner.scenarios), 'name': sc.name,
+                 'task': sc.task, 'phase': phase, 'world': sc.world.name,
+                 'start': [float(v) for v in sc.start_pose],
+                 'goal': [float(v) for v in sc.goal_point], 'route_goal': [gx, gy],
+                 'time_limit_s': sc.time_limit}
+        self._scenario_pub.publish(String(data=json.dumps(state)))
+        self._diag.set('scenario', f'{event.index + 1}/{state["total"]} {sc.name} ({phase})')
+
+    def _publish_initial_pose(self, scenario):
+        x, y, yaw = (float(v) for v in scenario.start_pose)
+        pose = conv.pose_to_msg(x, y, yaw, stamp_ns=self._stamp_now(),
+                                frame_id=self.params.map_frame_id)
+        msg = PoseWithCovarianceStamped()
+        msg.header = pose.header
+        msg.pose.pose = pose.pose
+        cov = [0.0] * 36
+        cov[0], cov[7], cov[35] = _INITIAL_VARIANCES   # x, y, yaw on the 6x6 diagonal
+        msg.pose.covariance = cov
+        self._initial_pose_pub.publish(msg)
+
+    def _on_reset(self, event):
+        sc = event.scenario
+        self._collision_pub.publish(Bool(data=False))
+        self._publish_initial_pose(sc)
+        gx, gy, gyaw = route_goal(sc)
+        self._goal_pub.publish(conv.pose_to_msg(gx, gy, gyaw, stamp_ns=self._stamp_now(),
+                                                frame_id=self.params.map_frame_id))
+        self._scenario_state(event, 'settle')
+        x, y, yaw = sc.start_pose
+        self.get_logger().info(
+            f'scenario {event.index + 1}/{len(self._runner.scenarios)} {sc.name} ({sc.task}): '
+            f'car at ({x:.2f}, {y:.2f}, {yaw:.2f} rad), route goal ({gx:.2f}, {gy:.2f}), '
+            f'goal point ({sc.goal_point[0]:.2f}, {sc.goal_point[1]:.2f}), settling '
+            f'{self.params.settle_s:g} s')
+
+    def _on_announce(self, event):
+        self._publish_initial_pose(event.scenario)
+
+    def _on_start(self, event):
+        self._scenario_state(event, 'run')
+
+    def _on_result(self, event):
+        r = event.result
+        row = {'index': event.index, 'total': len(self._runner.scenarios),
+               'world': event.scenario.world.name, **asdict(r)}
+        self._outcome_pub.publish(String(data=json.dumps(row)))
+        self._diag.count(r.outcome)
+        self._diag.count('scenarios_done')
+        self.get_logger().info(f'scenario {r.name}: {r.outcome} after {r.time_s:.2f} s, '
+                               f'{r.distance_m:.2f} m, {r.goal_m:.2f} m from the goal')
+
+    def _on_done(self, event):
+        summary = self._runner.summary(
+            policy='bridge' if self.params.bridge else COMMAND_TOPIC,
+            wall_time_s=time.monotonic() - self._scenarios_started)
+        data = summary.to_dict()
+        self._summary_pub.publish(String(data=json.dumps(data)))
+        self._scenario_state(Event('done', event.index, self._runner.scenario), 'done')
+        rate = data['per_task']['all']['rate']
+        self._diag.set('success_rate', f'{rate:.2f}')
+        self.get_logger().info('all scenarios done\n' + summary.table())
+        if self.params.exit_when_done:
+            threading.Thread(target=self._exit_when_acknowledged, name='sim-exit',
+                             daemon=True).start()
+
+    def _exit_when_acknowledged(self):
+        # Reliable subscribers acknowledge on the writer's heartbeat: one deadline for both.
+        deadline = time.monotonic() + self.params.ack_timeout_s
+        for pub in (self._outcome_pub, self._summary_pub):
+            left = max(0.0, deadline - time.monotonic())
+            if not pub.wait_for_all_acked(Duration(seconds=left)):
+                self.get_logger().warning(f'{pub.topic_name}: not every subscriber '
+                                          'acknowledged')
+        self._diag.publish()
+        self.get_logger().info('exit_when_done: exiting')
+        self.context.try_shutdown()
 
     def _on_render_error(self, exc, item):
         self._diag.problem(f'camera render failed: {exc}')
@@ -259,6 +491,10 @@ class SimNode(Node):
             except OSError:
                 pass
         super().destroy_node()
+
+
+def _split(text):
+    return [s.strip() for s in text.split(',') if s.strip()]
 
 
 def main(args=None):
