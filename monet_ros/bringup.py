@@ -122,7 +122,7 @@ class Supervisor:
             print(text, file=self.out, flush=True)
 
     def _relay(self, name, stream):
-        width = max(len(s.name) for s in self.specs)
+        width = 13  # the longest node name, serial_bridge
         for line in stream:
             line = line.rstrip('\n')
             tail = self._tails[name]
@@ -134,17 +134,24 @@ class Supervisor:
         """Start every node in order; raise if one cannot even be spawned."""
         self._say(f'monet-ros up: ROS_DOMAIN_ID={self.env["ROS_DOMAIN_ID"]} '
                   f'ROS_AUTOMATIC_DISCOVERY_RANGE={self.env["ROS_AUTOMATIC_DISCOVERY_RANGE"]}')
-        for spec in self.specs:
-            # Own process group, so a Ctrl-C in the terminal reaches the supervisor only and the
-            # supervisor decides the stop order.
-            proc = subprocess.Popen(spec.cmd, env=self.env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.STDOUT, text=True,
-                                    start_new_session=True)
-            self.procs[spec.name] = proc
-            t = threading.Thread(target=self._relay, args=(spec.name, proc.stdout), daemon=True)
-            t.start()
-            self._threads.append(t)
-            self._say(f'monet-ros up: started {spec.name} (pid {proc.pid})')
+        for spec in list(self.specs):
+            self.launch(spec)
+
+    def launch(self, spec):
+        """Start one node (also one added after start(), e.g. once a port file exists)."""
+        if spec not in self.specs:
+            self.specs.append(spec)
+            self._tails[spec.name] = []
+        # Own process group, so a Ctrl-C in the terminal reaches the supervisor only and the
+        # supervisor decides the stop order.
+        proc = subprocess.Popen(spec.cmd, env=self.env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+        self.procs[spec.name] = proc
+        t = threading.Thread(target=self._relay, args=(spec.name, proc.stdout), daemon=True)
+        t.start()
+        self._threads.append(t)
+        self._say(f'monet-ros up: started {spec.name} (pid {proc.pid})')
+        return proc
 
     def wait(self, timeout_s=None, poll_s=0.2):
         """Block until a node ends, Ctrl-C, or ``timeout_s``; stop all; return an exit status.
@@ -157,7 +164,8 @@ class Supervisor:
         try:
             while True:
                 for spec in self.specs:
-                    rc = self.procs[spec.name].poll()
+                    proc = self.procs.get(spec.name)
+                    rc = None if proc is None else proc.poll()
                     if rc is not None:
                         self.ended = (spec.name, rc)
                         status = self._report_end(spec, rc)
