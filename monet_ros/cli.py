@@ -27,6 +27,7 @@ SUBCOMMANDS = {
     'up': ('monet_ros.bringup', 'Start the stack (robot, sim, replay BAG): a process per node'),
     'extract-features': ('monet_ros.interpret.features',
                          'Latent features of a checkpoint over a dataset split, with RSM scores'),
+    'demo': ('monet_ros.demo', 'The main job: collect, evaluate, run the ROS stack closed loop'),
 }
 
 

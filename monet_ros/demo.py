@@ -1,0 +1,188 @@
+"""``monet-ros demo`` (what ``make demo`` runs): the whole pipeline on its built-in default.
+
+1. collect a short expert drive in the simulator (rosbag2), the way training data is made;
+2. closed-loop success per task of the shipped reference model on the held-out world
+   (ROS-free evaluator, the ONNX model);
+3. the ROS 2 stack closed loop on the held-out world, one process per node: sim (scenario mode,
+   hosting a virtual Arduino), pose, topology_map, monet, interpreter and serial_bridge talking
+   to the virtual Arduino over a pseudo-terminal, with record writing the run to a bag;
+4. a report from that bag: success per task through the stack, command latency, and a Fig. 7
+   style PNG (camera + saliency, probabilities, entropy, steering over time).
+Everything is written under --out (default out/demo). DDS stays on loopback.
+"""
+import json
+import pathlib
+import shutil
+import sys
+import time
+
+# Scenarios run through the ROS stack: one per task keeps the demo within its time budget.
+STACK_SCENARIOS = ('st_link_narrow', 'si_fourway_north', 'lt_fourway_to_west',
+                   'rt_fourway_to_east', 'ca_east_wide')
+RECORD_TOPICS = ('/camera/image_raw', '/monet/command', '/monet/saliency',
+                 '/monet/decision/probabilities', '/monet/decision/entropy',
+                 '/monet/decision/label', '/sim/outcome', '/sim/ground_truth_pose',
+                 '/localization/pose', '/vehicle/mode')
+
+
+def add_arguments(parser):
+    """Options of ``monet-ros demo``."""
+    parser.add_argument('--out', default='out/demo', help='output folder (default: %(default)s)')
+    parser.add_argument('--collect-minutes', type=float, default=1.0,
+                        help='sim minutes of expert driving to record (default: %(default)s)')
+    parser.add_argument('--per-task', type=int, default=3,
+                        help='held-out scenarios per task for the offline evaluation')
+    parser.add_argument('--stack-scenarios', default=','.join(STACK_SCENARIOS),
+                        help='comma-separated held-out scenarios to run through the ROS stack')
+    parser.add_argument('--stack-timeout', type=float, default=300.0,
+                        help='give up on the stack run after this many seconds')
+    parser.add_argument('--skip', default='', help='comma-separated steps to skip: '
+                        'collect,evaluate,stack')
+
+
+def _say(text):
+    print(f'[demo] {text}', flush=True)
+
+
+def step_collect(out, minutes):
+    """Record a short expert drive; return its summary as a dict."""
+    from monet_ros.sim.collect import collect, load_collect_config
+    bag = out / 'collect_bag'
+    if bag.exists():
+        shutil.rmtree(bag)
+    cfg = load_collect_config(overrides={'world': 'env1', 'minutes': minutes, 'seed': 0})
+    summary = collect(cfg, bag)
+    _say(f'collected {summary.frames} frames, {summary.scans} scans, {summary.distance_m:.0f} m '
+         f'in {summary.wall_s:.1f} s ({summary.frames_per_wall_s:.0f} frames/s) -> {bag}')
+    return {'bag': str(bag), 'frames': summary.frames, 'scans': summary.scans,
+            'wall_s': summary.wall_s, 'frames_per_wall_s': summary.frames_per_wall_s,
+            'collisions': summary.collisions, 'tasks': summary.tasks}
+
+
+def step_evaluate(out, model_path, per_task):
+    """Offline closed-loop evaluation of the reference model; return the results dict."""
+    from monet_ros.sim.evaluate import evaluate, policy_factory_for
+    from monet_ros.sim.scenarios import load_scenarios
+    from monet_ros.sim.tasks import TASKS
+    from monet_ros.sim.world import load_world
+
+    world = load_world('heldout', 0)
+    scenarios = load_scenarios('heldout', world, 0)
+    chosen = [s for t in TASKS for s in [s for s in scenarios if s.task == t][:per_task]]
+    factory, name = policy_factory_for(str(model_path))
+    _say(f'evaluating {name} on {len(chosen)} held-out scenarios (ROS-free, no DDS)')
+    results = evaluate(factory, world, chosen, seed=0, policy_name=name)
+    print(results.table(), flush=True)
+    data = results.to_dict()
+    (out / 'offline_evaluation.json').write_text(json.dumps(data, indent=2))
+    return data
+
+
+def step_stack(out, refs, scenario_names, timeout_s):
+    """Run the ROS stack closed loop on the held-out world and record it; return the bag path."""
+    from monet_ros.bringup import NodeSpec, node_specs, Supervisor
+
+    port_file = out / 'arduino_port'
+    bag = out / 'stack_bag'
+    for p in (port_file, bag):
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+    params = {
+        'sim': {'world': 'heldout', 'seed': 0, 'scenarios': 'heldout',
+                'scenario_names': scenario_names, 'exit_when_done': True, 'bridge': True,
+                'port_file': str(port_file)},
+        # The scenarios place their own boxes: localise against the walls alone.
+        'pose': {'world': 'heldout', 'seed': 0, 'obstacle_count': 0},
+        'topology_map': {'world': 'heldout'},
+        'monet': {'model_path': str(refs['monet_ref.onnx'])},
+        'interpreter': {'decoder_path': str(refs['decoder.json'])},
+        'serial_bridge': {'arm_on_start': True},
+    }
+    specs = {s.name: s for s in node_specs('sim', params=params)}
+    record = NodeSpec(name='record', cmd=[
+        sys.executable, '-m', 'monet_ros.nodes.record', '--ros-args',
+        '-p', f'output:={bag}', '-p', f'topics:={",".join(RECORD_TOPICS)}'])
+    sup = Supervisor([specs['sim'], record])
+    sup.start()
+    # The bridge can only open the virtual Arduino once the sim has created it.
+    deadline = time.monotonic() + 60.0
+    while not (port_file.is_file() and port_file.read_text().strip()):
+        if time.monotonic() > deadline or not all(p.poll() is None for p in sup.procs.values()):
+            sup.stop()
+            raise RuntimeError(f'the sim did not write {port_file} (see its output above)')
+        time.sleep(0.2)
+    port = port_file.read_text().strip()
+    bridge = specs['serial_bridge']
+    bridge.cmd += ['-p', f'port:={port}']
+    for name in ('pose', 'topology_map', 'monet', 'interpreter'):
+        sup.launch(specs[name])
+    sup.launch(bridge)
+    status = sup.wait(timeout_s=timeout_s)
+    if sup.ended is None or sup.ended[0] != 'sim' or status != 0:
+        raise RuntimeError(f'the stack run did not finish its scenarios (status {status}, '
+                           f'ended: {sup.ended})')
+    return bag
+
+
+def run(args):
+    """Run the demo steps and print the report; return the exit status."""
+    from monet_ros import reference
+    from monet_ros.interpret.stack_report import write_report
+
+    out = pathlib.Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    skip = {s.strip() for s in args.skip.split(',') if s.strip()}
+    t0 = time.monotonic()
+    try:
+        refs = reference.verify()
+    except reference.ReferenceError as exc:
+        print(f'monet-ros demo: {exc}', file=sys.stderr)
+        return 2
+    report = {'reference': {k: reference.sha256(v) for k, v in refs.items()}}
+    if 'collect' not in skip:
+        report['collect'] = step_collect(out, args.collect_minutes)
+    if 'evaluate' not in skip:
+        report['offline_evaluation'] = step_evaluate(out, refs['monet_ref.onnx'],
+                                                     args.per_task)['per_task']
+    if 'stack' not in skip:
+        try:
+            bag = step_stack(out, refs, args.stack_scenarios, args.stack_timeout)
+        except RuntimeError as exc:
+            print(f'monet-ros demo: {exc}', file=sys.stderr)
+            return 1
+        stack = write_report(bag, out)
+        report['stack'] = {k: stack[k] for k in ('success_per_task', 'command_latency',
+                                                 'camera_frames', 'decisions', 'figure')
+                           if k in stack}
+    report['wall_s'] = time.monotonic() - t0
+    (out / 'demo_report.json').write_text(json.dumps(report, indent=2))
+    _print_summary(report, out)
+    return 0
+
+
+def _print_summary(report, out):
+    lines = ['', '=== monet-ros demo report ===']
+    if 'collect' in report:
+        c = report['collect']
+        lines.append(f'collection: {c["frames"]} frames at {c["frames_per_wall_s"]:.0f} frames/s')
+    if 'offline_evaluation' in report:
+        lines.append('closed loop, held-out world, ROS-free evaluator (success/total):')
+        lines += [f'  {t:>3}: {v["success"]}/{v["total"]}'
+                  for t, v in report['offline_evaluation'].items()]
+    if 'stack' in report:
+        s = report['stack']
+        lines.append('closed loop through the ROS stack + serial bridge + virtual Arduino:')
+        lines += [f'  {t:>3}: {v["success"]}/{v["total"]}'
+                  for t, v in s['success_per_task'].items()]
+        lat = s['command_latency']
+        if lat.get('count'):
+            lines.append(f'command latency camera stamp -> command received: median '
+                         f'{lat["median_ms"]:.1f} ms, p95 {lat["p95_ms"]:.1f} ms '
+                         f'({lat["count"]} commands)')
+        lines.append(f'decisions for {s["decisions"]} of {s["camera_frames"]} camera frames')
+        if 'figure' in s:
+            lines.append(f'figure: {s["figure"]}')
+    lines.append(f'report: {out / "demo_report.json"} ({report["wall_s"]:.0f} s)')
+    print('\n'.join(lines), flush=True)
