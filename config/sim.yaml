@@ -39,4 +39,4 @@ sim:
     # (bridge mode: the board armed), at most stack_timeout_s.
     wait_for_stack: true
     stack_timeout_s: 120.0
-    ack_timeout_s: 3.0
+    ack_timeout_s: 5.0

@@ -110,7 +110,7 @@ class SimParams:
     stack_timeout_s: float = field(default=120.0, metadata=param(
         'Scenario mode: stop waiting for the stack after this long and start anyway',
         range=(0.0, 3600.0)))
-    ack_timeout_s: float = field(default=3.0, metadata=param(
+    ack_timeout_s: float = field(default=5.0, metadata=param(
         'Scenario mode, exit_when_done: wait this long for subscribers to acknowledge the '
         'outcomes and summary before exiting', range=(0.0, 60.0)))
 
@@ -464,6 +464,11 @@ class SimNode(Node):
                              daemon=True).start()
 
     def _exit_when_acknowledged(self):
+        # The car is parked for good: stop stepping and rendering first, so nothing publishes
+        # into a context that is shutting down.
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        self._renderer.stop()
         # Reliable subscribers acknowledge on the writer's heartbeat: one deadline for both.
         deadline = time.monotonic() + self.params.ack_timeout_s
         for pub in (self._outcome_pub, self._summary_pub):
