@@ -38,6 +38,7 @@ data:
 seed: 0
 batch_size: 512        # global batch over all ranks
 max_steps: 650000
+stop_step: 0           # stop early here (0 = max_steps); the lr schedule still spans max_steps
 eval_every: 2000
 checkpoint_every: 10000
 keep_checkpoints: 3

@@ -45,6 +45,17 @@ def test_overfits_a_tiny_batch(tmp_path):
     assert row['train_l1'] < before / 3
 
 
+def test_stop_step_keeps_the_long_schedule(tmp_path):
+    """stop_step halts early with the learning rate of the max_steps schedule at that step."""
+    cfg = tiny_cfg('batch_size=8', 'max_steps=10', 'stop_step=4', 'eval_every=2',
+                   'schedule.kind=linear', 'schedule.final_factor=0.0', 'optim.lr=1e-3')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path)
+    trainer.fit()
+    assert trainer.step == 4
+    assert trainer.optimizer.param_groups[0]['lr'] == pytest.approx(1e-3 * (1 - 4 / 10))
+
+
 def _run(out_dir, cfg, data, resume=None):
     trainer = Trainer(cfg, train_set=data['train'], val_set=data['val'], out_dir=out_dir)
     trainer.fit(resume=resume)

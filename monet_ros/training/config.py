@@ -87,6 +87,9 @@ class TrainConfig:
     # Global batch (all ranks together); each of W ranks takes batch_size / W.
     batch_size: int = 512
     max_steps: int = 650_000
+    # Stop early at this step (0: at max_steps); the schedule still spans max_steps, so a run
+    # can be stopped, then resumed with other data or a longer max_steps.
+    stop_step: int = 0
     # Evaluate (metrics.csv row, best checkpoint) and checkpoint every so many steps; both also
     # happen at the last step.
     eval_every: int = 2000
@@ -108,7 +111,7 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
-        for name in ('keep_checkpoints', 'max_val_batches', 'threads'):
+        for name in ('keep_checkpoints', 'max_val_batches', 'threads', 'stop_step'):
             if getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0')
         if not 0 <= self.seed < 2 ** 32:

@@ -339,7 +339,7 @@ class Trainer:
 
     # ---- the loop ---------------------------------------------------------------------------
     def fit(self, resume=None):
-        """Train to ``cfg.max_steps`` (optionally resuming from a checkpoint path).
+        """Train to ``cfg.max_steps`` or ``cfg.stop_step`` (optionally resuming from a checkpoint).
 
         Returns the last metrics row.
         """
@@ -351,8 +351,9 @@ class Trainer:
         bar = tqdm(total=cfg.max_steps, initial=self.step, disable=not show, dynamic_ncols=True,
                    desc='train')
         row = self.rows[-1] if self.rows else {}
+        end = min(cfg.max_steps, cfg.stop_step or cfg.max_steps)
         try:
-            while self.step < cfg.max_steps:
+            while self.step < end:
                 epoch, skip = divmod(self.step, self.steps_per_epoch)
                 for batch in self._epoch_batches(epoch, skip):
                     values = self.train_step(batch)
@@ -360,7 +361,7 @@ class Trainer:
                     if self.step % cfg.log_every == 0:
                         bar.set_postfix(loss=f'{values["total"]:.4f}',
                                         lr=f'{self.optimizer.param_groups[0]["lr"]:.2e}')
-                    last = self.step >= cfg.max_steps
+                    last = self.step >= end
                     if self.step % cfg.eval_every == 0 or last:
                         row = self.evaluate()
                         if self.is_main and not cfg.quiet:
