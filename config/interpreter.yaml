@@ -1,7 +1,7 @@
 # interpreter node (monet_ros/nodes/interpreter.py, InterpreterParams): values equal the
-# dataclass defaults. decoder_path is required: set it per run, e.g.
+# dataclass defaults. decoder_path: a decoder JSON, or "reference" for the shipped one; e.g.
 # -p decoder_path:=/opt/monet/decoder.json -p checkpoint_sha256:=<sha256 of the model>
 interpreter:
   ros__parameters:
-    decoder_path: ''
+    decoder_path: reference
     checkpoint_sha256: ''

@@ -1,8 +1,8 @@
 # monet node (monet_ros/nodes/monet.py, MonetParams): values equal the dataclass defaults.
-# model_path is required: set it per car, e.g. -p model_path:=/opt/monet/model.onnx
+# model_path: a .pt checkpoint or .onnx export, or "reference" for the shipped model.
 monet:
   ros__parameters:
-    model_path: ''
+    model_path: reference
     model_sha256: ''
     backend: auto
     num_threads: 0

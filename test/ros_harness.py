@@ -89,6 +89,8 @@ def _param_text(value):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
         return '[' + ','.join(_param_text(v) for v in value) + ']'
+    if value == '':
+        return "''"
     return str(value)
 
 

@@ -117,7 +117,7 @@ def test_unusable_decoder_fails_at_start_with_one_line(decoder_file, tmp_path, c
     elif case == 'sha_mismatch':
         params, expect = {'decoder_path': str(path), 'checkpoint_sha256': 'ab' * 32}, SHA
     elif case == 'unset':
-        params, expect = {}, 'decoder_path'
+        params, expect = {'decoder_path': ''}, 'decoder_path'
     with NodeProcess('interpreter', params=params) as node:
         assert node.wait(timeout=30.0) == 1
     fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]

@@ -241,7 +241,7 @@ def test_unusable_model_fails_at_start_with_one_line(models, tmp_path, case):
     elif case == 'sha_mismatch':
         params = {'model_path': str(models['pt']), 'model_sha256': 'ab' * 32}
     elif case == 'unset':
-        params = {}
+        params = {'model_path': ''}
     with NodeProcess('monet', params=params) as node:
         assert node.wait(timeout=30.0) == 1
     lines = [line for line in node.output.splitlines() if line.strip()]

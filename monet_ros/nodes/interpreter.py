@@ -10,6 +10,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from std_msgs.msg import Float32, Float32MultiArray, String
 
+from monet_ros import reference
 from monet_ros.interpret.decoder import DecoderError, load_decoder
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -30,8 +31,9 @@ FEATURE = 'latent_decision'
 class InterpreterParams:
     """Parameters of the interpreter node (read once at start-up)."""
 
-    decoder_path: str = field(default='', metadata=param(
-        'Decoder JSON written by monet-ros fit-decoder (required)'))
+    decoder_path: str = field(default='reference', metadata=param(
+        'Decoder JSON written by monet-ros fit-decoder, or "reference" for the shipped one '
+        '(checked against its SHA256SUMS)'))
     checkpoint_sha256: str = field(default='', metadata=param(
         'SHA-256 of the model checkpoint in use; a decoder fitted on another is refused '
         '(empty: not checked)'))
@@ -54,6 +56,12 @@ class InterpreterNode(Node):
             self.destroy_node()
             raise StartupError('interpreter: parameter decoder_path is not set (a decoder JSON '
                                'from monet-ros fit-decoder)')
+        try:
+            if p.decoder_path == 'reference':
+                p.decoder_path = str(reference.verify(['decoder.json'])['decoder.json'])
+        except reference.ReferenceError as exc:
+            self.destroy_node()
+            raise StartupError(f'interpreter: decoder_path reference: {exc}') from None
         try:
             self.decoder = load_decoder(p.decoder_path, p.checkpoint_sha256 or None)
         except DecoderError as exc:

@@ -15,6 +15,7 @@ from std_msgs.msg import Float32MultiArray
 
 from monet_ros.handoff import LatestWorker
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
+from monet_ros import reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
@@ -32,8 +33,9 @@ SALIENCY_TOPIC = '/monet/saliency'
 class MonetParams:
     """Parameters of the monet node (read once at start-up)."""
 
-    model_path: str = field(default='', metadata=param(
-        'Trained policy: a .pt checkpoint or an .onnx export (required)'))
+    model_path: str = field(default='reference', metadata=param(
+        'Trained policy: a .pt checkpoint, an .onnx export, or "reference" for the shipped '
+        'model (checked against its SHA256SUMS)'))
     model_sha256: str = field(default='', metadata=param(
         'Expected SHA-256 of the model file; a file of another hash is refused (empty: any)'))
     backend: str = field(default='auto', metadata=param(
@@ -78,6 +80,12 @@ class MonetNode(Node):
             self.destroy_node()
             raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
                                'an .onnx export)')
+        try:
+            if p.model_path == 'reference':
+                p.model_path = str(reference.verify(['monet_ref.onnx'])['monet_ref.onnx'])
+        except reference.ReferenceError as exc:
+            self.destroy_node()
+            raise StartupError(f'monet: model_path reference: {exc}') from None
         try:
             self.policy = Policy.load(p.model_path, expected_sha256=p.model_sha256 or None,
                                       backend=p.backend, num_threads=p.num_threads)
