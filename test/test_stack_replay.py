@@ -13,6 +13,7 @@ import time
 import numpy as np
 import pytest
 import torch
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -82,8 +83,9 @@ def _stack_params(a):
                  'use_initial_pose': True, 'initial_x': first[0], 'initial_y': first[1],
                  'initial_yaw': first[2]},
         'topology_map': {'use_sim_time': True, 'world': 'env1'},
+        # One intra-op thread: on a busy 2-core machine a second one mostly waits for a core.
         'monet': {'use_sim_time': True, 'model_path': str(a['model']),
-                  'model_sha256': a['sha']},
+                  'model_sha256': a['sha'], 'num_threads': 1},
         'interpreter': {'decoder_path': str(a['decoder']), 'checkpoint_sha256': a['sha']},
     }
 
@@ -120,6 +122,7 @@ def test_replayed_drive_gets_a_decision_for_nearly_every_frame(artefacts):
                                 (TwistStamped, CMD)):
             probe.subscribe(msg_type, topic, DEEP_RELIABLE)
         probe.subscribe(String, '/monet/decision/classes', qos.LATCHED)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         probe.subscribe(PoseStamped, POSE, DEEP_BEST_EFFORT)
         probe.subscribe(Image, MAP, DEEP_BEST_EFFORT)
         goal_pub = probe.publisher(PoseStamped, '/route/goal', qos.LATCHED)
@@ -149,6 +152,11 @@ def test_replayed_drive_gets_a_decision_for_nearly_every_frame(artefacts):
     cmds = probe.messages(CMD)
     print(f'{n} frames replayed at rate {RATE}: {len(probs)} probabilities, {len(ents)} '
           f'entropies, {len(labels)} labels, {len(cmds)} commands')
+    missed = [k for k, f in enumerate(frames) if f not in set(
+        conv.stamp_to_ns(m.header.stamp) for m in cmds)]
+    print('missed frame indices:', missed)
+    print('monet:', _status(probe, 'monet'))
+    print('pose:', _status(probe, 'pose'))
     for got in (probs, ents, labels, cmds):
         assert 0.95 * n <= len(got) <= n, (len(got), n, text[-3000:])
     # Commands carry the stamp of the frame they were computed from, each at most once.
@@ -175,6 +183,15 @@ def test_replayed_drive_gets_a_decision_for_nearly_every_frame(artefacts):
     maps = probe.messages(MAP)
     assert len(maps) >= 0.8 * len(truth)
     assert (maps[0].encoding, maps[0].height, maps[0].width) == ('rgb8', 64, 64)
+
+
+def _status(probe, name):
+    """The newest /diagnostics values of node ``name``."""
+    for msg in reversed(probe.messages('/diagnostics')):
+        for status in msg.status:
+            if status.name == name:
+                return {kv.key: kv.value for kv in status.values if not kv.key.endswith('_per_s')}
+    return {}
 
 
 def _settle(probe, topic, quiet_s=2.0, timeout_s=20.0):
