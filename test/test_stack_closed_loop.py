@@ -19,13 +19,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 from std_msgs.msg import Bool, String
 
-from monet_ros import bringup
+from monet_ros import bringup, reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from ros_harness import Probe
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-REFERENCE = ROOT / 'monet_ros' / 'reference' / 'monet_ref.pt'
+REFERENCE = reference.CHECKPOINT       # monet_ros/reference/monet_ref.pt
 # heldout's south corridor (centre line y = 1.2, 2.4 m wide), east-bound. The model drives the
 # shipped scenario from the 'start' spawn (3.5, 1.2, 0) to (15, 1.2); the scripted driver one
 # that starts 0.4 m right of the centre line, turned 8 deg further away from it, so it succeeds
@@ -173,6 +173,8 @@ def test_reference_model_reaches_the_goal(tmp_path):
     """The whole sim stack with the shipped reference MoNet driving: success, labels published."""
     from monet_ros.interpret.decoder import fit_decoder
     from monet_ros.training.checkpoint import file_sha256, load_checkpoint, model_config_of
+    if reference.SUMS.is_file() and REFERENCE.name in reference.recorded_sums():
+        reference.verify([REFERENCE.name])       # a corrupted or swapped file fails here
     sha = file_sha256(REFERENCE)
     decoder = _reference_decoder(sha)
     if decoder is None:
@@ -195,12 +197,10 @@ def test_reference_model_reaches_the_goal(tmp_path):
 
 
 def _reference_decoder(sha):
-    """A decoder JSON shipped beside the reference checkpoint and fitted on it, if any."""
+    """The shipped decoder.json if it was fitted on this checkpoint, else None."""
     from monet_ros.interpret.decoder import DecoderError, load_decoder
-    for path in sorted(REFERENCE.parent.glob('*.json')):
-        try:
-            load_decoder(path, sha)
-        except DecoderError:
-            continue
-        return path
-    return None
+    try:
+        load_decoder(reference.DECODER, sha)
+    except DecoderError:
+        return None
+    return reference.DECODER
