@@ -5,7 +5,7 @@ monet:
     model_path: reference
     model_sha256: ''
     backend: auto
-    num_threads: 0
+    num_threads: 1
     map_tolerance_s: 0.2
     map_buffer_size: 20
     max_frame_age_s: 0.5

@@ -40,8 +40,10 @@ class MonetParams:
         'Expected SHA-256 of the model file; a file of another hash is refused (empty: any)'))
     backend: str = field(default='auto', metadata=param(
         f'Runtime, one of {", ".join(BACKENDS)} (auto: by the file suffix)'))
-    num_threads: int = field(default=0, metadata=param(
-        'CPU threads of the runtime (0: the library default)', range=(0, 64)))
+    num_threads: int = field(default=1, metadata=param(
+        'CPU threads of the runtime (0: the library default). One keeps up (ONNX ~3 ms/frame) '
+        'and leaves the other cores to the sensors; more made the worker drop frames in bursts',
+        range=(0, 64)))
     map_tolerance_s: float = field(default=0.2, metadata=param(
         'Largest stamp gap between a frame and the topology map it is paired with',
         range=(0.001, 10.0)))
