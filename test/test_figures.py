@@ -10,7 +10,7 @@ PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 def test_timeline_png(tmp_path):
     """A timeline with snapshots is a PNG of the expected pixel size."""
     t = np.linspace(0, 10, 50)
-    p = np.abs(np.stack([np.sin(t), np.cos(t), t * 0 + 0.1, t * 0 + 0.2], 1))
+    p = np.abs(np.stack([np.sin(t), np.cos(t), t * 0 + 0.1, t * 0 + 0.2], 1)) + 1e-3
     p /= p.sum(1, keepdims=True)
     ent = -(p * np.log(p)).sum(1)
     snap = [(2.0, np.zeros((224, 224), np.uint8), np.eye(224)),
