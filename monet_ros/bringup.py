@@ -24,6 +24,9 @@ MODES = {
     'replay': ('replay', 'pose', 'topology_map', 'monet', 'interpreter'),
 }
 
+# What replay mode plays by default (override with --param replay.topics=...).
+REPLAY_TOPICS = '/camera/image_raw,/scan,/route/goal'
+
 # Nodes whose normal exit ends the run without it being a failure: replay at the end of a bag,
 # sim after its last scenario (exit_when_done).
 FINITE_NODES = frozenset({'replay', 'sim'})
@@ -247,7 +250,11 @@ def run(args):
                 raise ValueError('replay mode needs a BAG argument')
             if not os.path.exists(args.bag):
                 raise ValueError(f'{args.bag}: no such bag')
-            params.setdefault('replay', {})['bag'] = os.path.abspath(args.bag)
+            replay = params.setdefault('replay', {})
+            replay['bag'] = os.path.abspath(args.bag)
+            # The stack computes pose and map itself: replay the sensors (and a recorded goal),
+            # not the recorded /localization/pose or /topology_map, which would be duplicated.
+            replay.setdefault('topics', REPLAY_TOPICS)
         elif args.bag:
             raise ValueError(f'a BAG argument only makes sense in replay mode, not {args.mode}')
         specs = node_specs(args.mode, params=params, overlay=args.overlay)

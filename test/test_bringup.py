@@ -87,3 +87,20 @@ def test_parse_param():
     assert bringup.parse_param('monet.model=/a/b.pt') == ('monet', 'model', '/a/b.pt')
     with pytest.raises(ValueError):
         bringup.parse_param('seed=3')
+
+
+def test_replay_mode_plays_sensors_only_by_default(tmp_path, capsys):
+    """up replay BAG passes the bag and replays camera, scan and goal unless told otherwise."""
+    from monet_ros import cli
+    bag = tmp_path / 'bag'
+    bag.mkdir()
+    assert cli.main(['up', 'replay', str(bag), '--print']) == 0
+    out = capsys.readouterr().out
+    replay = [line for line in out.splitlines() if line.startswith('replay:')][0]
+    assert f'bag:={bag}' in replay and f'topics:={bringup.REPLAY_TOPICS}' in replay
+    assert 'serial_bridge' not in out
+    assert cli.main(['up', 'replay', str(bag), '--print',
+                     '--param', 'replay.topics=/scan']) == 0
+    assert 'topics:=/scan' in capsys.readouterr().out
+    assert cli.main(['up', 'replay', str(tmp_path / 'absent')]) == 2
+    assert cli.main(['up', 'replay']) == 2
