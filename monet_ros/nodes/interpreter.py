@@ -57,8 +57,7 @@ class InterpreterNode(Node):
             raise StartupError('interpreter: parameter decoder_path is not set (a decoder JSON '
                                'from monet-ros fit-decoder)')
         try:
-            if p.decoder_path == 'reference':
-                p.decoder_path = str(reference.verify(['decoder.json'])['decoder.json'])
+            p.decoder_path = reference.resolve(p.decoder_path, 'decoder.json')
         except reference.ReferenceError as exc:
             self.destroy_node()
             raise StartupError(f'interpreter: decoder_path reference: {exc}') from None

@@ -83,8 +83,7 @@ class MonetNode(Node):
             raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
                                'an .onnx export)')
         try:
-            if p.model_path == 'reference':
-                p.model_path = str(reference.verify(['monet_ref.onnx'])['monet_ref.onnx'])
+            p.model_path = reference.resolve(p.model_path, 'monet_ref.onnx')
         except reference.ReferenceError as exc:
             self.destroy_node()
             raise StartupError(f'monet: model_path reference: {exc}') from None

@@ -54,3 +54,8 @@ def verify(names=None):
                                  f'{sums[name]}')
         out[name] = path
     return out
+
+
+def resolve(value, name):
+    """Return ``value``, or the verified path of the shipped file ``name`` if it is 'reference'."""
+    return str(verify([name])[name]) if value == 'reference' else value
