@@ -1,0 +1,50 @@
+"""The shipped reference files: hash checking, and that model, export and decoder belong together."""
+import hashlib
+import json
+
+import pytest
+
+from monet_ros import reference
+
+
+@pytest.fixture
+def fake_ref(tmp_path, monkeypatch):
+    (tmp_path / 'decoder.json').write_text('{}')
+    digest = hashlib.sha256(b'{}').hexdigest()
+    (tmp_path / 'SHA256SUMS').write_text(f'{digest}  decoder.json\n')
+    monkeypatch.setattr(reference, 'HERE', tmp_path)
+    monkeypatch.setattr(reference, 'SUMS', tmp_path / 'SHA256SUMS')
+    return tmp_path
+
+
+def test_verify_and_resolve(fake_ref):
+    """Listed files with their recorded hash verify; 'reference' resolves, other paths pass."""
+    assert reference.verify() == {'decoder.json': fake_ref / 'decoder.json'}
+    assert reference.resolve('reference', 'decoder.json') == str(fake_ref / 'decoder.json')
+    assert reference.resolve('/x/y.json', 'decoder.json') == '/x/y.json'
+
+
+def test_tampered_missing_and_unlisted_files_are_refused(fake_ref):
+    """A changed byte, a missing file or an unlisted name each raise ReferenceError."""
+    (fake_ref / 'decoder.json').write_text('{ }')
+    with pytest.raises(reference.ReferenceError, match='does not match'):
+        reference.verify()
+    (fake_ref / 'decoder.json').unlink()
+    with pytest.raises(reference.ReferenceError, match='missing'):
+        reference.verify()
+    with pytest.raises(reference.ReferenceError, match='not listed'):
+        reference.verify(['monet_ref.onnx'])
+
+
+@pytest.mark.skipif(not reference.SUMS.is_file(), reason='no reference files shipped')
+def test_shipped_files_verify_and_belong_together():
+    """The shipped checkpoint, its ONNX export and the decoder all name the same checkpoint."""
+    import onnx
+
+    paths = reference.verify()
+    assert set(paths) == {'monet_ref.pt', 'monet_ref.onnx', 'decoder.json'}
+    ckpt_sha = reference.sha256(paths['monet_ref.pt'])
+    decoder = json.loads(paths['decoder.json'].read_text())
+    assert decoder['checkpoint_sha256'] == ckpt_sha
+    meta = {p.key: p.value for p in onnx.load(str(paths['monet_ref.onnx'])).metadata_props}
+    assert meta['checkpoint_sha256'] == ckpt_sha
