@@ -1,4 +1,4 @@
-"""The shipped reference files: hash checking, and that model, export and decoder belong together."""
+"""The shipped reference files: hash checks, and that model, export and decoder belong together."""
 import hashlib
 import json
 
