@@ -45,6 +45,6 @@ def test_shipped_files_verify_and_belong_together():
     assert set(paths) == {'monet_ref.pt', 'monet_ref.onnx', 'decoder.json'}
     ckpt_sha = reference.sha256(paths['monet_ref.pt'])
     decoder = json.loads(paths['decoder.json'].read_text())
-    assert decoder['checkpoint_sha256'] == ckpt_sha
+    assert decoder['checkpoint']['sha256'] == ckpt_sha
     meta = {p.key: p.value for p in onnx.load(str(paths['monet_ref.onnx'])).metadata_props}
     assert meta['checkpoint_sha256'] == ckpt_sha
