@@ -23,3 +23,15 @@ DIAGNOSTICS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 
 PROFILES = {'sensor': SENSOR, 'command': COMMAND, 'latched': LATCHED, 'decision': DECISION,
             'diagnostics': DIAGNOSTICS}
+
+
+def matching_profile(*, reliable, latched, depth):
+    """Keep-last profile for subscribing to (or republishing) publishers with known QoS.
+
+    ``reliable``/``latched``: whether every publisher offers reliable delivery / transient
+    local durability (rosbag2's rule: only then may a subscriber ask for it).
+    """
+    return QoSProfile(
+        depth=depth, history=HistoryPolicy.KEEP_LAST,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)

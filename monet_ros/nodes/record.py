@@ -15,7 +15,7 @@ import time
 
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 
@@ -23,6 +23,7 @@ from monet_ros.bags.messages import typestore
 from monet_ros.bags.reader import BagError
 from monet_ros.bags.replay import Recorder
 from monet_ros.bags.writer import BagWriter, WriterConfig
+from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.replay import message_class
@@ -97,10 +98,7 @@ def subscription_profile(endpoint_profiles, depth):
     """Return a subscription QoS every publisher matches, as strong as all of them offer."""
     reliable = all(p.reliability == ReliabilityPolicy.RELIABLE for p in endpoint_profiles)
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in endpoint_profiles)
-    return QoSProfile(
-        depth=depth, history=HistoryPolicy.KEEP_LAST,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return qos.matching_profile(reliable=reliable, latched=latched, depth=depth)
 
 
 class RecordNode(Node):

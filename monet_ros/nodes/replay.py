@@ -101,10 +101,7 @@ def profile_from_recorded(offered, min_depth):
     reliable = all(q.reliability.value in (0, 1) for q in offered)
     latched = all(q.durability.value == 1 for q in offered)
     depth = max([int(q.depth) for q in offered] + [min_depth])
-    return QoSProfile(
-        depth=depth, history=HistoryPolicy.KEEP_LAST,
-        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
-        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+    return qos.matching_profile(reliable=reliable, latched=latched, depth=depth)
 
 
 class ReplayNode(Node):
