@@ -11,6 +11,8 @@ import re
 
 import numpy as np
 
+from monet_ros.interpret.arrays import as_numpy, feature_matrix
+
 FORMAT_NAME = 'monet_ros.decoder'
 FORMAT_VERSION = 1
 DEFAULT_CLASSES = ('ST', 'LT', 'RT', 'CA')
@@ -45,20 +47,13 @@ def sha256_of_file(path, *, chunk_size=1 << 20):
     return digest.hexdigest()
 
 
-def _as_numpy(array):
-    """Return ``array`` as a numpy array; torch tensors are detached and moved to the CPU."""
-    if hasattr(array, 'detach'):
-        array = array.detach().cpu().numpy()
-    return np.asarray(array)
-
-
 def entropy(p):
     """Return the Shannon entropy in nats (natural log) of a probability vector or rows of one.
 
     ``p`` is (K,) or (N, K), each row non-negative and summing to 1; ``0 * ln 0`` counts as 0.
     The uniform vector over K classes gives ln K (1.386 for 4 classes), a one-hot vector 0.
     """
-    q = _as_numpy(p).astype(np.float64)
+    q = as_numpy(p).astype(np.float64)
     if q.ndim not in (1, 2) or q.shape[-1] < 1:
         raise ValueError(f'probabilities must be (K,) or (N, K), got shape {q.shape}')
     if not np.all(np.isfinite(q)) or np.any(q < 0):
@@ -172,7 +167,7 @@ class Decoder:
         return math.log(self.num_classes)
 
     def _features(self, x):
-        x = _as_numpy(x)
+        x = as_numpy(x)
         if not (np.issubdtype(x.dtype, np.number) and x.dtype.kind != 'c'):
             raise ValueError(f'{self.feature} must be real-valued, got dtype {x.dtype}')
         x = x.astype(np.float64)
@@ -215,7 +210,7 @@ class Decoder:
 
     def label(self, p):
         """Return the class name with the highest probability (a list of names for (N, K))."""
-        q = _as_numpy(p)
+        q = as_numpy(p)
         if q.shape[-1:] != (self.num_classes,) or q.ndim not in (1, 2):
             raise ValueError(f'probabilities must be ({self.num_classes},) or '
                              f'(N, {self.num_classes}), got shape {q.shape}')
@@ -525,17 +520,7 @@ def fit_decoder(features, labels, *, checkpoint_sha256, checkpoint_name='',
     classes = tuple(str(c) for c in classes)
     if len(classes) < 2 or len(set(classes)) != len(classes):
         raise DecoderError(f'need at least 2 distinct classes, got {list(classes)}')
-    x = _as_numpy(features)
-    if x.ndim != 2 or x.shape[0] == 0 or x.shape[1] == 0:
-        raise DecoderError(f'features must be a non-empty (N, D) matrix, got shape {x.shape}')
-    if x.dtype.kind not in 'iuf':
-        raise DecoderError(f'features must be numbers, got dtype {x.dtype}')
-    x = x.astype(np.float64)
-    if not np.all(np.isfinite(x)):
-        raise DecoderError('features contain non-finite values')
-    raw = np.asarray([str(s) for s in _as_numpy(labels).reshape(-1)])
-    if raw.shape[0] != x.shape[0]:
-        raise DecoderError(f'{x.shape[0]} feature rows but {raw.shape[0]} labels')
+    x, raw = feature_matrix(features, labels, error=DecoderError, allow_empty=False)
     mapping = _resolve_merge(classes, merge)
     merged_counts = {s: int(np.sum(raw == s)) for s in mapping}
     y = merge_labels(raw, mapping)

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monet_ros.interpret.arrays import feature_matrix
+
 MISSING_MODES = ('error', 'drop')
 
 
@@ -27,13 +29,6 @@ class RSMResult:
     score: float
     absent: tuple
     include_self_pairs: bool
-
-
-def _as_numpy(array):
-    """Return ``array`` as a numpy array; torch tensors are detached and moved to the CPU."""
-    if hasattr(array, 'detach'):
-        array = array.detach().cpu().numpy()
-    return np.asarray(array)
 
 
 def row_softmax(matrix):
@@ -64,17 +59,7 @@ def class_similarity(features, labels, *, classes=None, include_self_pairs=False
     """
     if missing not in MISSING_MODES:
         raise ValueError(f'missing must be one of {MISSING_MODES}, got {missing!r}')
-    x = _as_numpy(features)
-    if x.ndim != 2 or x.shape[1] == 0:
-        raise ValueError(f'features must be an (N, D) matrix, got shape {x.shape}')
-    if x.dtype.kind not in 'iuf':
-        raise ValueError(f'features must be numbers, got dtype {x.dtype}')
-    x = x.astype(np.float64)
-    if not np.all(np.isfinite(x)):
-        raise ValueError('features contain non-finite values')
-    y = np.asarray([str(s) for s in _as_numpy(labels).reshape(-1)])
-    if y.shape[0] != x.shape[0]:
-        raise ValueError(f'{x.shape[0]} feature rows but {y.shape[0]} labels')
+    x, y = feature_matrix(features, labels)
     if classes is None:
         classes = sorted(set(y.tolist()))
     classes = tuple(str(c) for c in classes)

@@ -7,14 +7,9 @@ import math
 import cv2
 import numpy as np
 
+from monet_ros.interpret.arrays import as_numpy
+
 NORMALISE_MODES = ('minmax', 'max', 'none')
-
-
-def _as_numpy(array):
-    """Return ``array`` as a numpy array; torch tensors are detached and moved to the CPU."""
-    if hasattr(array, 'detach'):
-        array = array.detach().cpu().numpy()
-    return np.asarray(array)
 
 
 def token_weights(attention):
@@ -24,7 +19,7 @@ def token_weights(attention):
     ``A_bar[j] = mean_i A[i, j]`` says how much token ``j`` is attended to on average. The
     result is (T,) or (B, T), float32. Torch tensors are accepted.
     """
-    a = _as_numpy(attention)
+    a = as_numpy(attention)
     if a.ndim not in (2, 3):
         raise ValueError(f'attention must be (T, T) or (B, T, T), got shape {a.shape}')
     if a.shape[-1] != a.shape[-2]:
@@ -103,7 +98,7 @@ def saliency_maps(attention, *, size=224, normalise='minmax'):
 
 def to_mono8(saliency):
     """Return a [0, 1] saliency map (any shape) as uint8 0..255 (``sensor_msgs/Image`` mono8)."""
-    s = _as_numpy(saliency).astype(np.float32)
+    s = as_numpy(saliency).astype(np.float32)
     if not np.all(np.isfinite(s)):
         raise ValueError('saliency contains non-finite values')
     return np.clip(np.rint(s * 255.0), 0, 255).astype(np.uint8)
@@ -111,7 +106,7 @@ def to_mono8(saliency):
 
 def _image_to_rgb8(image):
     """Return ``image`` as (H, W, 3) uint8 RGB; floats are taken as the model's [-1, 1] scale."""
-    img = _as_numpy(image)
+    img = as_numpy(image)
     if img.ndim == 3 and img.shape[2] == 1:
         img = img[:, :, 0]
     if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
@@ -138,7 +133,7 @@ def overlay(image, saliency, *, alpha=0.5, colormap=cv2.COLORMAP_JET):
     if not 0.0 <= float(alpha) <= 1.0:
         raise ValueError(f'alpha must be in [0, 1], got {alpha}')
     rgb = _image_to_rgb8(image)
-    s = _as_numpy(saliency).astype(np.float32)
+    s = as_numpy(saliency).astype(np.float32)
     if s.ndim != 2:
         raise ValueError(f'saliency must be one (H, W) map, got shape {s.shape}')
     height, width = rgb.shape[:2]
