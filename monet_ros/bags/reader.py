@@ -8,8 +8,10 @@ import dataclasses
 import heapq
 import os
 import pathlib
+import shutil
 import sqlite3
 import struct
+import tempfile
 import zlib
 from typing import NamedTuple
 
@@ -147,6 +149,9 @@ class _McapFile:
         self.loose = []  # (stamp, offset, size, channel) of messages outside chunks
         self.problems = []  # why the file is not complete, each with its byte offset
         self.valid_end = 0
+        self.data_end = None      # byte offset of the data-end record
+        self.data_crc = 0         # its CRC of every byte before it (0: not computed)
+        self.summary = None       # (summary start, footer offset, summary CRC) of a closed file
         self._after_chunk = False  # message index records belong to the chunk just before
         try:
             self._f = open(path, 'rb')
@@ -178,7 +183,8 @@ class _McapFile:
         while True:
             if pos == size:
                 self.problems.append(f'file ends at byte offset {size} after its last complete '
-                                     'record, with no data-end record or footer')
+                                     'record, with no data-end record or footer (the writer '
+                                     'never closed it)')
                 break
             if size - pos < _RECORD.size:
                 self.problems.append(f'file ends at byte offset {size} inside the record at '
@@ -196,6 +202,9 @@ class _McapFile:
                     raise _Corrupt(pos, f'expected the header record, got opcode 0x{op:02x}')
                 if op in (_OP_DATA_END, _OP_FOOTER):
                     data_end = True
+                    if op == _OP_DATA_END and length >= 4:
+                        self.data_end = pos
+                        self.data_crc = int.from_bytes(f.read(4), 'little')
                     break
                 self._top_record(op, pos, length)
             except _Corrupt as exc:
@@ -205,8 +214,13 @@ class _McapFile:
                 break
             pos = end
             self.valid_end = pos
-        if data_end:
-            self._check_footer(size)
+        if data_end and self._check_footer(size):
+            try:
+                self._read_summary()
+            except _Corrupt as exc:
+                if not self.recover:
+                    raise
+                self.problems.append(f'corrupt at byte offset {exc.offset}: {exc.reason}')
         good = []
         for chunk in self.chunks:
             unknown = set(chunk.counts) - set(self.channels)
@@ -228,15 +242,48 @@ class _McapFile:
                 raise _Corrupt(off, f'message on unknown channel {cid}')
 
     def _check_footer(self, size):
+        """Check the footer; remember where the summary is. False if the end is not intact."""
         if size < self.valid_end + _FOOTER_SIZE:
             self.problems.append(f'summary/footer after the data-end record at byte offset '
                                  f'{self.valid_end} is truncated (file ends at {size})')
-            return
-        self._f.seek(size - _FOOTER_SIZE)
+            return False
+        footer_at = size - _FOOTER_SIZE
+        self._f.seek(footer_at)
         footer = self._f.read(_FOOTER_SIZE)
         if footer[-8:] != MCAP_MAGIC or footer[:9] != _RECORD.pack(_OP_FOOTER, 20):
-            self.problems.append(f'no valid footer at byte offset {size - _FOOTER_SIZE}: the '
+            self.problems.append(f'no valid footer at byte offset {footer_at}: the '
                                  'file is truncated or its end is corrupt')
+            return False
+        summary_start = int.from_bytes(footer[9:17], 'little')
+        crc = int.from_bytes(footer[25:29], 'little')
+        if summary_start and not self.valid_end <= summary_start <= footer_at:
+            raise _Corrupt(footer_at, f'footer points to a summary at byte offset '
+                                      f'{summary_start}, outside the file’s summary area')
+        self.summary = (summary_start, footer_at, crc)
+        return True
+
+    def _read_summary(self):
+        """Take schemas and channels from the summary section too.
+
+        rosbag2 (through the mcap C++ writer) puts a channel's schema and channel records into
+        the data section only just before its first message: a topic that recorded nothing is
+        listed only here.
+        """
+        start, footer_at, _ = self.summary
+        if not start:
+            return
+        pos = start
+        while pos < footer_at:
+            if footer_at - pos < _RECORD.size:
+                raise _Corrupt(pos, 'summary record header overruns the footer')
+            self._f.seek(pos)
+            op, length = _RECORD.unpack(self._f.read(_RECORD.size))
+            end = pos + _RECORD.size + length
+            if end > footer_at:
+                raise _Corrupt(pos, f'summary record (opcode 0x{op:02x}) overruns the footer')
+            if op in (_OP_SCHEMA, _OP_CHANNEL):
+                self._meta_record(op, self._f.read(length), pos)
+            pos = end
 
     def _top_record(self, op, pos, length):
         f = self._f
@@ -423,15 +470,51 @@ class _McapFile:
             raise BagError(f'{self.path}: corrupt at byte offset {exc.offset}: '
                            f'{exc.reason}') from None
 
-    def verify(self):
-        """Decompress and check every chunk; return the number of messages."""
+    def _crc_of(self, start, stop, progress):
+        self._f.seek(start)
+        crc, pos = 0, start
+        while pos < stop:
+            block = self._f.read(min(1 << 20, stop - pos))
+            if not block:
+                raise _Corrupt(pos, 'file is shorter than when it was opened')
+            crc = zlib.crc32(block, crc)
+            pos += len(block)
+            progress(len(block))
+        return crc
+
+    def verify(self, progress=None):
+        """Check every stored byte; return the number of messages.
+
+        Every chunk is decompressed against its CRC; where the writer stored them, the
+        data-section CRC (every byte up to the data-end record) and the summary CRC are checked
+        too. ``progress(nbytes)`` is called as the file is read.
+        """
+        progress = progress or (lambda n: None)
         try:
+            if self.data_end is not None and self.data_crc:
+                got = self._crc_of(0, self.data_end, progress)
+                if got != self.data_crc:
+                    raise _Corrupt(self.data_end, f'data section CRC mismatch (stored '
+                                                  f'0x{self.data_crc:08x}, computed 0x{got:08x})')
+            else:
+                progress(self.valid_end)
+            if self.summary is not None and self.summary[0] and self.summary[2]:
+                start, footer_at, crc = self.summary
+                # The summary CRC covers the summary up to and including the footer's offsets.
+                got = self._crc_of(start, footer_at + _RECORD.size + 16, lambda n: None)
+                if got != crc:
+                    raise _Corrupt(start, f'summary CRC mismatch (stored 0x{crc:08x}, computed '
+                                          f'0x{got:08x})')
             for chunk in self.chunks:
                 self._index_chunk(chunk)
         except _Corrupt as exc:
             raise BagError(f'{self.path}: corrupt at byte offset {exc.offset}: '
                            f'{exc.reason}') from None
         return sum(self.counts().values())
+
+    def unclosed(self):
+        """Why this file alone says its writer never closed it, or None (see ``problems``)."""
+        return None
 
     def close(self):
         """Close the file."""
@@ -446,36 +529,58 @@ class _Sqlite3File:
     def __init__(self, path, *, recover):
         self.path = path
         self.problems = []
+        self._tmp = None
         self._check_header()
         journal = path.with_name(path.name + '-journal')
+        wal = path.with_name(path.name + '-wal')
         hot = journal.exists() and journal.stat().st_size > 0
+        pending_wal = wal.exists() and wal.stat().st_size > 0
         if hot and not recover:
             # Reading past a hot journal could see half a transaction: refuse before any query.
             raise BagError(f'{path}: a rollback journal ({journal.name}) is left over: the '
                            'writer was stopped inside a transaction. Open with recover=True '
                            '(rolls back to the last commit) or recover_bag() to rewrite it '
                            'closed')
-        # Rolling back a hot journal is how sqlite restores the last commit; it needs write
-        # access, so only recover mode opens the file writable.
-        mode = 'rw' if hot else 'ro'
-        if hot:
-            self.problems.append(f'a rollback journal ({journal.name}) was left over and has been '
-                                 'rolled back to the last commit')
+        if pending_wal and not recover:
+            raise BagError(f'{path}: a write-ahead log ({wal.name}) is left over: the writer is '
+                           'still open or was stopped before it checkpointed. Open with '
+                           'recover=True (reads every commit in the log) or recover_bag() to '
+                           'rewrite it closed')
+        if hot or pending_wal:
+            # Rolling back a journal or applying a log writes to the database: do it on a copy
+            # in a temporary folder, so the bag is left exactly as it was found.
+            side = journal if hot else wal
+            self.problems.append(f'{"a rollback journal" if hot else "a write-ahead log"} '
+                                 f'({side.name}) was left over; read as of its last commit')
+            self._tmp = tempfile.TemporaryDirectory(prefix='monet_ros_bag_')
+            target = pathlib.Path(self._tmp.name) / path.name
+            shutil.copyfile(path, target)
+            shutil.copyfile(side, target.with_name(side.name))
+            uri = f'file:{target}?mode=rw'
+        else:
+            # Nothing left to apply: immutable, so sqlite creates no -wal/-shm/-journal file in
+            # the bag folder, even for a database in WAL mode (rosbag2's "resilient" preset).
+            uri = f'file:{path}?mode=ro&immutable=1'
         try:
             # One thread at a time, but not always the opener's (the replay node iterates in
             # its own thread).
-            self._conn = sqlite3.connect(f'file:{path}?mode={mode}', uri=True,
-                                         check_same_thread=False)
+            self._conn = sqlite3.connect(uri, uri=True, check_same_thread=False)
         except sqlite3.Error as exc:
+            self._cleanup()
             raise BagError(f'{path}: cannot open sqlite3 database: {exc}') from None
         try:
             self._load()
         except sqlite3.DatabaseError as exc:
-            self._conn.close()
+            self.close()
             raise BagError(f'{path}: not a readable rosbag2 sqlite3 database: {exc}') from None
         except BaseException:
-            self._conn.close()
+            self.close()
             raise
+
+    def _cleanup(self):
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
 
     def _check_header(self):
         try:
@@ -521,12 +626,15 @@ class _Sqlite3File:
             if tid not in self.channels:
                 raise BagError(f'{self.path}: {n} messages on unknown topic id {tid}')
             self._counts[tid] = n
+        # rosbag2 (Iron and later) writes a metadata row when it opens the bag (no topics, no
+        # messages) and another when it closes it; rosbags' writer writes one, at close; older
+        # writers leave the table empty and rely on metadata.yaml (Bag judges them together).
         self.closed_row = None
         if 'metadata' in tables:
-            self.closed_row = cur.execute('SELECT COUNT(*) FROM metadata').fetchone()[0] > 0
-        if self.closed_row is False:
-            self.problems.append('its metadata table is empty: the writer never closed it (the '
-                                 'last committed transaction is kept)')
+            rows = [r[0] for r in cur.execute('SELECT metadata FROM metadata ORDER BY id')]
+            total = sum(self._counts.values())
+            self.closed_row = len(rows) >= 2 or (
+                len(rows) == 1 and _row_message_count(rows[0]) == total)
 
     def counts(self):
         """Return topic id -> message count."""
@@ -556,8 +664,10 @@ class _Sqlite3File:
         except sqlite3.DatabaseError as exc:
             raise BagError(f'{self.path}: corrupt sqlite3 data: {exc}') from None
 
-    def verify(self):
+    def verify(self, progress=None):
         """Run sqlite's integrity check; return the number of messages."""
+        if progress is not None:
+            progress(self.path.stat().st_size)
         try:
             result = self._conn.execute('PRAGMA integrity_check').fetchall()
         except sqlite3.DatabaseError as exc:
@@ -566,9 +676,29 @@ class _Sqlite3File:
             raise BagError(f'{self.path}: sqlite integrity check failed: {result[:3]}')
         return sum(self._counts.values())
 
+    def unclosed(self):
+        """Why this file alone says its writer never closed it, or None."""
+        if self.closed_row is False:
+            return ('there is no metadata.yaml and its metadata table holds no closing row: '
+                    'the writer never closed it (every committed message is kept)')
+        return None
+
     def close(self):
-        """Close the database."""
+        """Close the database (and drop a recovery copy)."""
         self._conn.close()
+        self._cleanup()
+
+
+def _row_message_count(text):
+    """Return the message_count in one sqlite3 metadata row (its YAML), or None."""
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return None
+    if isinstance(data, dict):
+        data = data.get('rosbag2_bagfile_information', data)
+    count = data.get('message_count') if isinstance(data, dict) else None
+    return count if isinstance(count, int) else None
 
 
 _FILE_TYPES = {'.mcap': _McapFile, '.db3': _Sqlite3File}
@@ -586,13 +716,21 @@ def _sniff(path):
     raise BagError(f'{path}: neither MCAP nor sqlite3 (unknown header at byte offset 0)')
 
 
+def _yaml_problem(exc):
+    """One line for a YAML error: what and where, without the quoted snippet."""
+    what = getattr(exc, 'problem', None) or type(exc).__name__
+    mark = getattr(exc, 'problem_mark', None)
+    where = f' at line {mark.line + 1}, column {mark.column + 1}' if mark is not None else ''
+    return ' '.join(f'{what}{where}'.split())
+
+
 def _read_metadata(meta_path):
     try:
         data = yaml.safe_load(meta_path.read_text(encoding='utf-8'))
     except (OSError, UnicodeDecodeError) as exc:
         raise BagError(f'{meta_path}: cannot read: {exc}') from None
     except yaml.YAMLError as exc:
-        raise BagError(f'{meta_path}: not valid YAML ({exc})') from None
+        raise BagError(f'{meta_path}: not valid YAML ({_yaml_problem(exc)})') from None
     info = data.get('rosbag2_bagfile_information') if isinstance(data, dict) else None
     if not isinstance(info, dict):
         raise BagError(f'{meta_path}: no rosbag2_bagfile_information mapping')
@@ -606,7 +744,9 @@ def _read_metadata(meta_path):
             topics[meta['name']] = (int(entry['message_count']), meta.get('offered_qos_profiles'))
         total = int(info.get('message_count', sum(n for n, _ in topics.values())))
     except (KeyError, TypeError, ValueError) as exc:
-        raise BagError(f'{meta_path}: malformed rosbag2 metadata ({exc!r})') from None
+        what = f'missing field {exc.args[0]!r}' if isinstance(exc, KeyError) else \
+            ' '.join(str(exc).split())
+        raise BagError(f'{meta_path}: malformed rosbag2 metadata ({what})') from None
     if version > 9:
         raise BagError(f'{meta_path}: rosbag2 version {version} is newer than this reader (9)')
     if storage not in ('mcap', 'sqlite3'):
@@ -614,7 +754,7 @@ def _read_metadata(meta_path):
     if (info.get('compression_mode') or 'none').lower() not in ('none', ''):
         raise BagError(f'{meta_path}: {info["compression_mode"]} compression is not supported '
                        '(only MCAP chunk compression is)')
-    return {'files': files, 'topics': topics, 'total': total}
+    return {'version': version, 'files': files, 'topics': topics, 'total': total}
 
 
 class Bag:
@@ -652,9 +792,11 @@ class Bag:
 
     def _check_complete(self, recover):
         problems = [f'{f.path}: {p}' for f in self._files for p in f.problems]
-        if self._meta is None and self.path.is_dir():
-            problems.insert(0, f'{self.path}: no metadata.yaml (the bag was never closed)')
-        elif self._meta is not None and not problems:
+        if self._meta is None:
+            # Without metadata.yaml the storage files say whether their writer closed them: an
+            # MCAP without its footer, a sqlite3 bag whose metadata table stayed empty.
+            problems += [f'{f.path}: {why}' for f in self._files if (why := f.unclosed())]
+        elif not problems:
             want = {name: n for name, (n, _) in self._meta['topics'].items()}
             have = {name: t.count for name, t in self.topics.items()}
             if want != have or self._meta['total'] != self.message_count:
@@ -732,9 +874,17 @@ class Bag:
         """Return ``message`` (a BagMessage) as a typestore object."""
         return deserialize(message.data, message.msgtype)
 
-    def verify(self):
-        """Read and check every stored byte (chunk CRCs, sqlite integrity); return the count."""
-        return sum(f.verify() for f in self._files)
+    @property
+    def size_bytes(self):
+        """Total size of the storage files."""
+        return sum(os.path.getsize(p) for p in self.files)
+
+    def verify(self, progress=None):
+        """Read and check every stored byte (CRCs, sqlite integrity); return the count.
+
+        ``progress(nbytes)`` is called as the files are read (for a progress bar).
+        """
+        return sum(f.verify(progress) for f in self._files)
 
     def close(self):
         """Close the storage files."""
@@ -755,7 +905,10 @@ def _storage_files(path):
         meta_path = path / 'metadata.yaml'
         if meta_path.exists():
             meta = _read_metadata(meta_path)
-            files = [path / rel for rel in meta['files']]
+            # As rosbag2_cpp resolves them: up to version 3 the paths start with the bag folder's
+            # own name (they are relative to its parent).
+            base = path.parent if meta['version'] < 4 else path
+            files = [base / rel for rel in meta['files']]
             missing = [str(p) for p in files if not p.is_file()]
             if missing:
                 raise BagError(f'{meta_path}: lists storage file(s) that do not exist: {missing}')
@@ -791,17 +944,27 @@ def open_bag(path, *, recover=False):
         raise
 
 
-def recover_bag(path, out_path, *, storage=None):
+def recover_bag(path, out_path, *, storage=None, topics=None):
     """Rewrite the (maybe unclosed or truncated) bag at ``path`` as a closed bag at ``out_path``.
 
-    Every complete message is copied with its topic, type and QoS; returns the number copied.
-    The source is left as it is.
+    Every complete message of ``topics`` (default: all) is copied with its topic, type and QoS;
+    returns the number copied. The source is left as it is. A topic this writer cannot store
+    (a type outside the Jazzy typestore, or not CDR) is refused by name before anything is
+    written: leave it out with ``topics``.
     """
+    from monet_ros.bags.messages import typestore
     with open_bag(path, recover=True) as bag:
+        chosen = bag._select(topics)
+        bad = sorted(name for name in chosen if bag.topics[name].msgtype not in
+                     typestore().types or bag.topics[name].serialization_format != 'cdr')
+        if bad:
+            raise BagError(f'{path}: cannot rewrite {bad} (type outside the Jazzy typestore or '
+                           'not CDR); pass topics= without them')
         cfg = WriterConfig(storage=storage or bag.storage)
         with BagWriter(out_path, config=cfg) as writer:
-            for info in bag.topics.values():
+            for name in sorted(chosen):
+                info = bag.topics[name]
                 writer.add_topic(info.name, info.msgtype, list(info.qos))
-            for msg in bag.messages():
+            for msg in bag.messages(sorted(chosen)):
                 writer.write(msg.topic, msg.stamp_ns, msg.data)
         return writer.message_count
