@@ -17,5 +17,11 @@ replay:
     clock_rate_hz: 100.0
     min_queue_depth: 10
     wait_for_subscribers: 0
+    # Comma-separated: topics besides the replayed ones that need those subscribers first.
+    wait_for_topics: ''
     wait_timeout_s: 10.0
     ack_timeout_s: 5.0
+    # Seconds to wait before the first message (after the wait for subscribers).
+    delay_s: 0.0
+    # Read and check the whole bag (CRCs, sqlite integrity) before the first message.
+    check_integrity: true

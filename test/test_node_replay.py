@@ -1,5 +1,6 @@
 """Replay node contract: every message arrives with the recorded bytes, in order; exit codes."""
 import threading
+import time
 
 from geometry_msgs.msg import TwistStamped
 import numpy as np
@@ -82,7 +83,9 @@ def test_replay_identical_bytes_in_order_then_exit_0(tmp_path):
     with Probe('replay_probe') as probe:
         sink = _RawSink(probe, {CAMERA: (Image, False), COMMAND: (TwistStamped, True),
                                 LABEL: (String, True)})
-        params = {'bag': str(tmp_path / 'bag'), 'rate': 2.0, 'wait_for_subscribers': 1}
+        # A command topic plays only where a parameter names it: here all three are named.
+        params = {'bag': str(tmp_path / 'bag'), 'rate': 2.0, 'wait_for_subscribers': 1,
+                  'topics': f'{CAMERA},{COMMAND},{LABEL}'}
         with NodeProcess('replay', params=params) as node:
             code = node.wait(30.0)
             probe.wait_for(lambda: sink.total() >= len(recorded), 5.0)
@@ -130,14 +133,49 @@ def test_corrupt_bag_is_one_line_and_exit_1(tmp_path):
     assert len(lines) == 1 and 'bag.mcap' in lines[0] and 'Traceback' not in node.output
 
 
-def test_corruption_found_while_playing_is_exit_1(tmp_path):
-    """A flipped byte in a chunk opens fine, then fails its CRC mid-replay: one line, exit 1."""
+def test_played_as_is_a_bag_publishes_no_command(tmp_path):
+    """Default topics: camera and labels play, /monet/command is skipped with one warning."""
+    recorded = _write_bag(tmp_path / 'bag')
+    with Probe('replay_probe') as probe:
+        sink = _RawSink(probe, {CAMERA: (Image, False), COMMAND: (TwistStamped, True),
+                                LABEL: (String, True)})
+        params = {'bag': str(tmp_path / 'bag'), 'rate': 0.0, 'wait_for_subscribers': 1}
+        with NodeProcess('replay', params=params) as node:
+            code = node.wait(30.0)
+            want = sum(1 for t, _ in recorded if t != COMMAND)
+            probe.wait_for(lambda: sink.total() >= want, 5.0)
+    assert code == 0, node.output
+    assert sink.got[COMMAND] == [] and len(sink.got[LABEL]) == 4
+    warnings = [ln for ln in node.output.splitlines() if 'skipping' in ln]
+    assert len(warnings) == 1 and COMMAND in warnings[0], node.output
+
+
+def _flip_in_chunk(tmp_path):
     _write_bag(tmp_path / 'bag')
     storage = tmp_path / 'bag' / 'bag.mcap'
     data = bytearray(storage.read_bytes())
     data[len(data) // 3] ^= 0xFF
     storage.write_bytes(bytes(data))
-    with NodeProcess('replay', params={'bag': str(tmp_path / 'bag'), 'rate': 0.0}) as node:
+
+
+def test_damaged_bag_publishes_nothing_by_default(tmp_path):
+    """The integrity check before playing finds a flipped chunk byte: exit 1, not one message."""
+    _flip_in_chunk(tmp_path)
+    with Probe('replay_probe') as probe:
+        sink = _RawSink(probe, {CAMERA: (Image, False), LABEL: (String, True)})
+        with NodeProcess('replay', params={'bag': str(tmp_path / 'bag'), 'rate': 0.0}) as node:
+            assert node.wait(20.0) == 1
+        time.sleep(0.5)  # anything in flight would arrive by now
+    assert sink.total() == 0
+    fatal = [ln for ln in node.output.splitlines() if '[FATAL]' in ln]
+    assert len(fatal) == 1 and 'bag.mcap' in fatal[0] and 'CRC' in fatal[0]
+
+
+def test_corruption_found_while_playing_is_exit_1(tmp_path):
+    """Unchecked (check_integrity false), a bad chunk fails its CRC mid-replay: exit 1."""
+    _flip_in_chunk(tmp_path)
+    params = {'bag': str(tmp_path / 'bag'), 'rate': 0.0, 'check_integrity': False}
+    with NodeProcess('replay', params=params) as node:
         assert node.wait(20.0) == 1
     fatal = [ln for ln in node.output.splitlines() if '[FATAL]' in ln]
     assert len(fatal) == 1 and 'bag.mcap' in fatal[0] and 'CRC' in fatal[0]

@@ -155,9 +155,14 @@ def test_replay_bag_end_to_end(tmp_path):
     """A real bag replays in stamp order at 2x, commands remapped, publishers known up front."""
     cfg = ReplayConfig(rate=2.0, remap=(f'{COMMAND}:=/replay/command',))
     with _bag(tmp_path / 'bag') as bag:
-        assert replay_topics(bag, cfg) == {
+        assert replay_topics(bag, cfg).topics == {
             CAMERA: (m.IMAGE, (QOS_PROFILES['sensor'],)),
             '/replay/command': (m.TWIST_STAMPED, (QOS_PROFILES['command'],))}
+        # Played as is, the bag never publishes a command topic: it is skipped, with the reason.
+        plain = replay_topics(bag, ReplayConfig())
+        assert list(plain.topics) == [CAMERA]
+        assert [name for name, _ in plain.skipped] == [COMMAND]
+        assert {i.topic for i in replay_bag(bag, ReplayConfig(rate=0))} == {CAMERA}
         clock = FakeClock()
         items = list(replay_bag(bag, cfg, clock=clock, sleep=clock.sleep))
         assert [i.topic for i in items] == [CAMERA, '/replay/command'] * 5

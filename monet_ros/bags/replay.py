@@ -159,10 +159,34 @@ class Pacer:
         return deadline
 
 
-def replay_topics(bag, config=None):
-    """Return {published name: (msgtype, recorded QoS)} for what ``config`` replays from ``bag``.
+# Topics that move the car. Replay publishes one only where a parameter names it (in
+# ``topics`` or as the source of a ``remap``): a bag played "as is" never drives anything.
+COMMAND_TOPICS = ('/monet/command', '/teleop/command', '/vehicle/arm', '/rc/command')
 
-    The replay node creates its publishers from this before the first message.
+
+def is_service_event(name, msgtype):
+    """Return True for a rosbag2 service event (``.../_service_event``, ``pkg/srv/X_Event``)."""
+    parts = msgtype.split('/')
+    return name.endswith('/_service_event') or (
+        len(parts) == 3 and parts[1] == 'srv' and parts[2].endswith('_Event'))
+
+
+class ReplayPlan(NamedTuple):
+    """What a replay publishes and what it leaves out, decided before the first message."""
+
+    topics: dict               # published name -> (msgtype, recorded QoS)
+    sources: dict              # recorded name -> published name
+    skipped: tuple             # (recorded name, why) of topics not replayed, one line each
+
+
+def replay_topics(bag, config=None, *, type_known=None):
+    """Return the ReplayPlan of what ``config`` replays from ``bag``.
+
+    Like ``ros2 bag play``, a topic whose type ``type_known(msgtype)`` says is not installed, a
+    service-event topic or a topic not serialized as CDR is skipped with a reason, and the rest
+    plays; so is a command topic (COMMAND_TOPICS) that no parameter names. A named topic that
+    the bag lacks, or a remap onto a topic of another type, is an error. The replay node creates
+    its publishers from the plan before the first message.
     """
     cfg = config or ReplayConfig()
     remap = parse_remaps(cfg.remap)
@@ -171,22 +195,40 @@ def replay_topics(bag, config=None):
     if missing:
         raise BagError(f'{bag.path}: no topic(s) {missing} to replay; it has '
                        f'{sorted(bag.topics)}')
-    out = {}
+    named = set(cfg.topics) | set(remap)
+    out, sources, skipped = {}, {}, []
     for name in names:
         info = bag.topics[name]
+        why = None
+        if is_service_event(name, info.msgtype):
+            why = f'service-event topic ({info.msgtype}) is not replayed'
+        elif info.serialization_format != 'cdr':
+            why = f'serialization format {info.serialization_format!r} is not cdr'
+        elif name in COMMAND_TOPICS and name not in named:
+            why = 'a command topic: name it in topics (or remap it) to replay it'
+        elif type_known is not None and not type_known(info.msgtype):
+            why = f'message type {info.msgtype} is not installed'
+        if why is not None:
+            skipped.append((name, why))
+            continue
         target = remap.get(name, name)
         if target in out and out[target][0] != info.msgtype:
             raise BagError(f'{bag.path}: {name} remapped onto {target}, which already carries '
                            f'{out[target][0]}')
         out[target] = (info.msgtype, info.qos)
-    return out
+        sources[name] = target
+    return ReplayPlan(out, sources, tuple(skipped))
 
 
-def replay_bag(bag, config=None, *, clock=time.monotonic, sleep=None):
-    """Return a Pacer over ``bag`` (an open reader.Bag); the topic selection is read-side."""
+def replay_bag(bag, config=None, *, plan=None, clock=time.monotonic, sleep=None):
+    """Return a Pacer over ``bag`` (an open reader.Bag) that plays ``plan``'s topics.
+
+    ``plan`` defaults to ``replay_topics(bag, config)``; only its topics are read.
+    """
     cfg = config or ReplayConfig()
-    replay_topics(bag, cfg)  # fail on unknown topics or remap clashes before publishing
-    selected = list(cfg.topics) or None
+    plan = plan or replay_topics(bag, cfg)  # fail on unknown topics or remap clashes first
+    selected = sorted(plan.sources)
+    cfg = dataclasses.replace(cfg, topics=tuple(selected))
     return Pacer(lambda: bag.messages(topics=selected), config=cfg, clock=clock, sleep=sleep)
 
 

@@ -16,6 +16,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
+from tqdm import tqdm
 
 from monet_ros.bags.reader import BagError, open_bag
 from monet_ros.bags.replay import replay_bag, replay_topics, ReplayConfig
@@ -27,6 +28,7 @@ from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'replay'
 CLOCK_TOPIC = '/clock'
+_PROGRESS_BYTES = 64 * 2**20   # bags at least this large show a progress bar while checked
 
 # Where a bag recorded no QoS: what rclpy publishers default to (reliable, volatile).
 _FALLBACK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -61,12 +63,22 @@ class ReplayParams:
     wait_for_subscribers: int = field(default=0, metadata=param(
         'Before the first message, wait until every replayed topic has this many subscribers',
         range=(0, 1000)))
+    wait_for_topics: str = field(default='', metadata=param(
+        'Comma-separated topics that also need wait_for_subscribers subscribers first (e.g. '
+        "the stack's inner topics, so its nodes are wired before the first frame)"))
     wait_timeout_s: float = field(default=10.0, metadata=param(
         'Give up waiting for subscribers after this long and replay anyway',
         range=(0.0, 3600.0)))
     ack_timeout_s: float = field(default=5.0, metadata=param(
         'At the end, wait up to this long for reliable subscribers to acknowledge everything',
         range=(0.0, 3600.0)))
+    delay_s: float = field(default=0.0, metadata=param(
+        'Wait this long before the first message, after any wait for subscribers (as ros2 bag '
+        'play --delay)', range=(0.0, 3600.0)))
+    check_integrity: bool = field(default=True, metadata=param(
+        'Before playing, read every stored byte and check its CRCs (sqlite: integrity check), '
+        'so a damaged bag publishes nothing; false plays at once and stops at the first bad '
+        'chunk'))
 
 
 PARAMS = ReplayParams
@@ -85,6 +97,14 @@ def message_class(msgtype):
         return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
     except (ImportError, AttributeError):
         raise ValueError(f'message type {msgtype} is not installed') from None
+
+
+def _type_known(msgtype):
+    try:
+        message_class(msgtype)
+    except ValueError:
+        return False
+    return True
 
 
 def profile_from_recorded(offered, min_depth):
@@ -123,10 +143,14 @@ class ReplayNode(Node):
         except BagError as exc:
             raise StartupError(f'replay: {exc}') from None
         try:
-            topics = replay_topics(self._bag, cfg)
-            self._pacer = replay_bag(self._bag, cfg)
+            plan = replay_topics(self._bag, cfg, type_known=_type_known)
+            for name, why in plan.skipped:
+                self.get_logger().warning(f'skipping {name}: {why}')
+            if not plan.topics:
+                raise ValueError('nothing to replay: every selected topic was skipped')
+            self._pacer = replay_bag(self._bag, cfg, plan=plan)
             self._pubs = {}
-            for name, (msgtype, offered) in topics.items():
+            for name, (msgtype, offered) in plan.topics.items():
                 profile = profile_from_recorded(offered, p.min_queue_depth)
                 self._pubs[name] = self.create_publisher(message_class(msgtype), name, profile)
         except (BagError, ValueError) as exc:
@@ -136,7 +160,11 @@ class ReplayNode(Node):
         self._diag.set('bag', p.bag)
         self._clock_pub = self.create_publisher(Clock, CLOCK_TOPIC, qos.SENSOR) \
             if p.publish_clock else None
-        self._last = None          # (recorded stamp, wall deadline, loop) of the newest message
+        # (recorded stamp, wall deadline, loop) of the newest message; before the first one the
+        # clock stands at the bag's start (deadline None), so nodes on use_sim_time see bag time
+        # from the start and judge the first frames' age against it.
+        self._start_ns = self._bag.start_ns or 0
+        self._last = (self._start_ns, None, 0)
         self._end_ns = self._bag.end_ns or 0
         self._clock_lock = threading.Lock()
         self._clock_ns, self._clock_loop = 0, -1
@@ -148,7 +176,8 @@ class ReplayNode(Node):
         # Start from the first executor tick: a bag that ends (or fails) at once must not shut
         # the context down before rclpy.spin has built its executor.
         self._begin_timer = self.create_timer(0.01, self._begin)
-        self.get_logger().info(f'replaying {self._bag.message_count} messages of {p.bag} on '
+        count = sum(self._bag.topics[name].count for name in plan.sources)
+        self.get_logger().info(f'replaying {count} messages of {p.bag} on '
                                f'{sorted(self._pubs)} at rate {p.rate:g}'
                                + (' (looping)' if p.loop else ''))
 
@@ -160,8 +189,10 @@ class ReplayNode(Node):
     def _wait_for_subscribers(self):
         want = self.params.wait_for_subscribers
         deadline = time.monotonic() + self.params.wait_timeout_s
+        extra = [t for t in _split(self.params.wait_for_topics) if t not in self._pubs]
         while not self._done.is_set():
             short = [n for n, pub in self._pubs.items() if pub.get_subscription_count() < want]
+            short += [t for t in extra if self.count_subscribers(t) < want]
             if not short:
                 return
             if time.monotonic() > deadline:
@@ -169,10 +200,22 @@ class ReplayNode(Node):
                 return
             time.sleep(0.02)
 
+    def _check(self):
+        """Read and check the whole bag before the first message; a progress bar if large."""
+        size = self._bag.size_bytes
+        with tqdm(total=size, unit='B', unit_scale=True, desc='replay: checking bag',
+                  disable=size < _PROGRESS_BYTES, file=sys.stderr) as bar:
+            count = self._bag.verify(bar.update)
+        self.get_logger().info(f'bag checked: {count} messages, {size / 2**20:.1f} MiB intact')
+
     def _play(self):
         try:
+            if self.params.check_integrity:
+                self._check()
             if self.params.wait_for_subscribers:
                 self._wait_for_subscribers()
+            if self.params.delay_s and self._done.wait(self.params.delay_s):
+                return
             for item in self._pacer:
                 with self._lock:
                     self._last = (item.recorded_stamp_ns, item.wall_deadline, item.loop)
@@ -226,6 +269,9 @@ class ReplayNode(Node):
         if last is None:
             return
         stamp_ns, deadline, loop = last
+        if deadline is None:
+            self._publish_clock(stamp_ns, loop)
+            return
         # Between messages the bag time runs on at the replay rate from the last one's stamp.
         rate = self._pacer.rate
         ahead = max(0.0, time.monotonic() - deadline) * rate if rate > 0 else 0.0
