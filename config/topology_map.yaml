@@ -9,6 +9,10 @@ topology_map:
     map_frame: map
     output_frame_id: base_link
     max_pose_age_s: 1.0
+    # A goal from the start (up replay --goal X,Y sets these); /route/goal replaces it.
+    use_goal: false
+    goal_x: 0.0
+    goal_y: 0.0
     # RouteTrackerConfig (monet_ros/navigation/route_tracker.py): goals farther than
     # goal_tolerance_m from every node are refused; off-route poses replan.
     goal_tolerance_m: 3.0

@@ -11,7 +11,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import MODES
+from monet_ros.bringup import MODES, replay_setup
 
 
 def _nodes(context):
@@ -20,13 +20,20 @@ def _nodes(context):
         raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
     share = get_package_share_directory('monet_ros')
     bag = LaunchConfiguration('bag').perform(context)
-    if mode == 'replay' and not bag:
-        raise RuntimeError('mode:=replay needs bag:=PATH')
+    names, overrides = MODES[mode], {}
+    if mode == 'replay':
+        if not bag:
+            raise RuntimeError('mode:=replay needs bag:=PATH')
+        # The same plan as `monet-ros up replay BAG`: the bag's topics, /clock, use_sim_time.
+        setup = replay_setup(bag)
+        for line in setup.notes:
+            print(f'monet.launch.py: {line}')
+        names, overrides = setup.nodes, setup.params
     nodes = []
-    for name in MODES[mode]:
+    for name in names:
         parameters = [os.path.join(share, 'config', f'{name}.yaml')]
-        if name == 'replay':
-            parameters.append({'bag': bag})
+        if name in overrides:
+            parameters.append(overrides[name])
         nodes.append(Node(package='monet_ros', executable=name, name=name, output='screen',
                           parameters=parameters))
     return nodes

@@ -24,12 +24,130 @@ MODES = {
     'replay': ('replay', 'pose', 'topology_map', 'monet', 'interpreter'),
 }
 
-# What replay mode plays by default (override with --param replay.topics=...).
-REPLAY_TOPICS = '/camera/image_raw,/scan,/route/goal'
+CAMERA, SCAN, POSE, MAP = '/camera/image_raw', '/scan', '/localization/pose', '/topology_map'
+INITIAL_POSE, GOAL, LATENT = '/initialpose', '/route/goal', '/monet/latent_decision'
 
 # Nodes whose normal exit ends the run without it being a failure: replay at the end of a bag,
 # sim after its last scenario (exit_when_done).
 FINITE_NODES = frozenset({'replay', 'sim'})
+
+
+@dataclasses.dataclass
+class ReplaySetup:
+    """How ``up replay`` runs one bag: which nodes, their parameters, and what it told the user.
+
+    The stack's inputs that the bag holds are played (camera, scan, initial pose, goal); a node
+    whose input the bag lacks is left out and its recorded output played instead (no /scan: the
+    recorded pose, or the recorded topology map). Bag time drives every node: the replay
+    publishes /clock and the nodes run on use_sim_time, so their age checks compare bag stamps
+    with bag time, whether the bag's clock started at 0 (the simulator) or hours ago (the car).
+    """
+
+    nodes: tuple
+    params: dict               # node -> {parameter: value}
+    notes: list                # lines for the user, 'warning: ...' for what is missing
+
+
+def replay_setup(bag_path, *, goal=None, params=None):
+    """Plan the replay of ``bag_path``; ``params`` are the user's overrides (they win).
+
+    Raises ValueError (one line) for a bag that cannot be opened or holds no camera frames.
+    """
+    from monet_ros.bags import messages as bagmsg
+    from monet_ros.bags.reader import BagError, open_bag
+    params = {node: dict(values) for node, values in (params or {}).items()}
+    try:
+        with open_bag(bag_path) as bag:
+            topics = dict(bag.topics)
+            first_pose = _first(bag, POSE, topics, bagmsg.msg_to_pose)
+            clock_gap = _stamp_gap(bag, topics)
+    except BagError as exc:
+        raise ValueError(str(exc)) from None
+    notes = []
+    if not topics.get(CAMERA) or not topics[CAMERA].count:
+        raise ValueError(f'{bag_path}: no {CAMERA} messages in this bag, nothing to decide on; '
+                         f'it has {sorted(topics)}')
+    nodes = list(MODES['replay'])
+    play = [CAMERA]
+    waits = [LATENT]
+    has = {name for name, info in topics.items() if info.count}
+    if SCAN in has:
+        play.append(SCAN)
+        waits += [POSE, MAP]
+        if INITIAL_POSE in has:
+            play.append(INITIAL_POSE)
+        elif first_pose is not None and 'use_initial_pose' not in params.get('pose', {}):
+            x, y, yaw, _ = first_pose
+            params.setdefault('pose', {}).update(
+                {'use_initial_pose': True, 'initial_x': x, 'initial_y': y, 'initial_yaw': yaw})
+            notes.append(f'pose starts at the first recorded {POSE} ({x:.2f}, {y:.2f}, '
+                         f'{yaw:.2f} rad)')
+    elif POSE in has:
+        nodes.remove('pose')
+        play.append(POSE)
+        waits.append(MAP)
+        notes.append(f'warning: no {SCAN} in the bag: playing the recorded {POSE} instead of '
+                     'localising')
+    elif MAP in has:
+        nodes.remove('pose')
+        nodes.remove('topology_map')
+        play.append(MAP)
+        notes.append(f'warning: no {SCAN} or {POSE} in the bag: playing the recorded {MAP}')
+    else:
+        nodes.remove('pose')
+        nodes.remove('topology_map')
+        notes.append(f'warning: no {SCAN}, {POSE} or {MAP} in the bag: monet gets no topology '
+                     'map and publishes no decision')
+    if 'topology_map' in nodes:
+        if goal is not None:
+            params.setdefault('topology_map', {}).update(
+                {'use_goal': True, 'goal_x': goal[0], 'goal_y': goal[1]})
+            notes.append(f'goal ({goal[0]:g}, {goal[1]:g}) from --goal')
+        elif GOAL in has:
+            play.append(GOAL)
+        else:
+            notes.append(f'warning: no {GOAL} in the bag and no --goal X,Y: the topology map '
+                         'shows the roads and no route')
+    if clock_gap is not None and abs(clock_gap) > 1.0:
+        notes.append(f'warning: {CAMERA} header stamps are {clock_gap:+.1f} s from the bag '
+                     'receive times (recorded without --use-sim-time?): the nodes will judge '
+                     'the frames too old or too new')
+    replay = params.setdefault('replay', {})
+    replay['bag'] = os.path.abspath(bag_path)
+    for key, value in (('topics', ','.join(play)), ('publish_clock', True),
+                       ('wait_for_subscribers', 1), ('wait_for_topics', ','.join(waits)),
+                       # Model loading can take a minute on a busy machine. Once every node is
+                       # seen, give the pairs among them (and a listener started beside the
+                       # stack) time to finish matching before the first frame.
+                       ('wait_timeout_s', 120.0), ('delay_s', 2.0)):
+        replay.setdefault(key, value)
+    for node in nodes[1:]:
+        params.setdefault(node, {}).setdefault('use_sim_time', True)
+    unknown = sorted(set(params) - set(nodes))
+    if unknown:
+        raise ValueError(f'--param names node(s) {unknown} that this replay does not run '
+                         f'({", ".join(nodes)})')
+    notes.insert(0, f'replaying {replay["topics"]} of {bag_path} on bag time (/clock)')
+    return ReplaySetup(tuple(nodes), params, notes)
+
+
+def _first(bag, topic, topics, convert):
+    if not topics.get(topic) or not topics[topic].count:
+        return None
+    return convert(next(bag.messages([topic])).decode())
+
+
+def _stamp_gap(bag, topics):
+    """Seconds between the first camera frame's header stamp and its bag (receive) time."""
+    from monet_ros.bags import messages as bagmsg
+    if not topics.get(CAMERA) or not topics[CAMERA].count:
+        return None
+    msg = next(bag.messages([CAMERA]))
+    try:
+        header = msg.decode().header
+    except Exception:  # noqa: BLE001 - a frame that does not decode is the nodes' to report
+        return None
+    return (bagmsg.time_to_ns(header.stamp) - msg.stamp_ns) / 1e9
 
 
 def config_dir():
@@ -62,18 +180,23 @@ def _param_text(value):
     return str(value)
 
 
-def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None):
-    """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides."""
+def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None,
+               nodes=None):
+    """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides.
+
+    ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
+    """
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
     cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
     params = params or {}
-    unknown = sorted(set(params) - set(MODES[mode]))
+    names = [n for n in MODES[mode] if nodes is None or n in nodes]
+    unknown = sorted(set(params) - set(names))
     if unknown:
         raise ValueError(f'--param names node(s) {unknown} that mode {mode!r} does not run '
-                         f'({", ".join(MODES[mode])})')
+                         f'({", ".join(names)})')
     specs = []
-    for name in MODES[mode]:
+    for name in names:
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
         base = cfg_dir / f'{name}.yaml'
         if base.is_file():
@@ -108,8 +231,12 @@ def ros_environment(env=None):
 class Supervisor:
     """Start node processes, relay their output, and stop them all when one ends or on Ctrl-C."""
 
-    def __init__(self, specs, *, env=None, out=None, stop_timeout_s=10.0, tail_lines=15):
+    def __init__(self, specs, *, env=None, out=None, stop_timeout_s=10.0, tail_lines=15,
+                 finish_grace_s=1.0):
         self.specs = list(specs)
+        # After a finite node's clean end, the others get this long to pass on what it sent
+        # last (the last frame's command and decision) before they are stopped.
+        self.finish_grace_s = finish_grace_s
         self.env = ros_environment(env)
         self.out = out or sys.stdout
         self.stop_timeout_s = stop_timeout_s
@@ -185,6 +312,7 @@ class Supervisor:
 
     def _report_end(self, spec, rc):
         if rc == 0 and spec.finite:
+            time.sleep(self.finish_grace_s)
             self._say(f'monet-ros up: {spec.name} finished, stopping the other nodes')
             return 0
         if rc < 0:
@@ -232,10 +360,21 @@ def add_arguments(parser):
     parser.add_argument('--param', action='append', default=[], metavar='NODE.KEY=VALUE',
                         help='override one node parameter (repeatable)')
     parser.add_argument('--overlay', help='an extra ROS params file applied after config/*.yaml')
+    parser.add_argument('--goal', type=_goal, metavar='X,Y',
+                        help='replay: route to this map point (instead of a recorded goal)')
     parser.add_argument('--duration', type=float, default=None,
                         help='stop after this many seconds (default: run until Ctrl-C)')
     parser.add_argument('--print', dest='print_only', action='store_true',
                         help='print the node command lines and exit')
+
+
+def _goal(text):
+    import argparse
+    try:
+        x, y = (float(v) for v in text.split(','))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'{text!r}: expected X,Y in metres') from None
+    return x, y
 
 
 def run(args):
@@ -245,19 +384,20 @@ def run(args):
         for text in args.param:
             node, key, value = parse_param(text)
             params.setdefault(node, {})[key] = value
+        nodes = None
         if args.mode == 'replay':
             if not args.bag:
                 raise ValueError('replay mode needs a BAG argument')
             if not os.path.exists(args.bag):
                 raise ValueError(f'{args.bag}: no such bag')
-            replay = params.setdefault('replay', {})
-            replay['bag'] = os.path.abspath(args.bag)
-            # The stack computes pose and map itself: replay the sensors (and a recorded goal),
-            # not the recorded /localization/pose or /topology_map, which would be duplicated.
-            replay.setdefault('topics', REPLAY_TOPICS)
-        elif args.bag:
-            raise ValueError(f'a BAG argument only makes sense in replay mode, not {args.mode}')
-        specs = node_specs(args.mode, params=params, overlay=args.overlay)
+            setup = replay_setup(args.bag, goal=args.goal, params=params)
+            for line in setup.notes:
+                print(f'monet-ros up: {line}', file=sys.stderr if line.startswith('warning')
+                      else sys.stdout, flush=True)
+            params, nodes = setup.params, setup.nodes
+        elif args.bag or args.goal:
+            raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
+        specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes)
     except (ValueError, FileNotFoundError) as exc:
         print(f'monet-ros up: {exc}', file=sys.stderr)
         return 2

@@ -2,9 +2,12 @@
 import io
 import sys
 
+import numpy as np
 import pytest
 
 from monet_ros import bringup
+from monet_ros.bags import messages as m
+from monet_ros.bags.writer import BagWriter
 
 
 def _spec(name, code, finite=False):
@@ -89,18 +92,104 @@ def test_parse_param():
         bringup.parse_param('seed=3')
 
 
-def test_replay_mode_plays_sensors_only_by_default(tmp_path, capsys):
-    """up replay BAG passes the bag and replays camera, scan and goal unless told otherwise."""
+def _bag(path, topics, *, n=3, t0=0, header_offset_ns=0):
+    """A small bag holding ``topics`` (names the stack knows), ``n`` messages each."""
+    kinds = {
+        bringup.CAMERA: (m.IMAGE, 'sensor', lambda t: m.numpy_to_image(
+            np.zeros((4, 4), np.uint8), stamp_ns=t + header_offset_ns, frame_id='camera')),
+        bringup.SCAN: (m.LASER_SCAN, 'sensor', lambda t: m.scan_to_msg(
+            np.ones(8, np.float32), angle_min=-1.0, angle_increment=0.25, range_min=0.1,
+            range_max=20.0, stamp_ns=t, frame_id='laser')),
+        bringup.POSE: (m.POSE_STAMPED, 'sensor', lambda t: m.pose_to_msg(
+            1.5 + t * 1e-9, -2.0, 0.25, stamp_ns=t)),
+        bringup.GOAL: (m.POSE_STAMPED, 'latched', lambda t: m.pose_to_msg(
+            40.0, 10.0, 0.0, stamp_ns=t)),
+        '/rc/command': (m.TWIST_STAMPED, 'command', lambda t: m.command_to_msg(
+            0.1, 0.2, stamp_ns=t)),
+    }
+    with BagWriter(path) as w:
+        for name in topics:
+            w.add_topic(name, kinds[name][0], kinds[name][1])
+        for k in range(n):
+            t = t0 + k * 100_000_000
+            for name in topics:
+                w.write(name, t, kinds[name][2](t))
+    return path
+
+
+def _printed(capsys, *argv):
     from monet_ros import cli
-    bag = tmp_path / 'bag'
-    bag.mkdir()
-    assert cli.main(['up', 'replay', str(bag), '--print']) == 0
-    out = capsys.readouterr().out
-    replay = [line for line in out.splitlines() if line.startswith('replay:')][0]
-    assert f'bag:={bag}' in replay and f'topics:={bringup.REPLAY_TOPICS}' in replay
-    assert 'serial_bridge' not in out
-    assert cli.main(['up', 'replay', str(bag), '--print',
-                     '--param', 'replay.topics=/scan']) == 0
-    assert 'topics:=/scan' in capsys.readouterr().out
-    assert cli.main(['up', 'replay', str(tmp_path / 'absent')]) == 2
-    assert cli.main(['up', 'replay']) == 2
+    code = cli.main(['up', 'replay', *map(str, argv), '--print'])
+    out = capsys.readouterr()
+    lines = {ln.split(':', 1)[0]: ln for ln in out.out.splitlines() if ': ' in ln}
+    return code, lines, out.out, out.err
+
+
+def test_replay_of_a_collected_bag_needs_no_parameters(tmp_path, capsys):
+    """A sim recording (time from 0, no goal): sensors, pose seeded, bag time, no command."""
+    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE, '/rc/command'])
+    code, lines, out, err = _printed(capsys, bag)
+    assert code == 0, err
+    replay = lines['replay']
+    assert f'bag:={bag}' in replay and f'topics:={bringup.CAMERA},{bringup.SCAN}' in replay
+    assert 'publish_clock:=true' in replay and 'wait_for_subscribers:=1' in replay
+    assert 'wait_for_topics:=/monet/latent_decision,/localization/pose,/topology_map' in replay
+    for node in ('pose', 'topology_map', 'monet', 'interpreter'):
+        assert 'use_sim_time:=true' in lines[node], node
+    assert 'use_initial_pose:=true' in lines['pose'] and 'initial_x:=1.5' in lines['pose']
+    assert 'serial_bridge' not in out and '/rc/command' not in replay
+    warnings = [ln for ln in err.splitlines() if 'warning' in ln]
+    assert len(warnings) == 1 and bringup.GOAL in warnings[0]
+
+
+def test_replay_goal_from_the_bag_or_the_command_line(tmp_path, capsys):
+    """A recorded goal is played; --goal X,Y replaces it with the topology map's own goal."""
+    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.GOAL])
+    code, lines, _, err = _printed(capsys, bag)
+    assert code == 0 and bringup.GOAL in lines['replay'] and 'warning' not in err
+    assert 'use_initial_pose' not in lines['pose']   # no recorded pose: pose's own default
+    code, lines, _, err = _printed(capsys, bag, '--goal', '12.5,-3')
+    assert code == 0 and bringup.GOAL not in lines['replay'].split('topics:=')[1].split()[0]
+    assert 'use_goal:=true' in lines['topology_map'] and 'goal_x:=12.5' in lines['topology_map']
+    from monet_ros import cli
+    with pytest.raises(SystemExit):
+        cli.main(['up', 'replay', str(bag), '--goal', 'north'])
+
+
+def test_replay_plays_recorded_outputs_where_an_input_is_missing(tmp_path, capsys):
+    """Camera + pose (no scan): the pose node is left out and the recorded pose played."""
+    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.POSE])
+    code, lines, _, err = _printed(capsys, bag)
+    assert code == 0 and 'pose' not in lines and 'topology_map' in lines
+    assert f'topics:={bringup.CAMERA},{bringup.POSE}' in lines['replay']
+    assert bringup.SCAN in err
+
+
+def test_replay_refuses_a_bag_without_camera_in_one_line(tmp_path, capsys):
+    """No camera frames: exit 2 and one line naming the bag and the topic."""
+    bag = _bag(tmp_path / 'bag', [bringup.SCAN])
+    code, _, _, err = _printed(capsys, bag)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and bringup.CAMERA in lines[0] and str(bag) in lines[0]
+    (tmp_path / 'empty').mkdir()
+    code, _, _, err = _printed(capsys, tmp_path / 'empty')
+    assert code == 2 and 'not a bag' in err
+    code, _, _, err = _printed(capsys, tmp_path / 'absent')
+    assert code == 2
+
+
+def test_replay_warns_when_header_stamps_and_bag_time_disagree(tmp_path, capsys):
+    """Stamps an hour from the receive times (recorded without sim time): one warning."""
+    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.GOAL],
+               t0=10**18, header_offset_ns=-3600 * 10**9)
+    code, _, _, err = _printed(capsys, bag)
+    assert code == 0 and '-3600.0 s' in err
+
+
+def test_replay_user_parameters_win(tmp_path, capsys):
+    """--param replay.topics=... and pose parameters override the plan."""
+    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE])
+    code, lines, _, _ = _printed(capsys, bag, '--param', 'replay.topics=/scan',
+                                 '--param', 'pose.use_initial_pose=false')
+    assert code == 0 and 'topics:=/scan ' in lines['replay'] + ' '
+    assert 'use_initial_pose:=false' in lines['pose'] and 'initial_x' not in lines['pose']

@@ -43,6 +43,10 @@ class TopologyMapParams:
     max_pose_age_s: float = field(default=1.0, metadata=param(
         'Poses whose stamp is further than this from the node clock are skipped (0: no check)',
         range=(0.0, 3600.0)))
+    use_goal: bool = field(default=False, metadata=param(
+        'Route to goal_x, goal_y from the start (a later /route/goal replaces it)'))
+    goal_x: float = field(default=0.0, metadata=param('Goal x in the map frame, m'))
+    goal_y: float = field(default=0.0, metadata=param('Goal y in the map frame, m'))
 
 
 PARAMS = (TopologyMapParams, RouteTrackerConfig, TopologyMapConfig)
@@ -71,7 +75,14 @@ class TopologyMapNode(Node):
         self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose, qos.SENSOR)
         self.create_subscription(PoseStamped, GOAL_TOPIC, self._on_goal, qos.LATCHED)
         self.get_logger().info(f'road graph from {source}: {graph.num_nodes} nodes, '
-                               f'{graph.num_edges} edges; waiting for {GOAL_TOPIC}')
+                               f'{graph.num_edges} edges')
+        if p.use_goal:
+            try:
+                self._set_goal(p.goal_x, p.goal_y)
+            except GoalRejected as exc:
+                raise StartupError(f'topology_map: goal_x, goal_y: {exc}') from None
+        else:
+            self.get_logger().info(f'waiting for {GOAL_TOPIC}')
 
     def _load_graph(self, p):
         if p.graph_file:
@@ -99,11 +110,13 @@ class TopologyMapNode(Node):
             return
         x, y, _, _ = conv.msg_to_pose(msg)
         try:
-            node, distance = self._tracker.set_goal((x, y))
+            self._set_goal(x, y)
         except GoalRejected as exc:
             self._diag.count('rejected_goals')
             self._diag.problem(str(exc))
-            return
+
+    def _set_goal(self, x, y):
+        node, distance = self._tracker.set_goal((x, y))
         self._diag.count('goals')
         self._diag.clear()
         self._diag.set('goal_node', node)
