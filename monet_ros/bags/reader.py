@@ -928,7 +928,8 @@ def open_bag(path, *, recover=False):
     Without ``recover`` a bag that was not closed, was truncated or is corrupt raises BagError
     naming the file and byte offset. With ``recover`` every chunk is read and checked at open,
     every complete record is kept, and the Bag has ``recovered`` True and ``problems`` saying
-    what was wrong (a sqlite3 hot journal is rolled back, which writes to the .db3).
+    what was wrong (a leftover sqlite3 journal or write-ahead log is applied to a temporary copy;
+    the bag itself is never written).
     """
     path = pathlib.Path(path)
     paths, meta = _storage_files(path)
