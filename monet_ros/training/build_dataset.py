@@ -28,6 +28,7 @@ import yaml
 from monet_ros import configio
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.reader import BagError, open_bag
+from monet_ros.navigation import map_files
 from monet_ros.navigation.road_graph import Route
 from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
 from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
@@ -105,7 +106,8 @@ class DatasetConfig:
     split: SplitConfig = field(default_factory=SplitConfig)
     # 'auto': the map topic when the bag has it, else render from poses; 'topic'; 'render'.
     map_source: str = 'auto'
-    # World (shipped name or YAML path) whose road graph renders maps from poses.
+    # World (shipped name or YAML path) whose road graph renders maps from poses, or a road-graph
+    # file (nav2_route GeoJSON or the project's graph YAML, monet_ros/navigation/map_files.py).
     world: str = ''
     # Rendering from poses, the route is what the car drove after the frame; near the end of a
     # bag that is cut short. Frames with less driven route ahead than this are dropped: 12 m
@@ -645,7 +647,12 @@ def build_dataset(bags, out_dir, cfg=None, *, overwrite=False, log=None):
     if len(set(b.resolve() for b in bags)) != len(bags):
         raise DatasetError('the same bag is given twice')
     graph = None
-    if cfg.world:
+    if cfg.world and map_files.is_road_graph_file(cfg.world):
+        try:
+            graph = map_files.load_road_graph(cfg.world)
+        except map_files.MapFileError as exc:
+            raise DatasetError(str(exc)) from None
+    elif cfg.world:
         from monet_ros.sim.world import load_world, WorldError
         try:
             graph = load_world(cfg.world).road_graph()

@@ -26,7 +26,8 @@ def add_arguments(parser):
                         help='maps from the map topic, or rendered from the poses (auto: the '
                              'topic when the bag has it)')
     parser.add_argument('--world', default=None,
-                        help='world (name or YAML) whose road graph renders maps from poses')
+                        help='world (name or YAML), or road-graph file (nav2_route GeoJSON or '
+                             'graph YAML), whose road graph renders maps from poses')
     parser.add_argument('--image-size', type=int, default=None,
                         help='preprocessing output size (preprocess.output_size, 224)')
     parser.add_argument('--hash', choices=('sha256', 'stat'), default=None,
