@@ -12,10 +12,12 @@ export PYTHONUNBUFFERED := 1
 
 venv: $(STAMP)
 
-$(STAMP): requirements.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt setup.py setup.cfg package.xml requirements-build.txt \
+		tools/build_tf2_msgs.sh $(wildcard tools/tf2_msgs/* tools/tf2_msgs/msg/*)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade 'pip>=23'
 	$(BIN)/python -m pip install --quiet -r requirements.txt
+	bash tools/build_tf2_msgs.sh $(VENV)
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
