@@ -15,7 +15,29 @@ pose:
     initial_x: 0.0
     initial_y: 0.0
     initial_yaw: 0.0
+    # Frames (REP-105): map -> odom -> base_link on /tf; odom -> base_link carries the
+    # localised motion, map -> odom takes the jumps (steps over odom_jump_m / odom_jump_rad).
     frame_id: map
+    odom_frame_id: odom
+    base_frame_id: base_link
+    publish_tf: true
+    odom_jump_m: 0.5
+    odom_jump_rad: 0.5
+    # /tf_static mounts in base_link. Laser x, y, yaw: lidar_x_m, lidar_y_m, lidar_yaw_rad below.
+    laser_frame_id: laser
+    laser_z_m: 0.1
+    laser_roll_rad: 0.0
+    laser_pitch_rad: 0.0
+    # Camera body mount (the sim's: 0.25 m ahead, 0.2 m high, level); camera_optical: the
+    # camera frame of the images is optical (z forward, x right, y down).
+    camera_frame_id: camera
+    camera_x_m: 0.25
+    camera_y_m: 0.0
+    camera_z_m: 0.2
+    camera_roll_rad: 0.0
+    camera_pitch_rad: 0.0
+    camera_yaw_rad: 0.0
+    camera_optical: true
     max_scan_age_s: 1.0
     # LocalisationConfig (monet_ros/navigation/localisation.py).
     max_beams: 270

@@ -6,6 +6,11 @@ topology_map:
     # Road graph: a simulator world's, or graph_file (YAML nodes + edges) instead.
     world: env1
     graph_file: ''
+    # Pose source: the pose node's, or an external localiser's, e.g. AMCL's
+    # pose_topic /amcl_pose, pose_type geometry_msgs/PoseWithCovarianceStamped, pose_qos latched.
+    pose_topic: /localization/pose
+    pose_type: geometry_msgs/PoseStamped
+    pose_qos: sensor
     map_frame: map
     output_frame_id: base_link
     max_pose_age_s: 1.0

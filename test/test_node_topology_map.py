@@ -2,7 +2,8 @@
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from sensor_msgs.msg import Image
 
@@ -124,3 +125,84 @@ def test_missing_graph_file_is_one_line(tmp_path):
         assert node.wait(20.0) == 1
     lines = [ln for ln in node.output.splitlines() if ln.strip()]
     assert len(lines) == 1 and str(missing) in lines[0]
+
+
+def _covariance_pose_msg(probe, xy_yaw, stamp_ns=None):
+    """An AMCL-like /amcl_pose message (PoseWithCovarianceStamped, frame map)."""
+    plain = conv.pose_to_msg(*xy_yaw, stamp_ns=probe.node.get_clock().now().nanoseconds
+                             if stamp_ns is None else stamp_ns)
+    msg = PoseWithCovarianceStamped()
+    msg.header = plain.header
+    msg.pose.pose = plain.pose
+    msg.pose.covariance = [0.01 if i in (0, 7, 35) else 0.0 for i in range(36)]
+    return msg
+
+
+def test_external_localiser_pose_with_covariance():
+    """On AMCL's /amcl_pose (PoseWithCovarianceStamped, latched) the node renders maps too."""
+    graph = load_world('env1').road_graph()
+    ahead = (POSE[0] + 4.0, POSE[1], 0.0)
+    with Probe('topomap_probe') as probe:
+        probe.subscribe(Image, MAP, qos.SENSOR)
+        amcl = probe.publisher(PoseWithCovarianceStamped, '/amcl_pose', qos.LATCHED)
+        # AMCL's last pose, published before the node starts: the latched QoS delivers it.
+        latched = _covariance_pose_msg(probe, POSE)
+        amcl.publish(latched)
+        params = {'world': 'env1', 'pose_topic': '/amcl_pose', 'pose_qos': 'latched',
+                  'pose_type': 'geometry_msgs/msg/PoseWithCovarianceStamped',
+                  'max_pose_age_s': 0.0}
+        with NodeProcess('topology_map', params=params) as node:
+            assert probe.wait_for(
+                lambda: any(m.header.stamp == latched.header.stamp
+                            for m in probe.messages(MAP)), 20.0), node.output
+            first = next(m for m in probe.messages(MAP)
+                         if m.header.stamp == latched.header.stamp)
+            np.testing.assert_array_equal(
+                conv.image_to_numpy(first, encoding='rgb8', height=64, width=64),
+                render_topology_map(POSE, graph, None))
+            # Later poses: one map each, stamped as the pose.
+            msg = _covariance_pose_msg(probe, ahead)
+            amcl.publish(msg)
+            assert probe.wait_for(lambda: any(m.header.stamp == msg.header.stamp
+                                              for m in probe.messages(MAP)), 20.0), node.output
+            m = next(m for m in probe.messages(MAP) if m.header.stamp == msg.header.stamp)
+            np.testing.assert_array_equal(
+                conv.image_to_numpy(m, encoding='rgb8', height=64, width=64),
+                render_topology_map(ahead, graph, None))
+            assert node.alive()
+    assert '/amcl_pose' in node.output
+
+
+def test_odometry_pose_type():
+    """nav_msgs/Odometry in the map frame (e.g. the pose node's /localization/odometry) works."""
+    graph = load_world('env1').road_graph()
+    with Probe('topomap_probe') as probe:
+        probe.subscribe(Image, MAP, qos.SENSOR)
+        pub = probe.publisher(Odometry, '/localization/odometry', qos.SENSOR)
+        params = {'world': 'env1', 'pose_topic': '/localization/odometry',
+                  'pose_type': 'nav_msgs/Odometry'}
+        with NodeProcess('topology_map', params=params) as node:
+            assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output
+            deadline = time.monotonic() + 20.0
+            found = None
+            while found is None and time.monotonic() < deadline:
+                plain = _pose_msg(probe, POSE)
+                msg = Odometry(header=plain.header, child_frame_id='base_link')
+                msg.pose.pose = plain.pose
+                pub.publish(msg)
+                time.sleep(0.1)
+                found = next((m for m in probe.messages(MAP)
+                              if m.header.stamp == msg.header.stamp), None)
+            assert found is not None, node.output
+    np.testing.assert_array_equal(
+        conv.image_to_numpy(found, encoding='rgb8', height=64, width=64),
+        render_topology_map(POSE, graph, None))
+
+
+def test_unknown_pose_type_is_one_line():
+    """An unknown pose_type fails at start-up with one line naming it and the accepted ones."""
+    with NodeProcess('topology_map', params={'pose_type': 'geometry_msgs/Pose'}) as node:
+        assert node.wait(20.0) == 1
+    lines = [ln for ln in node.output.splitlines() if ln.strip()]
+    assert len(lines) == 1, node.output
+    assert "'geometry_msgs/Pose'" in lines[0] and 'PoseWithCovarianceStamped' in lines[0]

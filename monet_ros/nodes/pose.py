@@ -1,22 +1,46 @@
-"""Pose node: /scan matched against a known occupancy map -> /localization/pose (frame map).
+"""Pose node: /scan matched against a known occupancy map -> the car's pose, odometry and TF.
 
 The map is a simulator world's occupancy grid (world + seed) or a map file
 (monet_ros/navigation/map_files.py); the matcher is navigation.localisation.ScanLocaliser, run
 in one worker thread on the newest scan. The initial pose comes from parameters, the world's
 spawn, or /initialpose.
+
+Each localised scan gives, all with the scan's stamp:
+
+- /localization/pose (PoseStamped, frame map);
+- /localization/odometry (nav_msgs/Odometry, frame map, child base_link): the same pose with
+  the matcher's covariance (x, y, yaw; z, roll and pitch are not estimated, so their rows are
+  0, as AMCL publishes them) and the twist in base_link from the last two poses (no covariance:
+  zeros);
+- /tf: map -> odom -> base_link (REP-105). The car has no wheel odometry, so odom -> base_link
+  carries the localised motion scan by scan and stays continuous; a jump of the estimate (the
+  first pose, an /initialpose, a correlative search, or a step over odom_jump_m / odom_jump_rad)
+  goes into map -> odom instead, which is otherwise constant. At start odom is the first
+  localised pose (map -> odom = that pose, odom -> base_link = identity).
+
+/tf_static (reliable, transient local, as tf2's static broadcaster) holds base_link -> laser and
+base_link -> camera, the mounts of the frames that /scan and /camera/image_raw carry. The
+laser's x, y and yaw are the matcher's lidar_x_m, lidar_y_m, lidar_yaw_rad (one source for
+both); the camera frame is optical (z forward, x right, y down, REP-103) unless
+camera_optical is false.
 """
 from dataclasses import dataclass, field
 import math
 import sys
 import threading
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from nav_msgs.msg import Odometry
+import numpy as np
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
+from tf2_msgs.msg import TFMessage
 
 from monet_ros.handoff import LatestWorker
-from monet_ros.navigation.localisation import LocalisationConfig, OccupancyMap, ScanLocaliser
+from monet_ros.navigation.localisation import (between, compose, LocalisationConfig,
+                                               OccupancyMap, ScanLocaliser)
 from monet_ros.navigation.map_files import load_occupancy_map, MapFileError
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -28,6 +52,19 @@ NODE_NAME = 'pose'
 SCAN_TOPIC = '/scan'
 POSE_TOPIC = '/localization/pose'
 INITIAL_POSE_TOPIC = '/initialpose'
+ODOMETRY_TOPIC = '/localization/odometry'
+TF_TOPIC = '/tf'
+TF_STATIC_TOPIC = '/tf_static'
+# tf2_ros's TransformBroadcaster (DynamicBroadcasterQoS) and StaticTransformBroadcaster
+# (StaticBroadcasterQoS) profiles, so RViz, Foxglove and tf2 listeners match them.
+TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                    durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+TF_STATIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                           history=HistoryPolicy.KEEP_LAST)
+# Rotation from a camera body frame (x forward, z up) to its optical frame (z forward, x right,
+# y down): roll -pi/2, yaw -pi/2.
+OPTICAL_RPY = (-math.pi / 2.0, 0.0, -math.pi / 2.0)
 
 
 @dataclass
@@ -44,7 +81,8 @@ class PoseParams:
     map_resolution: float = field(default=0.05, metadata=param(
         'Cell size of the grid rasterised from the world, metres', range=(0.005, 1.0)))
     map_file: str = field(default='', metadata=param(
-        'Map YAML (grid .npy, resolution, origin); when set the world is not used'))
+        'Map YAML: nav2 map_server (image, e.g. from slam_toolbox or map_saver_cli) or the '
+        "project's (grid .npy); when set the world is not used"))
     spawn: str = field(default='start', metadata=param(
         'World spawn used as the initial pose (empty: none; ignored with map_file)'))
     use_initial_pose: bool = field(default=False, metadata=param(
@@ -52,13 +90,120 @@ class PoseParams:
     initial_x: float = field(default=0.0, metadata=param('Initial x in the map frame, m'))
     initial_y: float = field(default=0.0, metadata=param('Initial y in the map frame, m'))
     initial_yaw: float = field(default=0.0, metadata=param('Initial yaw, rad (CCW from x)'))
-    frame_id: str = field(default='map', metadata=param('frame_id of the published pose'))
+    frame_id: str = field(default='map', metadata=param(
+        'frame_id of the published pose and odometry; parent of odom in /tf'))
+    odom_frame_id: str = field(default='odom', metadata=param(
+        'REP-105 odom frame: child of frame_id and parent of base_frame_id in /tf'))
+    base_frame_id: str = field(default='base_link', metadata=param(
+        "The car's base frame (rear axle centre on the floor): odometry child, /tf leaf"))
+    publish_tf: bool = field(default=True, metadata=param(
+        'Publish map -> odom -> base_link on /tf (off when another node owns these frames)'))
+    odom_jump_m: float = field(default=0.5, metadata=param(
+        'A step longer than this between two poses is a jump: map -> odom takes it',
+        range=(0.001, 100.0)))
+    odom_jump_rad: float = field(default=0.5, metadata=param(
+        'A turn larger than this between two poses is a jump: map -> odom takes it',
+        range=(0.001, math.pi)))
+    laser_frame_id: str = field(default='laser', metadata=param(
+        'frame_id of /scan (the sim and the collect bags use laser); /tf_static child'))
+    laser_z_m: float = field(default=0.1, metadata=param(
+        'LiDAR height above base_link, m (x, y, yaw: lidar_x_m, lidar_y_m, lidar_yaw_rad)',
+        range=(-10.0, 10.0)))
+    laser_roll_rad: float = field(default=0.0, metadata=param(
+        'LiDAR roll in base_link, rad', range=(-math.pi, math.pi)))
+    laser_pitch_rad: float = field(default=0.0, metadata=param(
+        'LiDAR pitch in base_link, rad', range=(-math.pi / 2.0, math.pi / 2.0)))
+    camera_frame_id: str = field(default='camera', metadata=param(
+        'frame_id of /camera/image_raw (the camera and sim nodes use camera); /tf_static child'))
+    camera_x_m: float = field(default=0.25, metadata=param(
+        'Camera x in base_link, m (the sim mounts it 0.25 m ahead)', range=(-10.0, 10.0)))
+    camera_y_m: float = field(default=0.0, metadata=param(
+        'Camera y in base_link, m', range=(-10.0, 10.0)))
+    camera_z_m: float = field(default=0.2, metadata=param(
+        'Camera height above base_link, m (the sim mounts it 0.2 m high)', range=(-10.0, 10.0)))
+    camera_roll_rad: float = field(default=0.0, metadata=param(
+        'Camera body roll in base_link, rad', range=(-math.pi, math.pi)))
+    camera_pitch_rad: float = field(default=0.0, metadata=param(
+        'Camera body pitch in base_link, rad (+ looks down)',
+        range=(-math.pi / 2.0, math.pi / 2.0)))
+    camera_yaw_rad: float = field(default=0.0, metadata=param(
+        'Camera body yaw in base_link, rad', range=(-math.pi, math.pi)))
+    camera_optical: bool = field(default=True, metadata=param(
+        'camera_frame_id is an optical frame (z forward, x right, y down): the mount is followed '
+        'by the optical rotation'))
     max_scan_age_s: float = field(default=1.0, metadata=param(
         'Scans whose stamp is further than this from the node clock are dropped (0: no check)',
         range=(0.0, 3600.0)))
 
 
 PARAMS = (PoseParams, LocalisationConfig)
+
+
+def quaternion_from_rpy(roll, pitch, yaw):
+    """Return the (x, y, z, w) quaternion of fixed-axis roll, then pitch, then yaw (REP-103)."""
+    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
+    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
+    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy, cr * cp * cy + sr * sp * sy)
+
+
+def quaternion_multiply(a, b):
+    """Return the (x, y, z, w) quaternion of rotation ``a`` followed by ``b`` (a * b)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+def transform_msg(parent, child, stamp_ns, xyz, quat):
+    """Build a TransformStamped ``parent`` -> ``child`` from a translation and a quaternion."""
+    t = TransformStamped()
+    t.header.stamp = conv.ns_to_stamp(stamp_ns)
+    t.header.frame_id = parent
+    t.child_frame_id = child
+    t.transform.translation.x, t.transform.translation.y, t.transform.translation.z = (
+        float(v) for v in xyz)
+    r = t.transform.rotation
+    r.x, r.y, r.z, r.w = (float(v) for v in quat)
+    return t
+
+
+def planar_transform_msg(parent, child, stamp_ns, pose):
+    """Build a TransformStamped from a planar (x, y, yaw) pose of ``child`` in ``parent``."""
+    x, y, yaw = (float(v) for v in pose)
+    return transform_msg(parent, child, stamp_ns, (x, y, 0.0), quaternion_from_rpy(0, 0, yaw))
+
+
+class Rep105Frames:
+    """Split localised poses into map -> odom and odom -> base_link (REP-105, no wheel odometry).
+
+    odom -> base_link follows the localised motion step by step, so it is continuous; a jump
+    (the first pose, a reset, or a step over ``jump_m`` / ``jump_rad``) leaves it where it was
+    and moves map -> odom instead, which is constant between jumps. Poses are (x, y, yaw).
+    """
+
+    def __init__(self, jump_m, jump_rad):
+        self.jump_m, self.jump_rad = float(jump_m), float(jump_rad)
+        self.map_to_odom = None
+        self.odom_to_base = np.zeros(3)
+        self._last = None
+
+    def update(self, pose, *, reset=False):
+        """Take the newest map -> base_link pose; return whether it was a jump."""
+        pose = np.asarray(pose, dtype=np.float64)
+        if self.map_to_odom is None:
+            jump = True
+        else:
+            step = between(self._last, pose)
+            jump = (reset or math.hypot(step[0], step[1]) > self.jump_m
+                    or abs(step[2]) > self.jump_rad)
+        if jump:
+            # map -> odom = pose * inverse(odom -> base_link): odom -> base_link stays put.
+            self.map_to_odom = compose(pose, between(self.odom_to_base, np.zeros(3)))
+        self.odom_to_base = between(self.map_to_odom, pose)
+        self._last = pose
+        return jump
 
 
 class PoseNode(Node):
@@ -83,6 +228,13 @@ class PoseNode(Node):
         self._diag = Diagnostics(self)
         self._diag.set('map', source)
         self._pub = self.create_publisher(PoseStamped, POSE_TOPIC, qos.SENSOR)
+        self._odom_pub = self.create_publisher(Odometry, ODOMETRY_TOPIC, qos.SENSOR)
+        self._frames = Rep105Frames(p.odom_jump_m, p.odom_jump_rad)
+        self._reset_frames = False
+        self._last_pose = None  # (stamp_ns, pose) for the odometry twist
+        self._tf_pub = self.create_publisher(TFMessage, TF_TOPIC, TF_QOS) if p.publish_tf else None
+        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, TF_STATIC_QOS)
+        self._tf_static_pub.publish(self._static_transforms(loc_cfg))
         self._worker = LatestWorker(self._localise, name='localise',
                                     on_error=self._on_worker_error).start()
         self.create_subscription(LaserScan, SCAN_TOPIC, self._on_scan, qos.SENSOR)
@@ -117,6 +269,21 @@ class PoseNode(Node):
             except KeyError as exc:
                 raise StartupError(f'pose: {exc.args[0]}') from None
         return occupancy, initial, f'world {world.name} seed {p.seed}'
+
+    def _static_transforms(self, loc_cfg):
+        """Return base_link -> laser and -> camera in one message, as tf2's static broadcaster."""
+        p = self.params
+        stamp = self._now_ns()
+        laser = transform_msg(
+            p.base_frame_id, p.laser_frame_id, stamp,
+            (loc_cfg.lidar_x_m, loc_cfg.lidar_y_m, p.laser_z_m),
+            quaternion_from_rpy(p.laser_roll_rad, p.laser_pitch_rad, loc_cfg.lidar_yaw_rad))
+        rotation = quaternion_from_rpy(p.camera_roll_rad, p.camera_pitch_rad, p.camera_yaw_rad)
+        if p.camera_optical:
+            rotation = quaternion_multiply(rotation, quaternion_from_rpy(*OPTICAL_RPY))
+        camera = transform_msg(p.base_frame_id, p.camera_frame_id, stamp,
+                               (p.camera_x_m, p.camera_y_m, p.camera_z_m), rotation)
+        return TFMessage(transforms=[laser, camera])
 
     def _now_ns(self):
         return self.get_clock().now().nanoseconds
@@ -155,6 +322,7 @@ class PoseNode(Node):
         if pending is not None:
             try:
                 self._localiser.set_pose(pending)
+                self._reset_frames = True
             except ValueError as exc:
                 self._diag.problem(f'/initialpose refused: {exc}')
         if self._localiser.pose is None:
@@ -175,7 +343,14 @@ class PoseNode(Node):
         x, y, yaw = (float(v) for v in result.pose)
         self._pub.publish(conv.pose_to_msg(x, y, yaw, stamp_ns=stamp_ns,
                                            frame_id=self.params.frame_id))
+        jump = self._frames.update((x, y, yaw), reset=self._reset_frames or result.searched)
+        self._reset_frames = False
+        self._publish_odometry((x, y, yaw), result.covariance, stamp_ns, jump)
+        if self._tf_pub is not None:
+            self._publish_tf(stamp_ns)
         d = self._diag
+        if jump:
+            d.count('odom_jumps')
         d.count('poses')
         d.set('state', 'localising')
         d.set('quality', f'{result.quality:.3f}')
@@ -191,6 +366,34 @@ class PoseNode(Node):
             d.problem(f'poor scan match (quality {result.quality:.2f}); searching next scan')
         else:
             d.clear()
+
+    def _publish_odometry(self, pose, covariance, stamp_ns, jump):
+        p = self.params
+        msg = Odometry()
+        msg.header.stamp = conv.ns_to_stamp(stamp_ns)
+        msg.header.frame_id = p.frame_id
+        msg.child_frame_id = p.base_frame_id
+        msg.pose.pose = conv.pose_to_msg(*pose, stamp_ns=stamp_ns).pose
+        cov = np.zeros((6, 6))
+        c = np.asarray(covariance, dtype=np.float64)
+        if c.shape == (3, 3) and np.all(np.isfinite(c)):
+            idx = [0, 1, 5]  # x, y, yaw among x, y, z, roll, pitch, yaw
+            cov[np.ix_(idx, idx)] = c
+        msg.pose.covariance = cov.ravel().tolist()
+        last, self._last_pose = self._last_pose, (stamp_ns, pose)
+        if last is not None and not jump and stamp_ns > last[0]:
+            dt = (stamp_ns - last[0]) / 1e9
+            vx, vy, wz = between(last[1], pose) / dt
+            msg.twist.twist.linear.x, msg.twist.twist.linear.y = float(vx), float(vy)
+            msg.twist.twist.angular.z = float(wz)
+        self._odom_pub.publish(msg)
+
+    def _publish_tf(self, stamp_ns):
+        p = self.params
+        self._tf_pub.publish(TFMessage(transforms=[
+            planar_transform_msg(p.frame_id, p.odom_frame_id, stamp_ns, self._frames.map_to_odom),
+            planar_transform_msg(p.odom_frame_id, p.base_frame_id, stamp_ns,
+                                 self._frames.odom_to_base)]))
 
     def _on_worker_error(self, exc, msg):
         self._diag.problem(f'localisation failed on a scan: {exc}')

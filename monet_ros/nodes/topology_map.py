@@ -3,12 +3,18 @@
 The goal snaps to the nearest graph node and the route is planned and tracked by
 navigation.route_tracker; navigation.topology_map renders one map per pose, stamped with the
 pose's stamp so the inference node can pair it with the camera frame.
+
+The pose comes from the pose node (/localization/pose, PoseStamped) by default, or from an
+external localiser: pose_topic and pose_type name it, e.g. AMCL's /amcl_pose
+(PoseWithCovarianceStamped, published reliable + transient local: pose_qos latched also gets
+its last pose at start-up) or an Odometry in the map frame.
 """
 from dataclasses import dataclass, field
 import math
 import sys
 
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from nav_msgs.msg import Odometry
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -26,6 +32,14 @@ NODE_NAME = 'topology_map'
 POSE_TOPIC = '/localization/pose'
 GOAL_TOPIC = '/route/goal'
 MAP_TOPIC = '/topology_map'
+# pose_type -> (message type, its geometry_msgs/Pose). Both spellings of a type name are
+# accepted (geometry_msgs/PoseStamped and geometry_msgs/msg/PoseStamped).
+POSE_TYPES = {
+    'geometry_msgs/PoseStamped': (PoseStamped, lambda m: m.pose),
+    'geometry_msgs/PoseWithCovarianceStamped': (PoseWithCovarianceStamped, lambda m: m.pose.pose),
+    'nav_msgs/Odometry': (Odometry, lambda m: m.pose.pose),
+}
+POSE_QOS = ('sensor', 'latched')
 
 
 @dataclass
@@ -35,7 +49,16 @@ class TopologyMapParams:
     world: str = field(default='env1', metadata=param(
         'Simulator world whose road graph is used (unused with graph_file)'))
     graph_file: str = field(default='', metadata=param(
-        'Road-graph YAML (nodes, edges); when set the world is not used'))
+        "Road graph: a nav2_route GeoJSON or the project's YAML (nodes, edges); when set the "
+        'world is not used'))
+    pose_topic: str = field(default=POSE_TOPIC, metadata=param(
+        'Pose source: /localization/pose (pose node) or an external localiser, e.g. /amcl_pose'))
+    pose_type: str = field(default='geometry_msgs/PoseStamped', metadata=param(
+        'Message type of pose_topic: geometry_msgs/PoseStamped, '
+        'geometry_msgs/PoseWithCovarianceStamped or nav_msgs/Odometry'))
+    pose_qos: str = field(default='sensor', metadata=param(
+        'sensor: best effort, matches every publisher; latched: reliable + transient local, '
+        "gets a latched publisher's last pose at start-up (AMCL) but no volatile publisher"))
     map_frame: str = field(default='map', metadata=param(
         'Frame of poses and goals (an empty frame_id is taken as this one)'))
     output_frame_id: str = field(default='base_link', metadata=param(
@@ -63,6 +86,7 @@ class TopologyMapNode(Node):
             self._map_cfg = declare_params(self, TopologyMapConfig)
         except (ParameterException, ValueError) as exc:
             raise StartupError(f'topology_map: parameter: {exc}') from None
+        pose_msg_type, self._pose_part = self._pose_type(p)
         graph, source = self._load_graph(p)
         self._graph = graph
         self._tracker = RouteTracker(graph, config=tracker_cfg)
@@ -72,10 +96,12 @@ class TopologyMapNode(Node):
         self._pub = self.create_publisher(Image, MAP_TOPIC, qos.SENSOR)
         # Poses and maps are sensor-like: a late pose is worth less than the next one. One map
         # costs about 1 ms, so it is rendered in the callback (goal and pose stay serialised).
-        self.create_subscription(PoseStamped, POSE_TOPIC, self._on_pose, qos.SENSOR)
+        pose_qos = qos.LATCHED if p.pose_qos == 'latched' else qos.SENSOR
+        self.create_subscription(pose_msg_type, p.pose_topic, self._on_pose, pose_qos)
         self.create_subscription(PoseStamped, GOAL_TOPIC, self._on_goal, qos.LATCHED)
         self.get_logger().info(f'road graph from {source}: {graph.num_nodes} nodes, '
-                               f'{graph.num_edges} edges')
+                               f'{graph.num_edges} edges; poses from {p.pose_topic} '
+                               f'({p.pose_type}, {p.pose_qos})')
         if p.use_goal:
             try:
                 self._set_goal(p.goal_x, p.goal_y)
@@ -83,6 +109,19 @@ class TopologyMapNode(Node):
                 raise StartupError(f'topology_map: goal_x, goal_y: {exc}') from None
         else:
             self.get_logger().info(f'waiting for {GOAL_TOPIC}')
+
+    @staticmethod
+    def _pose_type(p):
+        name = p.pose_type.strip().replace('/msg/', '/')
+        if name not in POSE_TYPES:
+            raise StartupError(f'topology_map: pose_type {p.pose_type!r} is not one of '
+                               f'{", ".join(POSE_TYPES)}')
+        if p.pose_qos not in POSE_QOS:
+            raise StartupError(f'topology_map: pose_qos {p.pose_qos!r} is not one of '
+                               f'{", ".join(POSE_QOS)}')
+        if not p.pose_topic:
+            raise StartupError('topology_map: pose_topic is empty')
+        return POSE_TYPES[name]
 
     def _load_graph(self, p):
         if p.graph_file:
@@ -126,7 +165,11 @@ class TopologyMapNode(Node):
     def _on_pose(self, msg):
         if not self._frame_ok(msg, 'pose'):
             return
-        x, y, yaw, stamp_ns = conv.msg_to_pose(msg)
+        pose = self._pose_part(msg)
+        q = pose.orientation
+        x, y = float(pose.position.x), float(pose.position.y)
+        yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+        stamp_ns = conv.stamp_to_ns(msg.header.stamp)
         if not all(math.isfinite(v) for v in (x, y, yaw)):
             self._diag.count('bad_poses')
             self._diag.problem('pose is not finite; no map')
