@@ -9,6 +9,7 @@ loss:
   lambda_lgc: 5.0e-4   # LGC weight (Eq. 8); monet_nolgc and vitnet train without LGC
   kappa: 0.5           # cosine threshold on z_p for a positive pair (Eq. 7)
   pairing: neighbour   # neighbour (the authors' roll by one) or all
+  pair_features: raw   # z_p the pair choice sees: raw (paper), centred or standardised
 optim:
   lr: 3.0e-4
   betas: [0.9, 0.999]

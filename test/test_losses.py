@@ -5,7 +5,8 @@ import pytest
 import torch
 
 from monet_ros.model.config import ModelConfig
-from monet_ros.model.losses import LossConfig, compute_losses, imitation_loss, lgc_loss
+from monet_ros.model.losses import (LossConfig, compute_losses, imitation_loss, lgc_loss,
+                                    lgc_terms)
 from monet_ros.model.network import MoNetOutput, build_model
 
 T = torch.tensor
@@ -189,3 +190,34 @@ def test_lgc_gradient_reaches_perception_and_planning_never_control(variant):
     model.zero_grad(set_to_none=True)
     imitation_loss(model(image, topology_map).action, torch.zeros(4, 2), 0.1).backward()
     assert grad_norm(groups['control']) > 0
+
+
+def test_centred_pairs_see_past_a_shared_direction():
+    """Raw z_p sharing one big mean direction makes every pair positive; centred it does not."""
+    offset = torch.full((1, 8), 10.0)
+    task = torch.tensor([[1.0, 0, 0, 0, 0, 0, 0, 0], [-1.0, 0, 0, 0, 0, 0, 0, 0]] * 2)
+    z = offset + task  # (4, 8): tasks alternate, neighbours are of different tasks
+    h = torch.randn(4, 3, requires_grad=True)
+    _, raw = lgc_terms(z, h, 0.5, 'neighbour', 'raw')
+    _, centred = lgc_terms(z, h, 0.5, 'neighbour', 'centred')
+    _, standardised = lgc_terms(z, h, 0.5, 'all', 'standardised')
+    assert raw.item() == 1.0 and centred.item() == 0.0
+    # All ordered pairs of 4 samples, 2 per task: 4 of the 12 pairs are same-task.
+    assert standardised.item() == pytest.approx(4 / 12)
+    # The choice never carries a gradient into z_p, whatever space it is made in.
+    zg = z.clone().requires_grad_(True)
+    loss, _ = lgc_terms(zg, h, 0.5, 'all', 'standardised')
+    loss.backward()
+    assert zg.grad is None and h.grad is not None
+
+
+def test_pair_features_config_and_reported_fraction():
+    """LossConfig checks pair_features; compute_losses reports the positive fraction."""
+    with pytest.raises(ValueError, match='pair_features'):
+        LossConfig(pair_features='whitened')
+    cfg = LossConfig(pair_features='centred', lambda_lgc=1.0)
+    out = MoNetOutput(action=torch.zeros(4, 2), latent_decision=torch.randn(4, 3),
+                      z_p=torch.randn(4, 5), z_c=None, attention=None)
+    losses = compute_losses(out, torch.zeros(4, 2), cfg, 'monet')
+    assert 0.0 <= losses['lgc_positive_fraction'].item() <= 1.0
+    assert 'lgc_positive_fraction' not in compute_losses(out, torch.zeros(4, 2), cfg, 'vitnet')

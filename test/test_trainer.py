@@ -232,3 +232,15 @@ def test_cli_trains_on_shards_and_resumes(tmp_path, capsys):
     assert 'model expects model.image_size=96' in capsys.readouterr().err
     assert cli.main(args + overrides + ['-o', 'data.augment.enabled=true']) == 2
     assert 'max_shift_px=100 does not fit model.image_size=64' in capsys.readouterr().err
+
+
+def test_metrics_say_whether_h_d_collapsed(tmp_path):
+    """Every evaluation logs the LGC positive-pair fraction and h_d's mean-vector energy."""
+    cfg = tiny_cfg('batch_size=8', 'max_steps=4', 'eval_every=2', 'loss.pair_features=centred')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path).fit()
+    rows = read_csv(tmp_path / 'metrics.csv')
+    assert len(rows) == 2
+    for row in rows:
+        assert 0.0 <= row['lgc_positive_fraction'] <= 1.0
+        assert 0.0 < row['val_hd_mean_energy'] <= 1.0 + 1e-9

@@ -162,8 +162,10 @@ class Trainer:
         return self.rank == 0
 
     def _reset_running(self):
-        self._sums = {'imitation': 0.0, 'lgc': 0.0, 'total': 0.0, 'grad_norm': 0.0}
+        self._sums = {'imitation': 0.0, 'lgc': 0.0, 'total': 0.0, 'grad_norm': 0.0,
+                      'lgc_positive_fraction': 0.0}
         self._count = 0
+        self._lgc_count = 0
 
     # ---- data -------------------------------------------------------------------------------
     def _loader(self, dataset, batches):
@@ -205,6 +207,12 @@ class Trainer:
         for k, v in values.items():
             self._sums[k] += v
         self._count += 1
+        positive = float(losses.get('lgc_positive_fraction', math.nan))
+        if math.isfinite(positive):
+            # Share of LGC pairs that were positive: near 1 means LGC only pulls h_d together.
+            values['lgc_positive_fraction'] = positive
+            self._sums['lgc_positive_fraction'] += positive
+            self._lgc_count += 1
         return values
 
     # ---- evaluation -------------------------------------------------------------------------
@@ -224,20 +232,32 @@ class Trainer:
             batches = batches[:self.cfg.max_val_batches]
         self.model.eval()
         sums = [0.0, 0.0, 0.0]
+        h_sum, h_energy = None, 0.0
         for batch in self._loader(self.val_set, batches):
-            action = self.model(batch['image'], batch['map']).action
-            error = (action - batch['action']).abs()  # (B, 2)
+            output = self.model(batch['image'], batch['map'])
+            error = (output.action - batch['action']).abs()  # (B, 2)
             sums[0] += float(error[:, 0].sum())
             sums[1] += float(error[:, 1].sum())
             sums[2] += error.shape[0]
+            if output.latent_decision is not None:
+                h = output.latent_decision.double()
+                h_sum = h.sum(dim=0) if h_sum is None else h_sum + h.sum(dim=0)
+                h_energy += float((h * h).sum())
         self.model.train()
         steer, throttle, count = _all_reduce_sum(sums)
         if count == 0:
             return {'val_l1': math.nan, 'val_steer_l1': math.nan, 'val_throttle_l1': math.nan}
         steer, throttle = steer / count, throttle / count
         # Same weighting as the imitation loss (Eq. 6), so val_l1 and train_l1 compare.
-        return {'val_l1': steer + self.cfg.loss.lambda_tau * throttle,
-                'val_steer_l1': steer, 'val_throttle_l1': throttle}
+        row = {'val_l1': steer + self.cfg.loss.lambda_tau * throttle,
+               'val_steer_l1': steer, 'val_throttle_l1': throttle}
+        if h_sum is not None:
+            # Share of h_d's energy in its mean vector, N |mean|^2 / sum |h_i|^2: 1 when every
+            # h_d is the same vector (a collapsed, task-blind decision), near 0 when centred.
+            totals = _all_reduce_sum([*h_sum.tolist(), h_energy])
+            mean = torch.tensor(totals[:-1], dtype=torch.float64) / count
+            row['val_hd_mean_energy'] = float(count * mean.dot(mean) / max(totals[-1], 1e-300))
+        return row
 
     def evaluate(self):
         """Compute validation metrics and hooks into one metrics.csv row (rank 0); return it."""
@@ -251,6 +271,8 @@ class Trainer:
         row.update(self.validate())
         row['lr'] = self.optimizer.param_groups[0]['lr']
         row['grad_norm'] = self._sums['grad_norm'] / count
+        if self._lgc_count:
+            row['lgc_positive_fraction'] = self._sums['lgc_positive_fraction'] / self._lgc_count
         row['elapsed_s'] = round(time.monotonic() - self.start_time, 3)
         self._reset_running()
         if self.is_main:
@@ -284,7 +306,8 @@ class Trainer:
                      'last': dict(self.rows[-1]) if self.rows else {}},
             rng=get_rng_state(), world_size=self.world_size,
             # Train-loss sums since the last evaluation, so a resumed run's next row matches.
-            running={'sums': dict(self._sums), 'count': self._count})
+            running={'sums': dict(self._sums), 'count': self._count,
+                     'lgc_count': self._lgc_count})
 
     def save(self, name):
         """Write the current state to checkpoints/NAME (rank 0 only); returns the path."""
@@ -328,6 +351,7 @@ class Trainer:
         if 'running' in ckpt:
             self._sums.update(ckpt['running']['sums'])
             self._count = int(ckpt['running']['count'])
+            self._lgc_count = int(ckpt['running'].get('lgc_count', 0))
         return ckpt
 
     def _read_metrics(self):
