@@ -1,14 +1,19 @@
 # serial_bridge node (monet_ros/nodes/serial_bridge.py, SerialBridgeParams): values equal the
-# dataclass defaults (RELIABILITY.md items 4-7). On the car set port to the board's
+# dataclass defaults (docs/protocol.md, sections 7 and 9). On the car set port to the board's
 # /dev/serial/by-id/... path; for replay set dry_run: true (no port is ever opened).
+# monet-ros up sim sets port_topic: /sim/serial_port and require_pty: true (the virtual Arduino
+# only); up robot opens port and nothing else.
 serial_bridge:
   ros__parameters:
     port: /dev/ttyACM0
+    port_topic: ''
+    require_pty: false
     baudrate: 115200
     dry_run: false
     arm_on_start: false
     rate_hz: 50.0
     command_timeout_s: 0.2
+    max_command_age_s: 0.5
     override_timeout_s: 0.2
     status_timeout_s: 0.5
     hello_timeout_s: 3.0

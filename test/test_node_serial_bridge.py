@@ -10,7 +10,7 @@ from std_msgs.msg import Bool, String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.vehicle.protocol import command_to_us, Mode
+from monet_ros.vehicle.protocol import Command, command_to_us, Mode
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
 from ros_harness import NodeProcess, Probe
 
@@ -35,8 +35,9 @@ class Streamer:
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def send(self, steering, throttle):
-        self._value = (steering, throttle)
+    def send(self, steering, throttle, offset_s=0.0):
+        """Stream this command, stamped ``offset_s`` from now (-10: 10 s old, +10: future)."""
+        self._value = (steering, throttle, int(offset_s * 1e9))
 
     def pause(self):
         self._value = None
@@ -45,8 +46,9 @@ class Streamer:
         while not self._stop.wait(0.02):
             value = self._value
             if value is not None:
-                stamp = self._probe.node.get_clock().now().nanoseconds
-                self._pub.publish(conv.command_to_msg(*value, stamp_ns=stamp))
+                steering, throttle, offset_ns = value
+                stamp = self._probe.node.get_clock().now().nanoseconds + offset_ns
+                self._pub.publish(conv.command_to_msg(steering, throttle, stamp_ns=stamp))
 
     def close(self):
         self._stop.set()
@@ -208,6 +210,8 @@ def test_dry_run_never_opens_the_port(arduino):
     ({'port': '/dev/does-not-exist-monet', 'fail_if_absent': True}, '/dev/does-not-exist-monet'),
     ({'use_sim_time': True}, 'dry_run'),
     ({'rate_hz': 0.0}, 'rate_hz'),
+    ({'port': '/dev/null', 'require_pty': True}, 'not a pseudo-terminal'),
+    ({'prot': '/dev/ttyACM0'}, "unknown parameter 'prot' (did you mean 'port'?)"),
 ])
 def test_start_up_errors_are_one_line(params, expect):
     """An absent port (when told to fail), sim time on hardware, a bad rate: exit 1, one line."""
@@ -215,3 +219,127 @@ def test_start_up_errors_are_one_line(params, expect):
         assert node.wait(timeout=30.0) == 1
     fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
     assert len(fatal) == 1 and expect in fatal[0] and 'Traceback' not in node.output, node.output
+
+
+def _commands(va, t0=-math.inf, t1=math.inf):
+    """The (steering, throttle) of every COMMAND frame the board accepted between t0 and t1."""
+    return [(f.message.steering, f.message.throttle) for t, _, f in va.received()
+            if t0 <= t <= t1 and isinstance(f.message, Command)]
+
+
+def test_stale_and_future_stamped_commands_drive_neutral(arduino):
+    """Commands stamped 10 s in the past or the future keep the board's PWM neutral; counted.
+
+    They arrive at 50 Hz, so only their stamps are wrong. Until the first fresh command the
+    board receives COMMAND frames, all neutral; a fresh command then drives it; after the switch
+    to future stamps every frame is neutral again, and a fresh command drives once more.
+    """
+    va = arduino
+    with Probe('bridge_probe_stamps') as probe, NodeProcess('serial_bridge', params={
+            'port': va.port, 'arm_on_start': True}) as node:
+        rig = Rig(probe)
+        try:
+            assert va.wait_for(lambda v: v.mode is Mode.ARMED, 20.0), node.output
+            rig.model.send(0.5, 0.2, offset_s=-10.0)
+            assert probe.wait_for(lambda: int(rig.diag('stale_commands') or 0) >= 25
+                                  and int(rig.diag('neutral_stale_stamp') or 0) >= 25,
+                                  30.0), node.output
+            # No fresh command was ever sent: every frame so far commanded neutral.
+            sent = _commands(va)
+            assert len(sent) >= 20 and set(sent) == {(0, 0)}, set(sent)
+            assert va.output_us == NEUTRAL and va.mode is Mode.ARMED
+
+            rig.model.send(0.5, 0.2)
+            assert va.wait_for(lambda v: v.output_us == _us(0.5, 0.2), 20.0), node.output
+
+            rig.model.send(0.5, 0.2, offset_s=10.0)
+            assert va.wait_for(lambda v: v.output_us == NEUTRAL, 20.0), node.output
+            t0 = time.monotonic()
+            future = int(rig.diag('future_commands') or 0)
+            assert probe.wait_for(lambda: int(rig.diag('future_commands') or 0) >= future + 25,
+                                  30.0), node.output
+            t1 = time.monotonic()
+            sent = _commands(va, t0, t1)
+            assert len(sent) >= 20 and set(sent) == {(0, 0)}, set(sent)
+            assert va.output_us == NEUTRAL and va.mode is Mode.ARMED
+            assert int(rig.diag('neutral_future_stamp') or 0) > 0
+
+            rig.model.send(-0.3, 0.4)
+            assert va.wait_for(lambda v: v.output_us == _us(-0.3, 0.4), 20.0), node.output
+            assert va.counters()['watchdog_trips'] == 0
+        finally:
+            rig.close()
+
+
+def test_port_from_the_sim_topic_pseudo_terminals_only(arduino):
+    """port_topic: the bridge opens the latched announced port; require_pty refuses the rest.
+
+    A bridge told /dev/null (a character device, not a pty) never opens it and reports an
+    ERROR; one told the virtual Arduino's pty (a link to /dev/pts/N) opens it and drives.
+    """
+    va = arduino
+    params = {'port_topic': '/test/serial_port', 'require_pty': True, 'arm_on_start': True,
+              'port': '/dev/ttyACM-never-opened'}
+    with Probe('bridge_probe_port') as probe:
+        rig = Rig(probe)
+        port_pub = probe.publisher(String, '/test/serial_port', qos.LATCHED)
+        try:
+            port_pub.publish(String(data='/dev/null'))
+            with NodeProcess('serial_bridge', params=params) as node:
+                assert probe.wait_for(lambda: 'not a pseudo-terminal' in node.output, 30.0), \
+                    node.output
+                assert probe.wait_for(lambda: any(
+                    s.name == 'serial_bridge' and s.level in (2, b'\x02')
+                    and 'not a pseudo' in s.message
+                    for m in probe.messages('/diagnostics') for s in m.status), 20.0)
+                assert rig.wait_mode('disconnected') and node.alive()
+            assert va.host_opens == 0
+            port_pub.publish(String(data=va.port))
+            with NodeProcess('serial_bridge', params=params) as node:
+                assert va.wait_for(lambda v: v.mode is Mode.ARMED, 30.0), node.output
+                rig.model.send(0.25, 0.1)
+                assert va.wait_for(lambda v: v.output_us == _us(0.25, 0.1), 20.0), node.output
+                assert probe.wait_for(lambda: rig.diag('port') == va.port, 20.0)
+        finally:
+            rig.close()
+
+
+def test_with_sim_time_stamps_are_judged_against_sim_time():
+    """Dry-run on use_sim_time: fresh by /clock drives (reason ok), 10 s behind /clock does not.
+
+    /clock starts at 1000 s and commands are stamped from it: by the wall clock every one of
+    them is decades old, so only a bridge on sim time lets the fresh ones drive.
+    """
+    from rosgraph_msgs.msg import Clock
+    with Probe('bridge_probe_simtime') as probe, NodeProcess('serial_bridge', params={
+            'dry_run': True, 'use_sim_time': True, 'arm_on_start': True}) as node:
+        rig = Rig(probe)
+        clock_pub = probe.publisher(Clock, '/clock', qos.LATCHED)
+        pub = probe.publisher(TwistStamped, '/monet/command', qos.COMMAND)
+        stop = threading.Event()
+        offset = {'s': 0.0}
+
+        def run():
+            t0 = time.monotonic()
+            while not stop.wait(0.02):
+                sim_ns = int((1000.0 + time.monotonic() - t0) * 1e9)
+                clock_pub.publish(Clock(clock=conv.ns_to_stamp(sim_ns)))
+                pub.publish(conv.command_to_msg(0.4, 0.2,
+                                                stamp_ns=sim_ns + int(offset['s'] * 1e9)))
+        thread = threading.Thread(target=run, daemon=True)
+        thread.start()
+        try:
+            assert probe.wait_for(lambda: rig.diag('last_reason') == 'ok', 30.0), node.output
+            offset['s'] = -10.0
+            assert probe.wait_for(lambda: rig.diag('last_reason') == 'stale_stamp'
+                                  and int(rig.diag('stale_commands') or 0) > 0, 30.0), \
+                node.output
+            offset['s'] = 10.0
+            assert probe.wait_for(lambda: rig.diag('last_reason') == 'future_stamp'
+                                  and int(rig.diag('future_commands') or 0) > 0, 30.0), \
+                node.output
+            assert rig.diag('bytes_written') == '0'
+        finally:
+            stop.set()
+            thread.join(timeout=2.0)
+            rig.close()

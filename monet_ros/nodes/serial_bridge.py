@@ -3,6 +3,16 @@
 Thin glue over ``monet_ros.vehicle.bridge_core.BridgeCore``: callbacks feed it, a fixed-rate
 timer ticks it, SerialLink reads the port in its own thread; the board's STATUS comes back as
 /rc/command and /vehicle/mode. In dry-run (replay) there is no port at all.
+
+Which port: ``port``, or, with ``port_topic`` set (``monet-ros up sim`` sets /sim/serial_port),
+the path the simulator announces there (latched), opened once it arrives. With ``require_pty``
+(also set by ``up sim``) any port that is not a pseudo-terminal is refused before it is opened,
+at start-up and at every reconnect, so the simulator's stack never drives a real board.
+
+A command drives only while it is fresh by arrival (``command_timeout_s``) and by its header
+stamp (the camera frame's): stamped more than ``max_command_age_s`` in the past or the future
+of the node clock (sim time under use_sim_time) it drives neutral and is counted as
+``stale_commands`` / ``future_commands`` in /diagnostics.
 """
 import sys
 from dataclasses import dataclass, field
@@ -15,10 +25,10 @@ from std_msgs.msg import Bool, String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.nodes.diagnostics import Diagnostics
+from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
-from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore
+from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore, stamp_verdict
 from monet_ros.vehicle.link import LinkConfig, LinkError
 
 COMMAND_TOPIC = '/monet/command'
@@ -29,8 +39,8 @@ MODE_TOPIC = '/vehicle/mode'
 # The board sends STATUS at 20 Hz; /rc/command and /vehicle/mode are checked as often.
 STATUS_PERIOD_S = 0.05
 # Tick reasons that mean "neutral because something upstream is wrong".
-_UPSTREAM_FAULTS = ('stale', 'non_finite', 'out_of_range', 'override_non_finite',
-                    'override_out_of_range')
+_UPSTREAM_FAULTS = ('stale', 'stale_stamp', 'future_stamp', 'non_finite', 'out_of_range',
+                    'override_non_finite', 'override_out_of_range')
 
 
 @dataclass
@@ -39,6 +49,12 @@ class SerialBridgeParams:
 
     port: str = field(default='/dev/ttyACM0', metadata=param(
         'Serial device of the Arduino (a /dev/serial/by-id/... path survives re-enumeration)'))
+    port_topic: str = field(default='', metadata=param(
+        'Take the port from this latched std_msgs/String topic instead of port (up sim: '
+        '/sim/serial_port, the virtual Arduino); empty: open port'))
+    require_pty: bool = field(default=False, metadata=param(
+        'Refuse any port that is not a pseudo-terminal (up sim sets it: only the virtual '
+        'Arduino, never a real board)'))
     baudrate: int = field(default=115200, metadata=param(
         'Serial baud rate', range=(1200, 2000000)))
     dry_run: bool = field(default=False, metadata=param(
@@ -50,6 +66,10 @@ class SerialBridgeParams:
         range=(1.0, 500.0)))
     command_timeout_s: float = field(default=0.2, metadata=param(
         'A /monet/command older than this is stale: neutral is sent', range=(0.01, 5.0)))
+    max_command_age_s: float = field(default=0.5, metadata=param(
+        'A /monet/command whose header stamp is further than this from the node clock (sim '
+        'time with use_sim_time), in the past or the future, drives neutral (the monet node '
+        'refuses frames older than its max_frame_age_s, 0.5 s)', range=(0.01, 10.0)))
     override_timeout_s: float = field(default=0.2, metadata=param(
         'A /teleop/command newer than this wins over everything', range=(0.01, 5.0)))
     status_timeout_s: float = field(default=0.5, metadata=param(
@@ -74,16 +94,20 @@ class SerialBridgeParams:
 PARAMS = SerialBridgeParams
 
 
-def bridge_config(p):
-    """Return the BridgeConfig (with its LinkConfig) that a SerialBridgeParams describes."""
+def bridge_config(p, port=None):
+    """Return the BridgeConfig (with its LinkConfig) that a SerialBridgeParams describes.
+
+    ``port`` replaces ``p.port`` (the path announced on ``p.port_topic``).
+    """
     return BridgeConfig(
         rate_hz=p.rate_hz, command_timeout_s=p.command_timeout_s,
-        override_timeout_s=p.override_timeout_s, status_timeout_s=p.status_timeout_s,
-        arm_on_start=p.arm_on_start, dry_run=p.dry_run,
-        link=LinkConfig(port=p.port, baudrate=p.baudrate, hello_timeout_s=p.hello_timeout_s,
+        max_command_age_s=p.max_command_age_s, override_timeout_s=p.override_timeout_s,
+        status_timeout_s=p.status_timeout_s, arm_on_start=p.arm_on_start, dry_run=p.dry_run,
+        link=LinkConfig(port=port or p.port, baudrate=p.baudrate,
+                        hello_timeout_s=p.hello_timeout_s,
                         silence_timeout_s=p.silence_timeout_s,
                         backoff_initial_s=p.backoff_initial_s, backoff_max_s=p.backoff_max_s,
-                        fail_if_absent=p.fail_if_absent))
+                        fail_if_absent=p.fail_if_absent, require_pty=p.require_pty))
 
 
 class SerialBridgeNode(Node):
@@ -104,20 +128,24 @@ class SerialBridgeNode(Node):
         # command look fresh. With sim time (dry-run replay) the node clock follows /clock.
         self.core_clock = self.get_clock() if sim_time else Clock(
             clock_type=ClockType.STEADY_TIME)
-        try:
-            cfg = bridge_config(p)
-            self.core = BridgeCore.from_config(cfg, clock=self._seconds)
-            self.core.start()
-        except (ValueError, LinkError) as exc:
-            self._fail(str(exc))
+        self.core = None
+        self._port = None
+        self._arm_request = None  # an arm request that came before the port was known
+        self._port_refused = False
+        if p.dry_run or not p.port_topic:
+            error = self._start_core(None if p.dry_run else p.port)
+            if error is not None:
+                self._fail(error)
 
         self._mode = None
         self._rc_stamp = None
         self.diag = Diagnostics(self)
-        for key in ('commands_in', 'invalid_commands', 'overrides_in', 'invalid_overrides',
-                    'arm_requests', 'rc_published', 'errors'):
+        for key in ('commands_in', 'invalid_commands', 'stale_commands', 'future_commands',
+                    'overrides_in', 'invalid_overrides', 'arm_requests', 'rc_published',
+                    'errors'):
             self.diag.count(key, 0)
-        self.diag.set('port', 'none (dry-run)' if p.dry_run else p.port)
+        self.diag.set('port', 'none (dry-run)' if p.dry_run else
+                      (self._port or f'waiting for {p.port_topic}'))
         self._update_diagnostics()
 
         self.rc_pub = self.create_publisher(TwistStamped, RC_TOPIC, qos.COMMAND)
@@ -125,14 +153,49 @@ class SerialBridgeNode(Node):
         self.create_subscription(TwistStamped, COMMAND_TOPIC, self._on_command, qos.COMMAND)
         self.create_subscription(TwistStamped, OVERRIDE_TOPIC, self._on_override, qos.COMMAND)
         self.create_subscription(Bool, ARM_TOPIC, self._on_arm, qos.COMMAND)
+        if self.core is None:
+            self.create_subscription(String, p.port_topic, self._on_port, qos.LATCHED)
         self.create_timer(1.0 / p.rate_hz, self._tick, clock=self.core_clock)
         self.create_timer(STATUS_PERIOD_S, self._publish_status, clock=self.core_clock)
         self.create_timer(0.5, self._update_diagnostics, clock=self.core_clock)
         self._publish_status()
+        if self.core is None:
+            self.get_logger().info(f'waiting for the port on {p.port_topic}'
+                                   + (' (pseudo-terminals only)' if p.require_pty else ''))
+
+    def _start_core(self, port):
+        """Build the core on ``port`` (None in dry-run) and open it; fatal at start-up."""
+        p = self.params
+        try:
+            self.core = BridgeCore.from_config(bridge_config(p, port), clock=self._seconds)
+            if self._arm_request is not None:
+                (self.core.arm if self._arm_request else self.core.disarm)()
+            self.core.start()
+        except (ValueError, LinkError) as exc:
+            self.core = None
+            return str(exc)
+        self._port = port
         self.get_logger().info(
             'dry-run: no port is opened' if p.dry_run else
-            f'{p.port} at {p.baudrate} baud, {p.rate_hz:g} Hz, '
-            f'{"armed" if p.arm_on_start else "disarmed until /vehicle/arm"}')
+            f'{port} at {p.baudrate} baud, {p.rate_hz:g} Hz, '
+            f'{"armed" if self.core.armed else "disarmed until /vehicle/arm"}'
+            + (' (pseudo-terminals only)' if p.require_pty else ''))
+        return None
+
+    def _on_port(self, msg):
+        port = msg.data.strip()
+        if self.core is not None or not port:
+            if port and port != self._port:
+                self.diag.problem(f'{self.params.port_topic}: ignoring a new port {port} (the '
+                                  f'bridge keeps {self._port})', ERROR)
+            return
+        error = self._start_core(port)
+        if error is not None:
+            self._port_refused = True
+            self.diag.problem(f'{self.params.port_topic}: {error}', ERROR)
+            self.get_logger().error(error)
+            return
+        self.diag.set('port', port)
 
     def _fail(self, message):
         self.destroy_node()
@@ -144,14 +207,24 @@ class SerialBridgeNode(Node):
     # ------------------------------------------------------------ inputs
 
     def _on_command(self, msg):
-        steering, throttle, _ = conv.msg_to_command(msg)
+        steering, throttle, stamp_ns = conv.msg_to_command(msg)
         self.diag.count('commands_in')
+        # The stamp is the camera frame's; the node clock is sim time under use_sim_time.
+        stamp_age_s = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
+        verdict = stamp_verdict(stamp_age_s, self.params.max_command_age_s)
+        if verdict != 'ok':
+            key, what = (('stale_commands', 'old') if verdict == 'stale_stamp'
+                         else ('future_commands', 'in the future'))
+            self.diag.count(key)
+            self.diag.problem(f'{COMMAND_TOPIC}: stamp is {abs(stamp_age_s):.3f} s {what} '
+                              f'(limit {self.params.max_command_age_s:g} s): neutral')
         if not conv.command_is_valid(steering, throttle):
             # Passed on as it is: the core sends neutral for it (never a clipped value).
             self.diag.count('invalid_commands')
             self.diag.problem(f'{COMMAND_TOPIC}: invalid command (steering {steering}, '
                               f'throttle {throttle}): neutral')
-        self.core.set_command(steering, throttle)
+        if self.core is not None:   # before the port is known, nothing could drive anyway
+            self.core.set_command(steering, throttle, stamp_age_s=stamp_age_s)
 
     def _on_override(self, msg):
         steering, throttle, _ = conv.msg_to_command(msg)
@@ -160,11 +233,14 @@ class SerialBridgeNode(Node):
             self.diag.count('invalid_overrides')
             self.diag.problem(f'{OVERRIDE_TOPIC}: invalid override (steering {steering}, '
                               f'throttle {throttle}): neutral')
-        self.core.set_override(steering, throttle)
+        if self.core is not None:
+            self.core.set_override(steering, throttle)
 
     def _on_arm(self, msg):
         self.diag.count('arm_requests')
-        if msg.data:
+        if self.core is None:
+            self._arm_request = bool(msg.data)   # applied once the port is known
+        elif msg.data:
             self.core.arm()
         else:
             self.core.disarm()
@@ -173,13 +249,16 @@ class SerialBridgeNode(Node):
     # ------------------------------------------------------------ timers
 
     def _tick(self):
-        self.core.tick()
+        if self.core is not None:
+            self.core.tick()
 
     def _publish_status(self):
-        mode = self.core.vehicle_mode()
+        mode = 'disconnected' if self.core is None else self.core.vehicle_mode()
         if mode != self._mode:
             self._mode = mode
             self.mode_pub.publish(String(data=mode))
+        if self.core is None:
+            return
         reading = self.core.rc_reading()
         if reading is None or reading.stamp == self._rc_stamp:
             return
@@ -195,6 +274,11 @@ class SerialBridgeNode(Node):
         self.diag.count('rc_published')
 
     def _update_diagnostics(self):
+        if self.core is None:
+            self.diag.set('vehicle_mode', 'disconnected')
+            if not self._port_refused:
+                self.diag.problem(f'waiting for the port on {self.params.port_topic}')
+            return
         snapshot = self.core.snapshot()
         for key, value in snapshot.items():
             self.diag.set(key, value)

@@ -17,27 +17,34 @@ from .link import LinkConfig, LinkState
 from .protocol import Mode
 
 # Why a tick sent neutral (or nothing); 'ok' means the selected command went out as it was.
-REASONS = ('ok', 'not_armed', 'no_command', 'stale', 'non_finite', 'out_of_range',
-           'override_non_finite', 'override_out_of_range', 'not_ready', 'board_not_armed',
-           'rc_override')
+# 'stale' is by arrival (command_timeout_s); 'stale_stamp' and 'future_stamp' are by the
+# command's header stamp against the node clock (max_command_age_s).
+REASONS = ('ok', 'not_armed', 'no_command', 'stale', 'stale_stamp', 'future_stamp',
+           'non_finite', 'out_of_range', 'override_non_finite', 'override_out_of_range',
+           'not_ready', 'board_not_armed', 'rc_override')
 
 
 @dataclass
 class BridgeConfig:
-    """The bridge's rates and timeouts (RELIABILITY.md items 4-7, 9) and its port."""
+    """The bridge's rates and timeouts (docs/protocol.md, sections 7 and 9) and its port."""
 
     rate_hz: float = 50.0
     command_timeout_s: float = 0.2
     override_timeout_s: float = 0.2
     # STATUS comes at 20 Hz; older than this, the host no longer knows the board's mode.
     status_timeout_s: float = 0.5
+    # A command whose stamp (the camera frame it was computed from) is further than this from
+    # the node clock, in the past or in the future, drives neutral. The monet node refuses
+    # frames older than its max_frame_age_s (0.5 s): a command may not outlive its frame's limit.
+    max_command_age_s: float = 0.5
     arm_on_start: bool = False
     # Never open a port: decisions are computed and counted, zero bytes are written (replay).
     dry_run: bool = False
     link: LinkConfig = field(default_factory=LinkConfig)
 
     def __post_init__(self):
-        for name in ('rate_hz', 'command_timeout_s', 'override_timeout_s', 'status_timeout_s'):
+        for name in ('rate_hz', 'command_timeout_s', 'override_timeout_s', 'status_timeout_s',
+                     'max_command_age_s'):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f'bridge.{name} must be a finite number > 0, got {value!r}')
@@ -81,6 +88,9 @@ class _Input:
     steering: float
     throttle: float
     t: float
+    # Age of the command's header stamp when it arrived, s (negative: stamped in the future);
+    # None: not judged by stamp.
+    stamp_age_s: Optional[float] = None
 
 
 def classify_values(steering, throttle):
@@ -94,6 +104,17 @@ def classify_values(steering, throttle):
         return 'non_finite'
     if not all(-1.0 <= v <= 1.0 for v in values):
         return 'out_of_range'
+    return 'ok'
+
+
+def stamp_verdict(stamp_age_s, max_age_s):
+    """'ok', 'stale_stamp' or 'future_stamp' for a stamp ``stamp_age_s`` old (None: 'ok')."""
+    if stamp_age_s is None:
+        return 'ok'
+    if not math.isfinite(stamp_age_s) or stamp_age_s > max_age_s:
+        return 'stale_stamp'
+    if stamp_age_s < -max_age_s:
+        return 'future_stamp'
     return 'ok'
 
 
@@ -176,10 +197,20 @@ class BridgeCore:
 
     # ------------------------------------------------------------ inputs
 
-    def set_command(self, steering, throttle, t=None):
-        """Take the model command (normalised, + = left/forward) received at clock time ``t``."""
+    def set_command(self, steering, throttle, t=None, stamp_age_s=None):
+        """Take the model command (normalised, + = left/forward) received at clock time ``t``.
+
+        ``stamp_age_s`` is how old the command's header stamp was when it arrived (node clock
+        minus stamp; negative if stamped in the future). The command then drives only while
+        that age, advanced by the time since arrival, stays within ``max_command_age_s``.
+        """
         with self._lock:
-            self._command = _Input(steering, throttle, self.clock() if t is None else t)
+            self._command = _Input(steering, throttle, self.clock() if t is None else t,
+                                   stamp_age_s)
+
+    def stamp_verdict(self, stamp_age_s):
+        """'ok', 'stale_stamp' or 'future_stamp' for a command whose stamp is this old, s."""
+        return stamp_verdict(stamp_age_s, self.cfg.max_command_age_s)
 
     def set_override(self, steering, throttle, t=None):
         """Take the human override's command; while it is fresh it wins over everything else."""
@@ -297,6 +328,10 @@ class BridgeCore:
             return 0.0, 0.0, 'neutral', 'no_command'
         if now - cmd.t > self.cfg.command_timeout_s:
             return 0.0, 0.0, 'neutral', 'stale'
+        if cmd.stamp_age_s is not None:
+            verdict = self.stamp_verdict(cmd.stamp_age_s + (now - cmd.t))
+            if verdict != 'ok':
+                return 0.0, 0.0, 'neutral', verdict
         verdict = classify_values(cmd.steering, cmd.throttle)
         if verdict != 'ok':
             return 0.0, 0.0, 'neutral', verdict
@@ -317,7 +352,9 @@ class BridgeCore:
             else:
                 status = self._fresh_status(now)
                 mode = None if status is None else status.mode
-                action, message = self._frame_for(mode, want_board_armed, steering, throttle)
+                session = self._hello.session if self._hello is not None else 0
+                action, message = self._frame_for(mode, want_board_armed, steering, throttle,
+                                                  session)
                 if action != 'command' and reason == 'ok':
                     steering, throttle, source = 0.0, 0.0, 'neutral'
                     reason = 'rc_override' if mode is Mode.RC_OVERRIDE else 'board_not_armed'
@@ -339,7 +376,7 @@ class BridgeCore:
         return decision
 
     @staticmethod
-    def _frame_for(mode, want_board_armed, steering, throttle):
+    def _frame_for(mode, want_board_armed, steering, throttle, session):
         if not want_board_armed:
             if mode is Mode.ARMED:
                 return 'disarm', protocol.Disarm()
@@ -349,7 +386,8 @@ class BridgeCore:
         if mode is Mode.RC_OVERRIDE:
             return 'heartbeat', protocol.Heartbeat()
         # Disarmed, failsafe or not yet reported: ask to arm; the board needs N more frames.
-        return 'arm', protocol.Arm()
+        # ARM echoes the session of the board's last HELLO (docs/protocol.md, section 6).
+        return 'arm', protocol.Arm(session=session)
 
     def poll(self):
         """Tick if a tick is due on the fixed-rate schedule; return the Decision or None.

@@ -5,6 +5,8 @@ SerialLink owns the port and the framing state; it reports READY only after the 
 """
 import enum
 import errno
+import os
+import stat
 import threading
 import time
 from dataclasses import dataclass
@@ -24,6 +26,10 @@ class PortBusyError(LinkError):
 
 class PortOpenError(LinkError):
     """The port could not be opened (absent, no permission, not a serial device)."""
+
+
+class PortRefusedError(LinkError):
+    """The port is not a pseudo-terminal and the link may open only one (``require_pty``)."""
 
 
 class LinkState(str, enum.Enum):
@@ -53,6 +59,9 @@ class LinkConfig:
     # At start-up, fail instead of retrying in the background when the port does not exist.
     fail_if_absent: bool = False
     seq_window: int = 1024
+    # Open only a pseudo-terminal (the simulator's virtual Arduino), never a real device:
+    # checked, links resolved, before every open (a reconnect too).
+    require_pty: bool = False
 
     def __post_init__(self):
         for name in ('hello_timeout_s', 'silence_timeout_s', 'backoff_initial_s',
@@ -65,8 +74,32 @@ class LinkConfig:
             raise ValueError('link.port must name a serial device')
 
 
+def is_pty(path):
+    """Whether ``path`` (symbolic links resolved) is a pseudo-terminal slave, /dev/pts/N."""
+    real = os.path.realpath(path)
+    try:
+        mode = os.stat(real).st_mode
+    except OSError:
+        return False
+    return real.startswith('/dev/pts/') and stat.S_ISCHR(mode)
+
+
+def check_port_allowed(cfg):
+    """Raise PortRefusedError if ``cfg.require_pty`` and ``cfg.port`` is not a pseudo-terminal."""
+    if cfg.require_pty and not is_pty(cfg.port):
+        raise PortRefusedError(
+            f'{cfg.port}: refused: not a pseudo-terminal ({os.path.realpath(cfg.port)}); with '
+            'require_pty only the virtual Arduino of the simulator may be opened, never a real '
+            'board')
+
+
 def open_exclusive(cfg, serial_factory=serial.Serial):
-    """Open ``cfg.port`` with an exclusive lock; PortBusyError / PortOpenError name the port."""
+    """Open ``cfg.port`` with an exclusive lock; PortBusyError / PortOpenError name the port.
+
+    With ``cfg.require_pty`` a port that is not a pseudo-terminal is refused (PortRefusedError)
+    before anything opens it.
+    """
+    check_port_allowed(cfg)
     try:
         return serial_factory(port=cfg.port, baudrate=cfg.baudrate, timeout=cfg.read_timeout_s,
                               write_timeout=cfg.write_timeout_s, exclusive=True)
@@ -160,7 +193,7 @@ class SerialLink:
         self._stop.clear()
         try:
             self._open()
-        except PortBusyError:
+        except (PortBusyError, PortRefusedError):
             raise
         except PortOpenError as exc:
             if self.cfg.fail_if_absent:
