@@ -4,6 +4,11 @@ Each node runs as ``python -m monet_ros.nodes.<name> --ros-args --params-file co
 (plus the mode's overlay file and ``--param node.key=value`` overrides). The supervisor prefixes
 every output line with the node's name, stops all nodes on Ctrl-C, and when one node exits it
 says which and why (exit code, signal, its last lines) and stops the rest.
+
+Parameter names (``--param`` and the overlay) are checked against config/<node>.yaml before
+anything starts, and each mode sets what keeps it safe (``MODE_PARAMS``, ``LOCKED``): ``up sim``
+wires the bridge to the simulator's virtual Arduino and to pseudo-terminals only, ``up robot``
+opens only the configured port, ``up replay`` runs no bridge at all.
 DDS stays on loopback unless the caller chose otherwise, on a domain id printed at start.
 """
 import dataclasses
@@ -20,9 +25,37 @@ import time
 MODES = {
     'robot': ('camera', 'pose', 'topology_map', 'monet', 'interpreter', 'serial_bridge'),
     'sim': ('sim', 'pose', 'topology_map', 'monet', 'interpreter', 'serial_bridge'),
-    # Replay never drives hardware: there is no serial bridge in this mode (RELIABILITY 9).
+    # Replay never drives hardware: there is no serial bridge in this mode (docs/protocol.md,
+    # section 7, item 10).
     'replay': ('replay', 'pose', 'topology_map', 'monet', 'interpreter'),
 }
+
+# What each mode sets itself, after config/<node>.yaml and --overlay (a later -p wins in rcl).
+# sim: the simulator hosts a virtual Arduino and announces its pty on /sim/serial_port; the
+# bridge opens that, and only a pseudo-terminal, so `up sim` can never drive a real board. It
+# is armed from the start (the board is virtual). robot: the bridge opens config's `port`, never
+# a port some topic announces.
+SIM_PORT_TOPIC = '/sim/serial_port'
+MODE_PARAMS = {
+    'sim': {'sim': {'bridge': True},
+            'serial_bridge': {'port_topic': SIM_PORT_TOPIC, 'require_pty': True,
+                              'arm_on_start': True}},
+    'robot': {'serial_bridge': {'port_topic': '', 'require_pty': False}},
+    'replay': {},
+}
+# The mode's own settings that neither --param nor --overlay may change, and why.
+LOCKED = {
+    'sim': {'serial_bridge': {
+        'port': 'up sim drives the virtual Arduino on the pty the sim announces; a real board '
+                'is driven by up robot',
+        'port_topic': 'up sim takes the port from /sim/serial_port',
+        'require_pty': 'up sim never opens a real device'}},
+    'robot': {'serial_bridge': {
+        'port_topic': 'up robot opens the port its configuration names, never an announced one'}},
+    'replay': {},
+}
+# Parameters rclpy declares on every node.
+ROS_PARAMETERS = frozenset({'use_sim_time'})
 
 CAMERA, SCAN, POSE, MAP = '/camera/image_raw', '/scan', '/localization/pose', '/topology_map'
 INITIAL_POSE, GOAL, LATENT = '/initialpose', '/route/goal', '/monet/latent_decision'
@@ -177,7 +210,95 @@ def _param_text(value):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
         return '[' + ','.join(_param_text(v) for v in value) + ']'
+    if value == '':
+        return "''"     # `key:=` alone does not parse
     return str(value)
+
+
+def known_parameters(cfg_dir, name):
+    """Return the parameter names of node ``name``: its config/<name>.yaml keys and use_sim_time.
+
+    Every node's config file holds every parameter it declares (test/test_node_params.py checks
+    it), so this needs no ROS. None when the node has no config file.
+    """
+    import yaml
+    path = pathlib.Path(cfg_dir) / f'{name}.yaml'
+    if not path.is_file():
+        return None
+    data = yaml.safe_load(path.read_text()) or {}
+    section = next(iter(data.values()), None) if isinstance(data, dict) else None
+    values = (section or {}).get('ros__parameters') or {}
+    return set(values) | ROS_PARAMETERS
+
+
+def _unknown_message(node, key, known):
+    import difflib
+    close = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
+    return (f'{node}: unknown parameter {key!r}'
+            + (f' (did you mean {close[0]!r}?)' if close else ''))
+
+
+def read_overlay(path):
+    """Return the overlay params file as {section: {parameter: value}}; ValueError in one line.
+
+    Sections are node names or ``/**`` (every node), as ROS params files have them.
+    """
+    import yaml
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f'--overlay {path}: no such file')
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f'--overlay {path}: cannot read it: {exc}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' at line {mark.line + 1}' if mark is not None else ''
+        problem = getattr(exc, 'problem', None) or type(exc).__name__
+        raise ValueError(f'--overlay {path}: not valid YAML{where}: {problem}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'--overlay {path}: expected a ROS params file '
+                         '(node: {ros__parameters: {...}})')
+    out = {}
+    for section, body in data.items():
+        values = body.get('ros__parameters') if isinstance(body, dict) else None
+        if not isinstance(values, dict):
+            raise ValueError(f'--overlay {path}: section {section!r} has no ros__parameters '
+                             'mapping')
+        out[str(section).lstrip('/') if section != '/**' else '/**'] = values
+    return out
+
+
+def check_parameters(mode, names, params, overlay, cfg_dir):
+    """Refuse, in one line (ValueError), unknown or mode-locked parameters before any start.
+
+    Return {node: keys the overlay sets}: a mode default (MODE_PARAMS) yields to those.
+    """
+    known = {name: known_parameters(cfg_dir, name) for name in names}
+    locked = LOCKED.get(mode, {})
+    sections = [(node, values, '--param') for node, values in params.items()]
+    overlay_keys = {}
+    if overlay is not None:
+        for section, values in read_overlay(overlay).items():
+            if section != '/**' and section not in known:
+                every = sorted({n for ns in MODES.values() for n in ns})
+                if section not in every:
+                    raise ValueError(f'--overlay {overlay}: section {section!r} is not a node '
+                                     f'({", ".join(every)})')
+                continue     # a node of another mode: not started here
+            sections.append((section, values, f'--overlay {overlay}'))
+            for target in (names if section == '/**' else [section]):
+                overlay_keys.setdefault(target, set()).update(values)
+    for node, values, where in sections:
+        for key in values:
+            for target in (names if node == '/**' else [node]):
+                prefix = f'--param {target}.{key}' if where == '--param' else where
+                if known[target] is not None and key not in known[target]:
+                    raise ValueError(f'{prefix}: {_unknown_message(target, key, known[target])}')
+                if key in locked.get(target, {}):
+                    raise ValueError(f'{prefix}: {target}.{key} is set by mode {mode!r} '
+                                     f'({locked[target][key]})')
+    return overlay_keys
 
 
 def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None,
@@ -185,6 +306,9 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
     """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides.
 
     ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
+    Unknown parameters (misspelt names, in ``params`` or the ``overlay`` file), a missing or
+    unreadable overlay and a parameter the mode sets itself (``LOCKED``) raise ValueError in
+    one line before anything starts. The mode's own settings (``MODE_PARAMS``) go last.
     """
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
@@ -195,6 +319,7 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
     if unknown:
         raise ValueError(f'--param names node(s) {unknown} that mode {mode!r} does not run '
                          f'({", ".join(names)})')
+    overlay_keys = check_parameters(mode, names, params, overlay, cfg_dir)
     specs = []
     for name in names:
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
@@ -203,7 +328,10 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
             cmd += ['--params-file', str(base)]
         if overlay is not None:
             cmd += ['--params-file', str(overlay)]
-        for key, value in params.get(name, {}).items():
+        values = {key: value for key, value in MODE_PARAMS[mode].get(name, {}).items()
+                  if key not in overlay_keys.get(name, ())}
+        values.update(params.get(name, {}))
+        for key, value in values.items():
             cmd += ['-p', f'{key}:={_param_text(value)}']
         specs.append(NodeSpec(name=name, cmd=cmd, finite=name in FINITE_NODES))
     return specs
@@ -327,30 +455,46 @@ class Supervisor:
         return 1
 
     def stop(self):
-        """SIGINT every running node (reverse start order), then SIGKILL what does not exit."""
+        """SIGTERM every running node (reverse start order), then SIGKILL what does not exit.
+
+        SIGTERM, not SIGINT: a node still importing its modules then ends quietly (Python's
+        default), where SIGINT would print a KeyboardInterrupt traceback; a running node
+        (nodes/runner.py) takes it as Ctrl-C and stops its threads before its context. A second
+        Ctrl-C while stopping kills what is left.
+        """
         for spec in reversed(self.specs):
             proc = self.procs.get(spec.name)
             if proc is not None and proc.poll() is None:
                 try:
-                    os.killpg(proc.pid, signal.SIGINT)
+                    os.killpg(proc.pid, signal.SIGTERM)
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + self.stop_timeout_s
+        hurry = False
         for spec in reversed(self.specs):
             proc = self.procs.get(spec.name)
             if proc is None:
                 continue
             try:
-                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+                proc.wait(timeout=0.1 if hurry else max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                self._say(f'monet-ros up: {spec.name} ignored SIGINT, killing it')
-                try:
-                    os.killpg(proc.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                proc.wait(timeout=5.0)
+                if not hurry:
+                    self._say(f'monet-ros up: {spec.name} ignored SIGTERM, killing it')
+                self._kill(proc)
+            except KeyboardInterrupt:
+                self._say('monet-ros up: Ctrl-C again, killing the nodes left')
+                hurry = True
+                self._kill(proc)
         for t in self._threads:
             t.join(timeout=2.0)
+
+    @staticmethod
+    def _kill(proc):
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        proc.wait(timeout=5.0)
 
 
 def add_arguments(parser):
@@ -406,5 +550,10 @@ def run(args):
             print(f'{s.name}: {" ".join(s.cmd)}')
         return 0
     sup = Supervisor(specs)
-    sup.start()
+    try:
+        sup.start()
+    except KeyboardInterrupt:
+        sup._say('monet-ros up: Ctrl-C, stopping all nodes')
+        sup.stop()
+        return 0
     return sup.wait(timeout_s=args.duration)

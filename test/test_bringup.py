@@ -1,6 +1,7 @@
 """monet-ros up's supervisor: command lines per mode, and how a run ends and is reported."""
 import io
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -45,8 +46,9 @@ def test_finite_node_finishing_is_a_clean_end():
 
 
 def test_time_limit_stops_everything_even_a_node_ignoring_sigint():
-    """A node that ignores SIGINT is killed after the stop timeout."""
+    """A node that ignores SIGINT and SIGTERM is killed after the stop timeout."""
     stubborn = ('import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+                'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
                 'while True: time.sleep(0.1)')
     out = io.StringIO()
     sup = bringup.Supervisor([_spec('stubborn', stubborn)], out=out, env={},
@@ -55,6 +57,21 @@ def test_time_limit_stops_everything_even_a_node_ignoring_sigint():
     assert sup.wait(timeout_s=1.0) == 0
     assert 'killing it' in out.getvalue()
     assert sup.procs['stubborn'].poll() is not None
+
+
+def test_stopping_a_node_that_is_still_starting_prints_no_traceback():
+    """Stopped while it imports (no handler of its own yet), a node ends quietly."""
+    out = io.StringIO()
+    starting = 'print("importing", flush=True)\nimport time\ntime.sleep(60)'
+    sup = bringup.Supervisor([_spec('slow', starting)], out=out, env={})
+    sup.start()
+    deadline = time.monotonic() + 30.0
+    while 'importing' not in out.getvalue() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    sup.stop()
+    assert 'importing' in out.getvalue()
+    assert 'Traceback' not in out.getvalue() and 'KeyboardInterrupt' not in out.getvalue()
+    assert sup.procs['slow'].poll() is not None
 
 
 def test_environment_is_loopback_with_a_domain_id():
@@ -67,7 +84,8 @@ def test_environment_is_loopback_with_a_domain_id():
 def test_node_specs_per_mode(tmp_path):
     """Each mode runs its nodes with their params files; replay mode has no serial bridge."""
     for name in ('sim', 'pose', 'serial_bridge', 'replay'):
-        (tmp_path / f'{name}.yaml').write_text(f'{name}:\n  ros__parameters: {{}}\n')
+        (tmp_path / f'{name}.yaml').write_text(
+            f'{name}:\n  ros__parameters: {{world: env1, seed: 0, bridge: false}}\n')
     specs = bringup.node_specs('sim', params={'sim': {'world': 'heldout', 'seed': 3}},
                                cfg_dir=tmp_path)
     names = [s.name for s in specs]
@@ -193,3 +211,75 @@ def test_replay_user_parameters_win(tmp_path, capsys):
                                  '--param', 'pose.use_initial_pose=false')
     assert code == 0 and 'topics:=/scan ' in lines['replay'] + ' '
     assert 'use_initial_pose:=false' in lines['pose'] and 'initial_x' not in lines['pose']
+
+
+def _up(capsys, mode, *argv):
+    from monet_ros import cli
+    code = cli.main(['up', mode, *map(str, argv), '--print'])
+    out = capsys.readouterr()
+    lines = {ln.split(':', 1)[0]: ln for ln in out.out.splitlines() if ': ' in ln}
+    return code, lines, out.err
+
+
+def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(capsys):
+    """sim: the sim hosts the board, the bridge takes its pty from /sim/serial_port, ptys only.
+
+    robot: the bridge opens its configured port and never one a topic announces. Neither the
+    port wiring nor the pty guard can be changed by --param or --overlay in sim mode.
+    """
+    code, lines, err = _up(capsys, 'sim')
+    assert code == 0, err
+    assert 'bridge:=true' in lines['sim']
+    bridge = lines['serial_bridge'].split()
+    for arg in ('port_topic:=/sim/serial_port', 'require_pty:=true', 'arm_on_start:=true'):
+        assert arg in bridge, bridge
+    assert not any(a.startswith('port:=') for a in bridge)
+    code, lines, err = _up(capsys, 'robot')
+    assert code == 0, err
+    bridge = lines['serial_bridge'].split()
+    assert "port_topic:=''" in bridge and 'require_pty:=false' in bridge, bridge
+    # A user setting wins where it is not a safety setting.
+    code, lines, err = _up(capsys, 'sim', '--param', 'serial_bridge.arm_on_start=false')
+    assert code == 0 and 'arm_on_start:=false' in lines['serial_bridge'].split(), err
+    for key, value in (('port', '/dev/ttyACM0'), ('require_pty', 'false'),
+                       ('port_topic', '/other')):
+        code, _, err = _up(capsys, 'sim', '--param', f'serial_bridge.{key}={value}')
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1 and f'serial_bridge.{key}' in lines[0], err
+    code, _, err = _up(capsys, 'robot', '--param', 'serial_bridge.port_topic=/sim/serial_port')
+    assert code == 2 and 'port_topic' in err
+
+
+def test_misspelt_parameters_and_bad_overlays_are_one_line(capsys, tmp_path):
+    """--param sim.wrold, an overlay key misspelt, missing, not YAML, not a params file: exit 2.
+
+    Each gives one line naming the problem (and the closest real name) before anything starts.
+    """
+    good = tmp_path / 'good.yaml'
+    good.write_text('sim:\n  ros__parameters:\n    world: heldout\n'
+                    'camera:\n  ros__parameters:\n    rate_hz: 15.0\n')
+    code, lines, err = _up(capsys, 'sim', '--overlay', good)
+    assert code == 0 and f'--params-file {good}' in lines['sim'], err
+    cases = []
+    misspelt = tmp_path / 'misspelt.yaml'
+    misspelt.write_text('pose:\n  ros__parameters:\n    obstacle_cuont: 0\n')
+    cases.append((['--overlay', misspelt], "unknown parameter 'obstacle_cuont' (did you mean "
+                                           "'obstacle_count'?)"))
+    wildcard = tmp_path / 'wildcard.yaml'
+    wildcard.write_text('/**:\n  ros__parameters:\n    use_sim_tme: true\n')
+    cases.append((['--overlay', wildcard], "did you mean 'use_sim_time'?"))
+    cases.append((['--overlay', tmp_path / 'absent.yaml'], 'no such file'))
+    broken = tmp_path / 'broken.yaml'
+    broken.write_text('sim:\n  ros__parameters:\n    world: [heldout\n')
+    cases.append((['--overlay', broken], 'not valid YAML'))
+    flat = tmp_path / 'flat.yaml'
+    flat.write_text('world: heldout\n')
+    cases.append((['--overlay', flat], 'ros__parameters'))
+    cases.append((['--param', 'sim.wrold=heldout'],
+                  "--param sim.wrold: sim: unknown parameter 'wrold' (did you mean 'world'?)"))
+    cases.append((['--param', 'monet.model_pth=x.pt'], "did you mean 'model_path'?"))
+    for argv, expect in cases:
+        code, _, err = _up(capsys, 'sim', *argv)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(lines) == 1 and expect in lines[0], (argv, err)
+        assert 'Traceback' not in err

@@ -134,3 +134,50 @@ def test_type_check_itself():
     assert _type_ok(int, 3) and not _type_ok(int, True) and not _type_ok(bool, 0)
     assert _type_ok(typing.Tuple[int, int, int], [1, 2, 3])
     assert not _type_ok(typing.List[float], [1.0, 2])
+
+
+def _fatal_one_line(node, expect):
+    fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
+    assert len(fatal) == 1 and expect in fatal[0], node.output
+    assert 'Traceback' not in node.output, node.output
+
+
+@pytest.mark.parametrize('case', ['dash_p', 'params_file', 'wildcard', 'two', 'sibling_class'])
+def test_a_misspelt_parameter_fails_start_up_naming_it(tmp_path, case):
+    """rclpy would ignore it; the node exits 1 with one line naming it and the closest name."""
+    from ros_harness import NodeProcess
+    name, params, params_file = 'interpreter', None, None
+    expect = "interpreter: unknown parameter 'decoder_pth' (did you mean 'decoder_path'?)"
+    if case == 'dash_p':
+        params = {'decoder_pth': 'x.json'}
+    elif case in ('params_file', 'wildcard'):
+        params_file = tmp_path / 'p.yaml'
+        section = 'interpreter' if case == 'params_file' else '/**'
+        params_file.write_text(f'{section}:\n  ros__parameters:\n    decoder_pth: x.json\n')
+    elif case == 'two':
+        params = {'decoder_pth': 'x.json', 'zzz': 1}
+        expect = "(did you mean 'decoder_path'?), unknown parameter 'zzz'"
+    else:
+        # topology_map declares three dataclasses: a field of the third is known from the first
+        # declare_params on, a misspelling of it is not.
+        last = _classes(MODULES['topology_map'])[-1]
+        field = dataclasses.fields(last)[0]
+        name, params = 'topology_map', {field.name: _defaults(last)[field.name], 'wrold': 'x'}
+        expect = "topology_map: unknown parameter 'wrold' (did you mean 'world'?)"
+    with NodeProcess(name, params=params, params_file=params_file) as node:
+        assert node.wait(timeout=60.0) == 1
+    _fatal_one_line(node, expect)
+    assert node.output.count('unknown parameter') == (2 if case == 'two' else 1), node.output
+
+
+@pytest.mark.parametrize('case', ['missing', 'broken'])
+def test_a_missing_or_broken_params_file_is_one_line(tmp_path, case):
+    """rcl's own error, without its traceback and C source locations, in one [FATAL] line."""
+    from ros_harness import NodeProcess
+    path = tmp_path / 'p.yaml'
+    if case == 'broken':
+        path.write_text('interpreter:\n  ros__parameters:\n    a: [1, "x"\n')
+    with NodeProcess('interpreter', params_file=path) as node:
+        assert node.wait(timeout=60.0) == 1
+    _fatal_one_line(node, str(path))
+    assert '.c:' not in node.output

@@ -2,13 +2,16 @@
 Arduino's PWM, which the serial bridge sets from /monet/command; pose and topology_map run on
 the sim's scans. One short straight held-out scenario must end in success.
 
+The nodes are those of `monet-ros up sim` with its own wiring (bringup.MODE_PARAMS): the bridge
+takes the virtual Arduino's pty from the latched /sim/serial_port, opens only pseudo-terminals,
+and is armed from the start. Nothing here touches the port.
+
 Two drivers: the shipped reference checkpoint (monet + interpreter; skipped until
 monet_ros/reference/monet_ref.pt exists), and a scripted probe that steers along the corridor
 from the stack's own /localization/pose (always runs: it proves the plumbing).
 """
 import io
 import json
-import os
 import pathlib
 import time
 
@@ -17,7 +20,7 @@ import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
-from std_msgs.msg import Bool, String
+from std_msgs.msg import String
 
 from monet_ros import bringup, reference
 from monet_ros.nodes import conversions as conv
@@ -41,18 +44,14 @@ CORRIDOR_Y = 1.2
 DEEP = QoSProfile(depth=200, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-def _params(tmp_path, scenarios, name, extra):
+def _params(scenarios, name, extra):
     """Per-node parameters of `monet-ros up sim` for one held-out scenario over the bridge."""
     params = {
         'sim': {'world': 'heldout', 'scenarios': scenarios, 'scenario_names': name,
-                'bridge': True, 'port_file': str(tmp_path / 'port'), 'settle_s': 1.5,
-                'exit_when_done': True},
+                'settle_s': 1.5, 'exit_when_done': True},
         # The held-out scenarios remove the world's random boxes: so does the pose node's map.
         'pose': {'world': 'heldout', 'obstacle_count': 0},
         'topology_map': {'world': 'heldout'},
-        # The pty path is known only once the sim runs: the bridge opens a fixed link to it
-        # (as /dev/serial/by-id/... on the car) and retries until the link exists.
-        'serial_bridge': {'port': str(tmp_path / 'arduino'), 'backoff_max_s': 0.5},
     }
     for node, values in (extra or {}).items():
         params.setdefault(node, {}).update(values)
@@ -66,17 +65,18 @@ def _red_pixels(msg):
 
 def run_closed_loop(tmp_path, *, nodes, scenarios='heldout', name=SCENARIO, driver=None,
                     extra=None, timeout_s=75.0):
-    """Start ``nodes`` of the sim mode, arm the bridge, run until the sim exits; return a dict.
+    """Start ``nodes`` of the sim mode as `up sim` does, run until the sim exits; return a dict.
 
     ``driver(probe)`` is called every 50 ms while the sim runs (a scripted driver publishes
     its command there). Everything started is stopped on the way out, also on failure.
     """
-    params = _params(tmp_path, scenarios, name, extra)
+    params = _params(scenarios, name, extra)
     specs = [s for s in bringup.node_specs('sim', params=params) if s.name in nodes]
     assert [s.name for s in specs] == [n for n in bringup.MODES['sim'] if n in nodes]
+    bridge = next(s.cmd for s in specs if s.name == 'serial_bridge')
+    assert 'port_topic:=/sim/serial_port' in bridge and 'require_pty:=true' in bridge
     out = io.StringIO()
     sup = bringup.Supervisor(specs, out=out)
-    link = tmp_path / 'arduino'
     with Probe('closed_loop_probe') as probe:
         probe.subscribe(String, '/sim/outcome', qos.DECISION)
         probe.subscribe(String, '/sim/scenario', qos.LATCHED)
@@ -84,21 +84,12 @@ def run_closed_loop(tmp_path, *, nodes, scenarios='heldout', name=SCENARIO, driv
         probe.subscribe(PoseStamped, '/localization/pose', DEEP)
         probe.subscribe(Image, '/topology_map', DEEP)
         probe.subscribe(String, '/monet/decision/label', qos.DECISION)
-        arm = probe.publisher(Bool, '/vehicle/arm', qos.COMMAND)
         drive = driver(probe) if driver is not None else None
         status = None
         try:
             sup.start()
             deadline = time.monotonic() + timeout_s
-            next_arm = 0.0
             while time.monotonic() < deadline and sup.procs['sim'].poll() is None:
-                port_file = tmp_path / 'port'
-                if not link.exists() and port_file.exists():
-                    os.symlink(port_file.read_text().strip(), link)
-                modes = probe.messages('/vehicle/mode')
-                if (not modes or modes[-1].data != 'armed') and time.monotonic() > next_arm:
-                    arm.publish(Bool(data=True))      # until the board reports it armed
-                    next_arm = time.monotonic() + 0.5
                 if drive is not None:
                     drive(probe)
                 time.sleep(0.05)
@@ -170,7 +161,10 @@ def test_scripted_driver_reaches_the_goal_through_the_bridge(tmp_path):
                     reason=f'no reference checkpoint yet ({REFERENCE.relative_to(ROOT)} is '
                            'being trained by the lead)')
 def test_reference_model_reaches_the_goal(tmp_path):
-    """The whole sim stack with the shipped reference MoNet driving: success, labels published."""
+    """The whole sim stack with the shipped reference MoNet driving: success, labels published.
+
+    With the shipped decoder this is the default `up sim` (no model or decoder parameter).
+    """
     from monet_ros.interpret.decoder import fit_decoder
     from monet_ros.training.checkpoint import file_sha256, load_checkpoint, model_config_of
     if reference.SUMS.is_file() and REFERENCE.name in reference.recorded_sums():
@@ -187,8 +181,14 @@ def test_reference_model_reaches_the_goal(tmp_path):
         decoder = tmp_path / 'decoder.json'
         fit_decoder(x, np.repeat(classes, 20), checkpoint_sha256=sha, classes=classes,
                     c_grid=(1.0,), n_folds=2).save(decoder)
-    extra = {'monet': {'model_path': str(REFERENCE), 'model_sha256': sha},
-             'interpreter': {'decoder_path': str(decoder), 'checkpoint_sha256': sha}}
+    if decoder == reference.DECODER and reference.ONNX.is_file():
+        # The shipped pair as `up sim` runs it by default: monet on monet_ref.onnx, the decoder
+        # fitted on monet_ref.pt. The monet node announces the checkpoint SHA-256 its export
+        # records, so the interpreter's default binding check passes and labels come out.
+        extra = {}
+    else:
+        extra = {'monet': {'model_path': str(REFERENCE), 'model_sha256': sha},
+                 'interpreter': {'decoder_path': str(decoder), 'checkpoint_sha256': sha}}
     run = run_closed_loop(tmp_path, nodes=bringup.MODES['sim'], extra=extra, timeout_s=85.0)
     row = _check_success(run, SCENARIO, 10.0)
     assert run['labels'], run['output'][-3000:]

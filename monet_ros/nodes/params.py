@@ -7,12 +7,24 @@ metadata: ``description`` (required), ``range`` ((low, high) or (low, high, step
     @dataclass
     class CameraParams:
         rate_hz: float = field(default=30.0, metadata=param('Publish rate', range=(0.1, 120.0)))
+
+rclpy ignores a parameter given for a node that never declares it; here the first
+``declare_params`` of a node checks every override it was started with (params files, ``-p``)
+against the parameters of its module's ``PARAMS`` and raises StartupError naming the unknown
+ones (``sim: unknown parameter 'wrold' (did you mean 'world'?)``).
 """
 import dataclasses
+import difflib
+import sys
 import typing
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rcl_interfaces.msg import ParameterType
+
+from monet_ros.nodes.runner import StartupError
+
+# Parameters rclpy declares itself, or by prefix (QoS overrides), that a node may be given.
+_BUILTIN_PREFIXES = ('qos_overrides.',)
 
 
 def param(description, *, range=None, read_only=True):  # noqa: A002 - mirrors the ROS field
@@ -66,8 +78,51 @@ def descriptor_for(field, hint):
     return desc
 
 
+def _module_classes(node):
+    """Return the dataclasses of the node module's ``PARAMS`` (None if it has none)."""
+    module = sys.modules.get(type(node).__module__)
+    params = getattr(module, 'PARAMS', None)
+    if params is None:
+        return None
+    return params if isinstance(params, tuple) else (params,)
+
+
+def unknown_parameters(node, classes):
+    """Return [(name, suggestion or None)] for overrides declared by neither ``classes`` nor rclpy.
+
+    The overrides are what the node was started with, from params files (its own section and
+    ``/**``) and ``-p``.
+    """
+    known = {f.name for cls in classes for f in dataclasses.fields(cls)}
+    overrides = getattr(node, '_parameter_overrides', None) or {}
+    out = []
+    for name in sorted(overrides):
+        if name in known or node.has_parameter(name) or name.startswith(_BUILTIN_PREFIXES):
+            continue
+        close = difflib.get_close_matches(name, sorted(known), n=1, cutoff=0.6)
+        out.append((name, close[0] if close else None))
+    return out
+
+
+def check_parameters(node, classes):
+    """Raise StartupError naming every override that no field of ``classes`` declares."""
+    unknown = unknown_parameters(node, classes)
+    if unknown:
+        parts = [f'unknown parameter {name!r}' + (f' (did you mean {hint!r}?)' if hint else '')
+                 for name, hint in unknown]
+        raise StartupError(f'{node.get_name()}: ' + ', '.join(parts))
+
+
 def declare_params(node, cls):
-    """Declare every field of dataclass ``cls`` on ``node`` and return the filled-in instance."""
+    """Declare every field of dataclass ``cls`` on ``node`` and return the filled-in instance.
+
+    The first call on a node whose module defines ``PARAMS`` first checks the node's overrides
+    against all of them (``check_parameters``): a misspelt name fails start-up.
+    """
+    classes = _module_classes(node)
+    if classes is not None and not getattr(node, '_monet_parameters_checked', False):
+        node._monet_parameters_checked = True
+        check_parameters(node, classes + (cls,))
     hints = typing.get_type_hints(cls)
     values = {}
     for f in dataclasses.fields(cls):

@@ -82,7 +82,8 @@ class SimParams:
         'Also publish the true pose on /localization/pose (the stack runs without the pose '
         'node)'))
     command_timeout_s: float = field(default=0.25, metadata=param(
-        'A command older than this (by arrival or by stamp) drives neutral', range=(0.01, 10.0)))
+        'A command older than this (by arrival or by stamp), or stamped further than this in '
+        'the future, drives neutral', range=(0.01, 10.0)))
     map_frame_id: str = field(default='map', metadata=param('frame_id of the poses'))
     camera_frame_id: str = field(default='camera', metadata=param('frame_id of the images'))
     laser_frame_id: str = field(default='laser', metadata=param('frame_id of the scans'))
@@ -268,9 +269,11 @@ class SimNode(Node):
             with self._lock:
                 self._invalid_pending = True
         age = (self.get_clock().now().nanoseconds - stamp_ns) / 1e9
-        if age > self.params.command_timeout_s:
-            self._diag.count('stale_commands')
-            self._diag.problem(f'command stamped {age:.2f} s ago (timeout '
+        if abs(age) > self.params.command_timeout_s:
+            future = age < 0
+            self._diag.count('future_commands' if future else 'stale_commands')
+            self._diag.problem(f'command stamped {abs(age):.2f} s '
+                               f'{"in the future" if future else "ago"} (timeout '
                                f'{self.params.command_timeout_s:g} s): ignored')
             return
         with self._lock:
