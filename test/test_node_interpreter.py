@@ -1,4 +1,5 @@
 """interpreter node contract: the real node over loopback DDS, fed latent decisions by a probe."""
+import json
 import math
 
 import numpy as np
@@ -9,6 +10,7 @@ from std_msgs.msg import Float32, Float32MultiArray, String
 from monet_ros.interpret.decoder import fit_decoder
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+from monet_ros.nodes.interpreter import stamp_dimension, stamp_of
 from ros_harness import NodeProcess, Probe
 
 SHA = 'c0ffee' * 10 + 'beef'
@@ -17,6 +19,7 @@ DIM = 16
 PROB, ENT, LABEL, CLS, DIAG = ('/monet/decision/probabilities', '/monet/decision/entropy',
                                '/monet/decision/label', '/monet/decision/classes',
                                '/diagnostics')
+STAMPED, MODEL_SHA = '/monet/decision/stamped', '/monet/model_sha256'
 
 
 def _clusters(n_per_class, seed):
@@ -38,14 +41,43 @@ def decoder_file(tmp_path_factory):
     return path, decoder
 
 
-def _counter(probe, key):
+def _value(probe, key):
     for msg in reversed(probe.messages(DIAG)):
         for status in msg.status:
             if status.name == 'interpreter':
                 values = {kv.key: kv.value for kv in status.values}
                 if key in values:
-                    return int(values[key])
-    return -1
+                    return values[key]
+    return None
+
+
+def _counter(probe, key):
+    value = _value(probe, key)
+    return -1 if value is None else int(value)
+
+
+def _status(probe):
+    """The interpreter's latest (level, message) on /diagnostics, or None."""
+    for msg in reversed(probe.messages(DIAG)):
+        for status in msg.status:
+            if status.name == 'interpreter':
+                level = status.level      # a byte in rclpy (uint8 field)
+                return (ord(level) if isinstance(level, bytes) else level), status.message
+    return None
+
+
+def _latent(values, stamp_ns):
+    """A latent decision as the monet node publishes it: the frame stamp in dim[1]."""
+    msg = conv.float_array(values)
+    msg.layout.dim.append(stamp_dimension(stamp_ns))
+    return msg
+
+
+def _announce(probe, sha):
+    """Announce ``sha`` as the running model, latched, as the monet node does."""
+    pub = probe.publisher(String, MODEL_SHA, qos.LATCHED)
+    pub.publish(String(data=sha))
+    return pub
 
 
 def test_outputs_equal_the_decoder_and_bad_vectors_are_refused(decoder_file):
@@ -57,13 +89,15 @@ def test_outputs_equal_the_decoder_and_bad_vectors_are_refused(decoder_file):
     with Probe('interp_probe') as probe, NodeProcess('interpreter', params={
             'decoder_path': str(path), 'checkpoint_sha256': SHA}) as node:
         subs = [probe.subscribe(t, topic, qos.DECISION) for t, topic in (
-            (Float32MultiArray, PROB), (Float32, ENT), (String, LABEL))]
+            (Float32MultiArray, PROB), (Float32, ENT), (String, LABEL), (String, STAMPED))]
         probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
         pub = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
-        # Reliable topics: once both ends are matched, nothing published is lost.
+        _announce(probe, SHA)
+        # Reliable topics: once both ends are matched, nothing published is lost; the node
+        # publishes decisions once it knows the model is the decoder's.
         assert probe.wait_for(lambda: pub.get_subscription_count() > 0
-                              and all(s.get_publisher_count() > 0 for s in subs), 30.0), \
-            node.output
+                              and all(s.get_publisher_count() > 0 for s in subs)
+                              and _value(probe, 'model_sha256') == SHA, 30.0), node.output
         # A late subscriber to the latched topic still gets the class names.
         probe.subscribe(String, CLS, qos.LATCHED)
         classes = probe.wait_for_messages(CLS, 1, timeout=20.0)
@@ -74,14 +108,29 @@ def test_outputs_equal_the_decoder_and_bad_vectors_are_refused(decoder_file):
         # Cluster samples, an ambiguous point between two centres, and a far-out one.
         vectors = [*x, (centres[0] + centres[1]) / 2.0, centres[2] * 10.0]
         vectors = [np.asarray(v, np.float32) for v in vectors]
-        for i, v in enumerate(vectors):
-            pub.publish(conv.float_array(v))
-            for topic in (PROB, ENT, LABEL):
+        # Stamps across a second boundary, with nanoseconds that need all 9 digits.
+        stamps = [1_700_000_000_999_999_990 + 7 * i for i in range(len(vectors))]
+        for i, (v, stamp) in enumerate(zip(vectors, stamps)):
+            pub.publish(_latent(v, stamp))
+            for topic in (PROB, ENT, LABEL, STAMPED):
                 assert len(probe.wait_for_messages(topic, i + 1, timeout=20.0)) == i + 1, topic
-        for i, v in enumerate(vectors):
+        for i, (v, stamp) in enumerate(zip(vectors, stamps)):
             expected = decoder.predict_proba(v)
             values, labels = conv.float_array_values(probe.messages(PROB)[i])
             assert labels == list(CLASSES)
+            # Each output carries its frame's stamp: the probabilities in dim[1] ...
+            dims = probe.messages(PROB)[i].layout.dim
+            assert [d.size for d in dims] == [len(CLASSES), 0] and stamp_of(probe.messages(
+                PROB)[i]) == stamp, dims
+            assert dims[1].label == f'stamp={stamp // 10**9}.{stamp % 10**9:09d}'
+            # ... and the stamped record, with the same entropy, label and probabilities.
+            record = json.loads(probe.messages(STAMPED)[i].data)
+            assert record['stamp_ns'] == stamp and record['stamp'] == dims[1].label[6:]
+            assert record['label'] == probe.messages(LABEL)[i].data
+            assert record['entropy'] == pytest.approx(probe.messages(ENT)[i].data, rel=1e-6)
+            assert list(record['probabilities']) == list(CLASSES)
+            np.testing.assert_allclose(list(record['probabilities'].values()), values,
+                                       rtol=1e-6)
             np.testing.assert_allclose(values, expected, rtol=1e-6, atol=1e-7)
             assert values.sum() == pytest.approx(1.0, abs=1e-5)
             entropy = probe.messages(ENT)[i].data
@@ -96,8 +145,10 @@ def test_outputs_equal_the_decoder_and_bad_vectors_are_refused(decoder_file):
         for bad in (np.zeros(DIM // 2, np.float32), np.full(DIM, np.nan, np.float32)):
             pub.publish(conv.float_array(bad))
         assert probe.wait_for(lambda: _counter(probe, 'rejected') >= 2, 20.0), node.output
-        pub.publish(conv.float_array(vectors[0]))
+        pub.publish(conv.float_array(vectors[0]))    # no stamp dimension: none passed on
         assert len(probe.wait_for_messages(LABEL, n + 1, timeout=20.0)) == n + 1
+        assert probe.wait_for(lambda: len(probe.messages(PROB)) == n + 1, 20.0)
+        assert stamp_of(probe.messages(PROB)[-1]) is None
         # Exactly one more output of each: the bad vectors produced none.
         assert probe.wait_for(lambda: _counter(probe, 'decisions') >= n + 1, 20.0)
         assert len(probe.messages(PROB)) == len(probe.messages(ENT)) == n + 1
@@ -123,3 +174,44 @@ def test_unusable_decoder_fails_at_start_with_one_line(decoder_file, tmp_path, c
     fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
     assert len(fatal) == 1 and 'Traceback' not in node.output, node.output
     assert expect in fatal[0] and params.get('decoder_path', 'decoder_path') in fatal[0]
+
+
+@pytest.mark.parametrize('case', ['other_model', 'not_announced', 'not_required'])
+def test_decisions_only_for_the_decoder_s_model(decoder_file, case):
+    """Another model announced: ERROR, zero decisions. None yet: zero. Not required: decisions.
+
+    The announcement is latched (published before the node starts); the latent decisions are
+    sent only once the node reports what it knows, so nothing depends on arrival order.
+    """
+    path, _ = decoder_file
+    params = {'decoder_path': str(path)}
+    if case == 'not_required':
+        params['require_model_sha256'] = False
+    with Probe('interp_probe_bind') as probe:
+        probe.subscribe(Float32MultiArray, PROB, qos.DECISION)
+        probe.subscribe(String, LABEL, qos.DECISION)
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        pub = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        if case == 'other_model':
+            _announce(probe, 'ab' * 32)
+        with NodeProcess('interpreter', params=params) as node:
+            known = 'ab' * 32 if case == 'other_model' else 'not announced yet'
+            assert probe.wait_for(lambda: pub.get_subscription_count() > 0
+                                  and _value(probe, 'model_sha256') == known, 30.0), node.output
+            x, _, _ = _clusters(2, seed=9)
+            for i, v in enumerate(x):
+                pub.publish(_latent(np.asarray(v, np.float32), 10**18 + i))
+            if case == 'not_required':
+                assert len(probe.wait_for_messages(LABEL, len(x), timeout=20.0)) == len(x)
+                assert stamp_of(probe.messages(PROB)[0]) == 10**18
+                return
+            key = 'refused_latents' if case == 'other_model' else 'unbound_latents'
+            assert probe.wait_for(lambda: _counter(probe, key) >= len(x), 20.0), node.output
+            assert _counter(probe, 'decisions') == 0
+            assert not probe.messages(PROB) and not probe.messages(LABEL)
+            level, message = _status(probe)
+            if case == 'other_model':
+                assert level == 2 and 'ab' * 32 in message and SHA in message, message
+            else:
+                assert level == 1 and MODEL_SHA in message, message
+            assert node.alive()

@@ -8,13 +8,14 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, String
 
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import Policy
 from monet_ros.model.network import build_model
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+from monet_ros.nodes.interpreter import stamp_of
 from monet_ros.training.checkpoint import file_sha256, make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 from ros_harness import NodeProcess, Probe
@@ -33,11 +34,13 @@ def models(tmp_path_factory):
     root = tmp_path_factory.mktemp('monet_node')
     ckpt = save_checkpoint(make_checkpoint(model=model, model_cfg=cfg), root / 'm.pt')
     export_onnx(model, root / 'm.onnx')
+    # As monet-ros export-onnx writes it: the checkpoint's SHA-256 in the metadata.
+    export_onnx(model, root / 'bound.onnx', metadata={'checkpoint_sha256': file_sha256(ckpt)})
     with torch.no_grad():
         last = [m for m in model.control.modules() if isinstance(m, torch.nn.Linear)][-1]
         last.bias.fill_(math.nan)
     nan = save_checkpoint(make_checkpoint(model=model, model_cfg=cfg), root / 'nan.pt')
-    return {'pt': ckpt, 'onnx': root / 'm.onnx', 'nan': nan}
+    return {'pt': ckpt, 'onnx': root / 'm.onnx', 'bound_onnx': root / 'bound.onnx', 'nan': nan}
 
 
 def _frame(seed):
@@ -139,6 +142,10 @@ def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
                               and rig.stamped(SAL, stamp), 20.0)
         latent, labels = conv.float_array_values(probe.messages(LATENT)[-1])
         np.testing.assert_allclose(latent, expected.latent_decision, atol=1e-5)
+        # The latent decision carries its frame's stamp (a size-0 dim[1]), dim[0] unchanged.
+        dims = probe.messages(LATENT)[-1].layout.dim
+        assert [d.size for d in dims] == [latent.size, 0] and dims[0].label == ''
+        assert stamp_of(probe.messages(LATENT)[-1]) == stamp
         sal = conv.image_to_numpy(rig.stamped(SAL, stamp)[0], encoding='mono8')
         assert sal.shape == (224, 224)
         assert np.abs(sal.astype(int) - policy.saliency_mono8(expected.attention)).max() <= 1
@@ -213,6 +220,23 @@ def test_onnx_backend_gives_the_same_command(models):
             assert got_stamp == stamp
             assert steering == pytest.approx(expected.steering, abs=1e-4)
             assert throttle == pytest.approx(expected.throttle, abs=1e-4)
+
+
+@pytest.mark.parametrize('kind', ['pt', 'onnx', 'bound_onnx'])
+def test_the_model_s_checkpoint_sha256_is_announced_latched(models, kind):
+    """/monet/model_sha256: a .pt's own hash; an ONNX export's recorded checkpoint, else its own.
+
+    Subscribed after the node started (latched: late subscribers get it).
+    """
+    expected = file_sha256(models['onnx' if kind == 'onnx' else 'pt'])
+    with Probe(f'monet_probe_sha_{kind}') as probe, NodeProcess('monet', params={
+            'model_path': str(models[kind]), 'num_threads': 1}) as node:
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        assert probe.wait_for(lambda: any(s.name == 'monet' for m in probe.messages(DIAG)
+                                          for s in m.status), 30.0), node.output
+        probe.subscribe(String, '/monet/model_sha256', qos.LATCHED)
+        msgs = probe.wait_for_messages('/monet/model_sha256', 1, timeout=20.0)
+        assert [m.data for m in msgs] == [expected], node.output
 
 
 def test_non_finite_network_output_is_never_published(models):

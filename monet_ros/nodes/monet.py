@@ -2,6 +2,16 @@
 
 Thin glue over ``monet_ros.model.inference`` (Policy, MapBuffer); the network runs in one
 worker thread (``handoff.LatestWorker``) on the newest frame, so callbacks never wait for it.
+
+/monet/model_sha256 (std_msgs/String, latched) announces the SHA-256 of the checkpoint the
+running model comes from: the .pt file's own, or for an ONNX export the checkpoint SHA-256 its
+metadata records (the shipped monet_ref.onnx records monet_ref.pt's, which the shipped decoder
+is bound to); an export without that record announces its own file hash. The interpreter
+publishes decisions only for a decoder fitted on that checkpoint.
+
+/monet/latent_decision carries the camera frame's stamp as a second layout dimension, label
+``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``interpreter.stamp_dimension``); dim[0] and the
+data are as before.
 """
 import sys
 import time
@@ -11,7 +21,7 @@ from geometry_msgs.msg import TwistStamped
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32MultiArray
+from std_msgs.msg import Float32MultiArray, String
 
 from monet_ros.handoff import LatestWorker
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
@@ -19,6 +29,7 @@ from monet_ros import reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
+from monet_ros.nodes.interpreter import MODEL_SHA_TOPIC, stamp_dimension
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
@@ -103,6 +114,8 @@ class MonetNode(Node):
             self.diag.count(key, 0)
         for key, value in (('model', str(self.policy.path)), ('backend', self.policy.backend),
                            ('model_sha256', self.policy.sha256),
+                           ('checkpoint_sha256', self.policy.checkpoint_sha256 or
+                            'not recorded (announcing the file hash)'),
                            ('variant', self.policy.model_cfg.variant),
                            ('latency_ms', ''), ('latency_ms_max', ''), ('inference_ms', ''),
                            ('map_gap_ms', '')):
@@ -112,6 +125,10 @@ class MonetNode(Node):
         self.command_pub = self.create_publisher(TwistStamped, COMMAND_TOPIC, qos.COMMAND)
         self.latent_pub = self.create_publisher(Float32MultiArray, LATENT_TOPIC, qos.DECISION)
         self.saliency_pub = self.create_publisher(Image, SALIENCY_TOPIC, qos.SENSOR)
+        # Latched: an interpreter started later still learns which checkpoint this is.
+        self.model_sha = self.policy.checkpoint_sha256 or self.policy.sha256
+        self.model_sha_pub = self.create_publisher(String, MODEL_SHA_TOPIC, qos.LATCHED)
+        self.model_sha_pub.publish(String(data=self.model_sha))
         self.create_subscription(Image, IMAGE_TOPIC, self._on_image, qos.SENSOR)
         self.create_subscription(Image, MAP_TOPIC, self._on_map, qos.SENSOR)
         # One thread runs the network on the newest frame (drop-oldest, like BufferQueue).
@@ -182,7 +199,9 @@ class MonetNode(Node):
                                                      stamp_ns=stamp_ns,
                                                      frame_id=self.params.frame_id))
         if out.latent_decision is not None:
-            self.latent_pub.publish(conv.float_array(out.latent_decision))
+            latent = conv.float_array(out.latent_decision)
+            latent.layout.dim.append(stamp_dimension(stamp_ns))
+            self.latent_pub.publish(latent)
         if self.params.publish_saliency:
             self.saliency_pub.publish(conv.numpy_to_image(
                 self.policy.saliency_mono8(out.attention), stamp_ns=stamp_ns,
