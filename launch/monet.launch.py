@@ -1,4 +1,4 @@
-"""``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH]``.
+"""``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH] [map_file:=...]``.
 
 The same node set as ``monet-ros up`` (monet_ros.bringup.MODES), one process per node, each with
 its config/<name>.yaml from the package share folder. Replay mode has no serial bridge.
@@ -11,7 +11,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import MODES, replay_setup
+from monet_ros.bringup import check_robot_maps, MODE_PARAMS, MODES, replay_setup
 
 
 def _nodes(context):
@@ -20,7 +20,19 @@ def _nodes(context):
         raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
     share = get_package_share_directory('monet_ros')
     bag = LaunchConfiguration('bag').perform(context)
-    names, overrides = MODES[mode], {}
+    # The mode's own safety settings, as `monet-ros up` applies them (bringup.MODE_PARAMS): in
+    # sim the bridge drives the sim's virtual Arduino on its pty, never a real port.
+    names = MODES[mode]
+    overrides = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
+    for node, key in (('pose', 'map_file'), ('topology_map', 'graph_file')):
+        value = LaunchConfiguration(key).perform(context)
+        if value:
+            overrides.setdefault(node, {})[key] = value
+    if mode == 'robot':
+        try:
+            check_robot_maps(overrides, None, cfg_dir=os.path.join(share, 'config'))
+        except ValueError as exc:
+            raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
     if mode == 'replay':
         if not bag:
             raise RuntimeError('mode:=replay needs bag:=PATH')
@@ -28,7 +40,9 @@ def _nodes(context):
         setup = replay_setup(bag)
         for line in setup.notes:
             print(f'monet.launch.py: {line}')
-        names, overrides = setup.nodes, setup.params
+        names = setup.nodes
+        for node, values in setup.params.items():
+            overrides.setdefault(node, {}).update(values)
     nodes = []
     for name in names:
         parameters = [os.path.join(share, 'config', f'{name}.yaml')]
@@ -45,5 +59,9 @@ def generate_launch_description():
         DeclareLaunchArgument('mode', default_value='sim',
                               description='robot, sim or replay'),
         DeclareLaunchArgument('bag', default_value='', description='bag to play (replay)'),
+        DeclareLaunchArgument('map_file', default_value='',
+                              description="pose's map: a nav2 map_server YAML (robot)"),
+        DeclareLaunchArgument('graph_file', default_value='',
+                              description="topology_map's road graph: a nav2_route GeoJSON"),
         OpaqueFunction(function=_nodes),
     ])

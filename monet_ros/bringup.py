@@ -521,6 +521,43 @@ def _goal(text):
     return x, y
 
 
+# The car localises and routes on its own map and graph: `up robot` has no simulator default.
+ROBOT_MAPS = (('pose', 'map_file', 'a nav2 map_server YAML'),
+              ('topology_map', 'graph_file', 'a nav2_route GeoJSON graph'))
+
+
+def check_robot_maps(params, overlay, cfg_dir=None):
+    """Refuse (ValueError, one line) an ``up robot`` without the car's map and road graph.
+
+    The values come from config/<node>.yaml, then ``overlay``, then ``params`` (--param), as the
+    nodes will see them. A topology_map that follows an external localiser still needs a graph.
+    """
+    import yaml
+    cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
+    layers = []
+    for node, _, _ in ROBOT_MAPS:
+        path = cfg_dir / f'{node}.yaml'
+        data = yaml.safe_load(path.read_text()) if path.is_file() else {}
+        layers.append({node: (data.get(node) or {}).get('ros__parameters') or {}})
+    if overlay is not None:
+        values = read_overlay(overlay)
+        layers.append({node: {**values.get('/**', {}), **values.get(node, {})}
+                       for node, _, _ in ROBOT_MAPS})
+    layers.append(params)
+    missing = []
+    for node, key, what in ROBOT_MAPS:
+        value = ''
+        for layer in layers:
+            value = layer.get(node, {}).get(key, value)
+        if not str(value or '').strip():
+            missing.append(f'{node}.{key} ({what})')
+    if missing:
+        raise ValueError(f'robot mode needs the car map and road graph: set '
+                         f'{" and ".join(missing)}, e.g. --param '
+                         'pose.map_file=$HOME/maps/track.yaml (README: Maps and road graphs on '
+                         'the car; monet-ros export-map writes a simulator world as both)')
+
+
 def run(args):
     """Start the chosen mode and supervise it; return the exit status."""
     params = {}
@@ -542,6 +579,8 @@ def run(args):
         elif args.bag or args.goal:
             raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
         specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes)
+        if args.mode == 'robot':
+            check_robot_maps(params, args.overlay)
     except (ValueError, FileNotFoundError) as exc:
         print(f'monet-ros up: {exc}', file=sys.stderr)
         return 2

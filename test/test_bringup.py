@@ -221,6 +221,28 @@ def _up(capsys, mode, *argv):
     return code, lines, out.err
 
 
+ROBOT_MAPS = ('--param', 'pose.map_file=/maps/track.yaml',
+              '--param', 'topology_map.graph_file=/maps/track_graph.geojson')
+
+
+def test_up_robot_has_no_simulator_default(capsys, tmp_path):
+    """Without the car's map and graph, up robot stops in one line naming both parameters."""
+    code, _, err = _up(capsys, 'robot')
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1, err
+    assert 'pose.map_file' in lines[0] and 'topology_map.graph_file' in lines[0]
+    code, _, err = _up(capsys, 'robot', '--param', 'pose.map_file=/maps/track.yaml')
+    assert code == 2 and 'topology_map.graph_file (' in err and 'pose.map_file (' not in err
+    overlay = tmp_path / 'car.yaml'
+    overlay.write_text('pose:\n  ros__parameters:\n    map_file: /maps/track.yaml\n'
+                       'topology_map:\n  ros__parameters:\n'
+                       '    graph_file: /maps/track_graph.geojson\n')
+    code, lines, err = _up(capsys, 'robot', '--overlay', overlay)
+    assert code == 0, err
+    code, lines, err = _up(capsys, 'robot', *ROBOT_MAPS)
+    assert code == 0 and 'map_file:=/maps/track.yaml' in lines['pose'], err
+
+
 def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(capsys):
     """sim: the sim hosts the board, the bridge takes its pty from /sim/serial_port, ptys only.
 
@@ -234,7 +256,7 @@ def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(ca
     for arg in ('port_topic:=/sim/serial_port', 'require_pty:=true', 'arm_on_start:=true'):
         assert arg in bridge, bridge
     assert not any(a.startswith('port:=') for a in bridge)
-    code, lines, err = _up(capsys, 'robot')
+    code, lines, err = _up(capsys, 'robot', *ROBOT_MAPS)
     assert code == 0, err
     bridge = lines['serial_bridge'].split()
     assert "port_topic:=''" in bridge and 'require_pty:=false' in bridge, bridge
