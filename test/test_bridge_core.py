@@ -50,7 +50,7 @@ class FakeLink:
     def board_hello(self, flags=0):
         self._frame(p.Hello(protocol_version=1, fw_major=0, fw_minor=1, fw_patch=0, board_id=7,
                             reset_cause=ResetCause.EXTERNAL, watchdog_ms=250, arm_frames=5,
-                            flags=flags))
+                            flags=flags, session=0x0777))
         self.ready = True
         self.on_state(LinkState.READY)
 
@@ -222,6 +222,8 @@ def test_nothing_until_hello_and_no_command_until_board_armed():
     core.set_command(0.5, 0.5)
     assert core.tick().action == 'arm'
     assert [type(m).__name__ for m in link.sent] == ['Arm', 'Arm', 'Command', 'Arm', 'Arm']
+    # Every ARM echoes the session number of the board's last HELLO.
+    assert {m.session for m in link.sent if isinstance(m, p.Arm)} == {0x0777}
 
 
 def test_unplug_forgets_the_board_and_rc_override_is_respected():
@@ -280,7 +282,8 @@ def test_config_is_validated():
 # ---------------------------------------------------------------- the link on a bare pty
 
 HELLO = p.Hello(protocol_version=1, fw_major=0, fw_minor=1, fw_patch=0, board_id=7,
-                reset_cause=ResetCause.EXTERNAL, watchdog_ms=250, arm_frames=5, flags=0)
+                reset_cause=ResetCause.EXTERNAL, watchdog_ms=250, arm_frames=5, flags=0,
+                session=0x0777)
 
 
 class BarePty:

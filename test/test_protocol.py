@@ -227,7 +227,7 @@ def test_wrong_direction_and_overlong_input():
     assert dec.feed(b'\x55' * 5000) == []
     assert dec.errors['length'] == 1
     assert len(dec._buf) <= p.MAX_ENCODED_LEN
-    assert [f.seq for f in dec.feed(b'\x55\x00' + p.encode_frame(p.Arm(), 4))] == [4]
+    assert [f.seq for f in dec.feed(b'\x55\x00' + p.encode_frame(p.Arm(session=1), 4))] == [4]
     assert dec.errors['length'] == 1 and dec.empty == 0
 
 
@@ -285,7 +285,8 @@ def test_status_and_hello_validation():
         dataclasses.replace(good, mode=7)
     with pytest.raises(p.EncodeError):
         dataclasses.replace(good, steering_us=70000)
-    hello = p.message_from_fields('HELLO', json.loads(GOLDEN.read_text())[8]['fields'])
+    hello = p.message_from_fields('HELLO', next(
+        r['fields'] for r in json.loads(GOLDEN.read_text()) if r['name'] == 'hello'))
     for change in ({'reset_cause': 99}, {'flags': 0x80}, {'arm_frames': 0}, {'board_id': -1}):
         with pytest.raises(p.EncodeError):
             dataclasses.replace(hello, **change)
@@ -354,3 +355,77 @@ def test_protocol_doc_frame_table_matches_the_code():
         if rec['name'] == 'command_mixed':
             assert ' '.join(rec['hex'][i:i + 2] for i in range(0, len(rec['hex']), 2)).upper() \
                 in doc
+
+
+# ---------------------------------------------------------------- sizes and hand-laid frames
+
+def test_largest_encoded_frame_is_65_bytes_in_code_and_doc():
+    """A 64-byte body COBS-encodes to 65 bytes (one code byte per started 254-byte block)."""
+    assert p.MAX_FRAME_LEN == 64
+    assert p.MAX_ENCODED_LEN == 65
+    for body in (bytes(range(1, 65)), b'\x00' * 64, bytes(64 * [7])):
+        assert len(p.cobs_encode(body)) <= p.MAX_ENCODED_LEN
+    assert len(p.cobs_encode(bytes(range(1, 65)))) == 65
+    doc = (pathlib.Path(__file__).resolve().parents[1] / 'docs' / 'protocol.md').read_text()
+    assert 'at most 64 + 1 = 65 bytes before its delimiter' in doc
+    assert 'never buffers more than 65 bytes' in doc
+    assert '66' not in doc
+    # 65 bytes between delimiters are decoded (and rejected on their merits); 66 are not kept.
+    dec = p.FrameDecoder()
+    dec.feed(b'\x01' * 65)
+    assert len(dec._buf) == 65 and dec.error_total == 0
+    dec.feed(b'\x01')
+    assert dec.errors['length'] == 1 and len(dec._buf) == 0
+
+
+# HELLO and STATUS laid out by hand from the tables of docs/protocol.md, section 5 (offset by
+# offset, little-endian), not by the code under test.
+HAND_HELLO = (
+    '81' '0700'          # type HELLO, seq 7
+    '01'                 # 0 protocol_version 1
+    '00' '02' '00'       # 1-3 firmware 0.2.0
+    '454e4f4d'           # 4 board_id 0x4D4F4E45
+    '02'                 # 8 reset_cause external
+    'fa00'               # 9 watchdog_ms 250
+    '05'                 # 11 arm_frames 5
+    '01'                 # 12 flags: steering reversed
+    '3412'               # 13 session 0x1234
+)
+HAND_STATUS = (
+    '82' '2a00'          # type STATUS, seq 42
+    '01' '05'            # 0 mode ARMED, 1 arm_progress 5
+    'd606' '4006'        # 2 steering_us 1750, 4 throttle_us 1600
+    'dc05' '0000'        # 6 rc_steering_us 1500, 8 rc_throttle_us 0 (no signal)
+    '3412' 'ffff'        # 10 last_host_seq 0x1234, 12 frames_ok 65535
+    '0100' '0200' '0300' '0400' '0500' '0600'   # 14-24 err_cobs .. err_seq: 1 .. 6
+    '0700'               # 26 watchdog_trips 7
+    '04030201'           # 28 uptime_ms 0x01020304
+)
+
+
+@pytest.mark.parametrize('hand,message', [
+    (HAND_HELLO, p.Hello(protocol_version=1, fw_major=0, fw_minor=2, fw_patch=0,
+                         board_id=0x4D4F4E45, reset_cause=p.ResetCause.EXTERNAL,
+                         watchdog_ms=250, arm_frames=5, flags=p.FLAG_STEERING_REVERSED,
+                         session=0x1234)),
+    (HAND_STATUS, p.Status(mode=p.Mode.ARMED, arm_progress=5, steering_us=1750,
+                           throttle_us=1600, rc_steering_us=1500, rc_throttle_us=0,
+                           last_host_seq=0x1234, frames_ok=65535, err_cobs=1, err_length=2,
+                           err_crc=3, err_type=4, err_value=5, err_seq=6, watchdog_trips=7,
+                           uptime_ms=0x01020304)),
+])
+def test_hand_laid_hello_and_status(hand, message):
+    """The doc's tables, laid by hand, are what the code encodes and decodes (known answers)."""
+    raw = bytes.fromhex(hand)
+    body = raw + struct.pack('<H', _crc_bitwise(raw))
+    assert len(raw) - 3 == type(message).struct().size
+    seq = struct.unpack_from('<H', raw, 1)[0]
+    assert p.frame_body(message, seq) == body
+    frames = p.FrameDecoder().feed(p.cobs_encode(body) + b'\x00')
+    assert [(f.seq, f.message) for f in frames] == [(seq, message)]
+
+
+def test_hand_laid_arm_echoes_the_session():
+    """ARM is type 02, seq, then the session u16 LE."""
+    raw = bytes.fromhex('02' '0300' '3412')
+    assert p.frame_body(p.Arm(session=0x1234), 3) == raw + struct.pack('<H', _crc_bitwise(raw))

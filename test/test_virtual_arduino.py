@@ -47,8 +47,16 @@ class Host:
         self.advance(0.06)
         assert [f.type for f in self.rx][:1] == [p.FrameType.HELLO]
 
+    def session(self):
+        """The session number of the board's last HELLO."""
+        return [f.message for f in self.rx if f.type is p.FrameType.HELLO][-1].session
+
+    def arm_msg(self):
+        """ARM echoing the board's session, as the bridge sends it."""
+        return p.Arm(session=self.session())
+
     def arm(self):
-        self.send(p.Arm())
+        self.send(self.arm_msg())
         for _ in range(self.board.cfg.arm_frames):
             self.send(p.Heartbeat())
         assert self.board.mode is Mode.ARMED
@@ -77,7 +85,7 @@ def test_hello_after_boot_delay_then_periodic_status():
 def test_input_during_bootloader_is_ignored():
     """Frames sent before HELLO never reach the firmware."""
     h = Host()
-    h.send(p.Arm())
+    h.send(p.Arm(session=h.board.session))
     h.advance(0.06)
     assert h.board.counters['frames_ok'] == 0 and not h.board.arming
 
@@ -86,7 +94,7 @@ def test_arming_needs_n_consecutive_valid_frames_after_arm():
     """ARM + (N-1) frames is not enough; N is; commands before that do not move anything."""
     h = Host()
     h.boot()
-    h.send(p.Arm())
+    h.send(h.arm_msg())
     for _ in range(4):
         h.send(p.Command(800, 800))
         assert h.board.mode is Mode.DISARMED
@@ -103,7 +111,7 @@ def test_corrupt_or_repeated_frame_restarts_arming():
     """A CRC error or a repeated sequence number during arming starts the count again."""
     h = Host()
     h.boot()
-    h.send(p.Arm())
+    h.send(h.arm_msg())
     for _ in range(3):
         h.send(p.Heartbeat())
     bad = bytearray(p.encode_frame(p.Heartbeat(), h.seq))
@@ -113,7 +121,7 @@ def test_corrupt_or_repeated_frame_restarts_arming():
     for _ in range(5):
         h.send(p.Heartbeat())
     assert h.board.mode is Mode.DISARMED  # no ARM since the error
-    h.send(p.Arm())
+    h.send(h.arm_msg())
     for _ in range(2):
         h.send(p.Heartbeat())
     h.send(p.Heartbeat(), seq=h.seq - 1)  # repeat
@@ -166,7 +174,7 @@ def test_rc_override_wins_and_hands_back_disarmed():
     assert h.board.mode is Mode.RC_OVERRIDE
     for _ in range(5):
         h.send(p.Command(-1000, -1000))
-        h.send(p.Arm())
+        h.send(h.arm_msg())
     assert h.board.output_us == (1200, 1650)
     h.board.set_rc(steering_us=2050, throttle_us=0)  # a lost channel: no signal, no override
     h.advance(0.01)
@@ -224,6 +232,50 @@ def test_sequence_restarts_after_a_watchdog_gap():
     assert h.board.counters['err_seq'] == 0
 
 
+def test_recorded_session_cannot_re_arm_after_a_gap_or_a_reset():
+    """Frames recorded in one board session (ARM with its number) arm nothing in the next."""
+    h = Host(VirtualArduinoConfig(first_session=0xFFFF))
+    h.boot()
+    assert h.session() == 0xFFFF
+    recording = [h.arm_msg()] + [p.Heartbeat()] * 5 + [p.Command(1000, 1000)]
+    for m in recording:
+        h.send(m)
+    assert h.board.output_us == (2000, 2000)
+    # A gap: FAILSAFE, and a new HELLO with the next session number (wrapping to 0).
+    h.rx.clear()
+    h.advance(0.26)
+    assert h.board.mode is Mode.FAILSAFE
+    assert p.FrameType.HELLO in [f.type for f in h.rx] and h.session() == 0
+    errors = h.board.counters['err_value']
+    for _ in range(3):  # the recording, replayed with its own fresh sequence numbers
+        for m in recording:
+            h.send(m)
+    assert h.board.mode is Mode.FAILSAFE and h.board.output_us == (1500, 1500)
+    assert h.board.counters['err_value'] == errors + 3
+    # After a reset, likewise; a host that echoes the new number arms at once.
+    h.board.reset(ResetCause.EXTERNAL)
+    h.advance(0.06)
+    assert h.session() == 1
+    for m in recording:
+        h.send(m)
+    assert h.board.mode is Mode.DISARMED and h.board.output_us == (1500, 1500)
+    h.arm()
+    h.send(p.Command(-1000, 0))
+    assert h.board.output_us == (1000, 1500)
+
+
+def test_watchdog_trips_at_exactly_watchdog_ms():
+    """No valid frame for 250 ms: neutral at 250 ms, not one tick later."""
+    h = Host()
+    h.boot()
+    h.arm()
+    h.send(p.Command(500, 500))
+    h.advance(0.249, step=0.001)
+    assert h.board.output_us == (1750, 1750)
+    h.advance(0.001, step=0.001)
+    assert h.board.mode is Mode.FAILSAFE and h.board.output_us == (1500, 1500)
+
+
 def test_config_validation():
     """Nonsense firmware settings are refused with the setting's name."""
     with pytest.raises(ValueError, match='arm_frames'):
@@ -265,7 +317,7 @@ def test_pty_hello_on_open_commands_and_clean_stop():
             got = _read_frames(ser, dec, lambda fs: any(f.type is p.FrameType.HELLO for f in fs))
             hello = [f for f in got if f.type is p.FrameType.HELLO][0].message
             assert hello.reset_cause is ResetCause.EXTERNAL
-            frames = [p.Arm()] + [p.Heartbeat()] * 5 + [p.Command(-500, 250)]
+            frames = [p.Arm(session=hello.session)] + [p.Heartbeat()] * 5 + [p.Command(-500, 250)]
             ser.write(b''.join(p.encode_frame(m, i) for i, m in enumerate(frames)))
             assert va.wait_for(lambda b: b.output_us == (1250, 1625), 1.0)
             assert va.mode is Mode.ARMED
@@ -278,8 +330,10 @@ def test_pty_hello_on_open_commands_and_clean_stop():
 def test_pty_watchdog_when_host_goes_quiet(board):
     """The host stops writing: within 250 ms (+ one loop) the pulses are back at 1500 us."""
     with serial.Serial(board.port, 115200, timeout=0.02) as ser:
-        _read_frames(ser, p.FrameDecoder(), lambda fs: bool(fs))
-        frames = [p.Arm()] + [p.Heartbeat()] * 5 + [p.Command(1000, 1000)]
+        got = _read_frames(ser, p.FrameDecoder(),
+                           lambda fs: any(f.type is p.FrameType.HELLO for f in fs))
+        hello = [f for f in got if f.type is p.FrameType.HELLO][0].message
+        frames = [p.Arm(session=hello.session)] + [p.Heartbeat()] * 5 + [p.Command(1000, 1000)]
         ser.write(b''.join(p.encode_frame(m, i) for i, m in enumerate(frames)))
         assert board.wait_for(lambda b: b.output_us == (2000, 2000), 1.0)
         t0 = time.monotonic()

@@ -18,6 +18,7 @@ CRC_LEN = 2
 # Largest decoded frame any version-1 type can have, with room for growth; anything longer
 # between two delimiters is line noise and is dropped without buffering it.
 MAX_FRAME_LEN = 64
+# COBS adds one code byte per started block of 254: 64 -> 65 (docs/protocol.md, section 2).
 MAX_ENCODED_LEN = MAX_FRAME_LEN + MAX_FRAME_LEN // 254 + 1
 
 COMMAND_SCALE = 1000  # a normalised command of 1.0 travels as 1000
@@ -187,9 +188,16 @@ NEUTRAL_COMMAND = Command(0, 0)
 
 @dataclass(frozen=True)
 class Arm(_Message):
-    """Host -> board: start arming; the board arms after N further consecutive valid frames."""
+    """Host -> board: start arming; the board arms after N further consecutive valid frames.
+
+    ``session`` echoes the board session number of the board's last HELLO: an ARM from
+    another session (a recording, a host that missed a HELLO) is rejected as a ``value`` error.
+    """
 
     TYPE: ClassVar[FrameType] = FrameType.ARM
+    LAYOUT: ClassVar[tuple] = (('session', 'H'),)
+
+    session: int
 
 
 @dataclass(frozen=True)
@@ -208,13 +216,13 @@ class Heartbeat(_Message):
 
 @dataclass(frozen=True)
 class Hello(_Message):
-    """Board -> host, once after every reset: who the board is and how it is configured."""
+    """Board -> host, at every board session start (reset, watchdog gap): who and how it is."""
 
     TYPE: ClassVar[FrameType] = FrameType.HELLO
     LAYOUT: ClassVar[tuple] = (
         ('protocol_version', 'B'), ('fw_major', 'B'), ('fw_minor', 'B'), ('fw_patch', 'B'),
         ('board_id', 'I'), ('reset_cause', 'B'), ('watchdog_ms', 'H'), ('arm_frames', 'B'),
-        ('flags', 'B'))
+        ('flags', 'B'), ('session', 'H'))
 
     protocol_version: int
     fw_major: int
@@ -225,6 +233,8 @@ class Hello(_Message):
     watchdog_ms: int
     arm_frames: int
     flags: int
+    # A number the board has not used before, new at every reset and every watchdog gap.
+    session: int
 
     def _check(self):
         try:
@@ -604,7 +614,7 @@ def _golden_messages():
     """Return the fixed frames of test/data/golden_frames.json as (name, seq, message)."""
     hello = Hello(protocol_version=PROTOCOL_VERSION, fw_major=0, fw_minor=1, fw_patch=0,
                   board_id=0x4D4F4E45, reset_cause=ResetCause.EXTERNAL, watchdog_ms=250,
-                  arm_frames=5, flags=0)
+                  arm_frames=5, flags=0, session=0x1234)
     status = Status(mode=Mode.ARMED, arm_progress=5, steering_us=1750, throttle_us=1600,
                     rc_steering_us=1500, rc_throttle_us=1500, last_host_seq=0x1234,
                     frames_ok=65535, err_cobs=0, err_length=1, err_crc=2, err_type=3,
@@ -615,13 +625,14 @@ def _golden_messages():
         ('command_full_right_reverse', 2, Command(-1000, -1000)),
         ('command_mixed', 0x0100, Command(500, -250)),
         ('command_seq_wrap', 0xFFFF, Command(1, -1)),
-        ('arm', 3, Arm()),
+        ('arm', 3, Arm(session=0x1234)),
+        ('arm_session_zero', 9, Arm(session=0)),
         ('disarm', 4, Disarm()),
         ('heartbeat', 5, Heartbeat()),
         ('hello', 0, hello),
         ('hello_reversed_power_on', 7, dataclasses.replace(
             hello, reset_cause=ResetCause.POWER_ON, board_id=1,
-            flags=FLAG_STEERING_REVERSED | FLAG_THROTTLE_REVERSED)),
+            flags=FLAG_STEERING_REVERSED | FLAG_THROTTLE_REVERSED, session=0xFFFF)),
         ('status_armed', 42, status),
         ('status_failsafe_no_rc', 0x8000, dataclasses.replace(
             status, mode=Mode.FAILSAFE, arm_progress=0, steering_us=1500, throttle_us=1500,

@@ -7,12 +7,14 @@ simulate a reset, an unplug and the DTR reset that opening a real Arduino's port
 import collections
 import os
 import queue
+import random
 import select
 import tempfile
 import threading
 import time
 import tty
 from dataclasses import dataclass
+from typing import Optional
 
 from . import protocol
 from .protocol import Mode, ResetCause
@@ -41,6 +43,9 @@ class VirtualArduinoConfig:
     reset_on_open: bool = True
     seq_window: int = 1024
     poll_interval_s: float = 0.005
+    # The first board session number (HELLO ``session``; +1 at every reset and watchdog gap).
+    # None: a random one, as a real board's EEPROM counter is unknown to the host.
+    first_session: Optional[int] = None
 
     def __post_init__(self):
         self.firmware_version = tuple(int(v) for v in self.firmware_version)
@@ -55,6 +60,8 @@ class VirtualArduinoConfig:
                 raise ValueError(f'virtual_arduino.{name} must be > 0')
         if self.boot_delay_s < 0:
             raise ValueError('virtual_arduino.boot_delay_s must be >= 0')
+        if self.first_session is not None and not 0 <= self.first_session <= 0xFFFF:
+            raise ValueError('virtual_arduino.first_session must be in [0, 65535]')
 
 
 def _rc_to_servo(pulse_us):
@@ -84,6 +91,9 @@ class FirmwareModel:
         self.rc_steering_us = 0
         self.rc_throttle_us = 0
         self.rc_override_switch = False
+        first = self.cfg.first_session
+        # reset() moves to the next session number; start one before the first.
+        self.session = ((random.getrandbits(16) if first is None else first) - 1) % 0x10000
         self.reset(ResetCause.POWER_ON)
 
     # ------------------------------------------------------------ inputs
@@ -93,6 +103,9 @@ class FirmwareModel:
         now = self.clock()
         self.resets += 1
         self.reset_cause = ResetCause(cause)
+        # A new board session: a number not used before (an EEPROM counter on the real board).
+        self.session = (self.session + 1) % 0x10000
+        self._hello_pending = True
         self._reset_at = now
         self._boot_until = now + self.cfg.boot_delay_s
         self.booting = True
@@ -150,7 +163,7 @@ class FirmwareModel:
             protocol_version=protocol.PROTOCOL_VERSION, fw_major=major, fw_minor=minor,
             fw_patch=patch, board_id=self.cfg.board_id, reset_cause=self.reset_cause,
             watchdog_ms=int(round(self.cfg.watchdog_s * 1000)), arm_frames=self.cfg.arm_frames,
-            flags=flags)
+            flags=flags, session=self.session)
 
     def status(self):
         """Return the STATUS message describing the board right now."""
@@ -189,6 +202,11 @@ class FirmwareModel:
             self.command = None
 
     def _on_frame(self, frame):
+        if frame.type is protocol.FrameType.ARM and frame.message.session != self.session:
+            # An ARM from another board session (a recording, a host that missed a HELLO).
+            self.counters['err_value'] += 1
+            self._break_arming()
+            return
         if not self._rx_seq.accept(frame.seq):
             self.counters['err_seq'] += 1
             self._break_arming()
@@ -223,10 +241,6 @@ class FirmwareModel:
             if now < self._boot_until:
                 return b''
             self.booting = False
-            # A leading delimiter ends any partial frame left in the host's decoder.
-            out += bytes([protocol.DELIMITER])
-            out += self._encode(self.hello())
-            self.hellos_sent += 1
             self._next_status_t = now
         if self.rc_override_active:
             if self.mode is not Mode.RC_OVERRIDE:
@@ -236,15 +250,25 @@ class FirmwareModel:
         elif self.mode is Mode.RC_OVERRIDE:
             # Handing back from the human never resumes autonomy by itself.
             self.mode = Mode.DISARMED
-        if self._last_valid_t is not None and now - self._last_valid_t > self.cfg.watchdog_s:
+        if self._last_valid_t is not None and now - self._last_valid_t >= self.cfg.watchdog_s:
             if self.mode is Mode.ARMED:
                 self.mode = Mode.FAILSAFE
                 self.counters['watchdog_trips'] += 1
             self._break_arming()
-            # A gap this long ends the host's session; its next frame may start anywhere.
+            # A gap this long ends the host's session; its next frame may start anywhere. It
+            # starts a new board session too, announced by HELLO: frames recorded before the
+            # gap (an ARM with the old number) cannot arm the board again.
             self._rx_seq.reset()
             self._last_valid_t = None
+            self.session = (self.session + 1) % 0x10000
+            self._hello_pending = True
         self._update_outputs(now)
+        if self._hello_pending:
+            self._hello_pending = False
+            # A leading delimiter ends any partial frame left in the host's decoder.
+            out += bytes([protocol.DELIMITER])
+            out += self._encode(self.hello())
+            self.hellos_sent += 1
         if now >= self._next_status_t:
             out += self._encode(self.status())
             period = self.cfg.status_period_s
@@ -258,7 +282,7 @@ class FirmwareModel:
             self.steering_us = _rc_to_servo(self.rc_steering_us)
             self.throttle_us = _rc_to_servo(self.rc_throttle_us)
         elif (self.mode is Mode.ARMED and self.command is not None
-              and now - self._last_command_t <= self.cfg.watchdog_s):
+              and now - self._last_command_t < self.cfg.watchdog_s):
             self.steering_us = protocol.command_to_us(
                 self.command.steering, reversed_=self.cfg.steering_reversed)
             self.throttle_us = protocol.command_to_us(
