@@ -40,6 +40,7 @@
 #define F_CPU 16000000ULL
 #define BYTE_CYCLES (F_CPU * 10 / 115200)   /* 8N1: 10 bits a byte */
 #define RC_PERIOD_CYCLES (F_CPU / 50)       /* a receiver frame every 20 ms */
+#define PWM_SETTLE_CYCLES 16                /* 1 us: far past a two-store 16-bit write */
 /* ATmega328P data-space addresses. */
 #define A_MCUSR 0x54
 #define A_DDRB 0x24
@@ -226,11 +227,8 @@ static void feed_uart(avr_irq_t *in)
     next_rx_cycle = avr->cycle + BYTE_CYCLES;
 }
 
-static int command(void)
+static int command_line(const char *line)
 {
-    char line[256];
-    if (!fgets(line, sizeof line, stdin))
-        return 0;
     if (!strncmp(line, "unplug", 6)) {
         unplug();
         printf("UNPLUG %llu\n", t_us());
@@ -242,6 +240,34 @@ static int command(void)
     } else if (!strncmp(line, "quit", 4)) {
         return 0;
     }
+    return 1;
+}
+
+/* Read what stdin holds and run every complete line. Plain read(), not stdio: a FILE buffer
+ * could hold a second line ("unplug\nreplug\n" written together) that poll() no longer
+ * reports, and that command would never run. Returns 0 on "quit" or end of input. */
+static int commands(void)
+{
+    static char buf[1024];
+    static size_t len;
+    ssize_t n = read(0, buf + len, sizeof buf - 1 - len);
+    if (n == 0)
+        return 0;
+    if (n < 0)
+        return 1;  /* EAGAIN: nothing after all */
+    len += (size_t)n;
+    buf[len] = '\0';
+    char *start = buf, *end;
+    while ((end = strchr(start, '\n')) != NULL) {
+        *end = '\0';
+        if (!command_line(start))
+            return 0;
+        start = end + 1;
+    }
+    len = strlen(start);
+    memmove(buf, start, len + 1);
+    if (len == sizeof buf - 1)
+        len = 0;  /* a line longer than the buffer: drop it */
     return 1;
 }
 
@@ -305,18 +331,29 @@ int main(int argc, char **argv)
     double wall0 = wall_s();
     avr_cycle_count_t next_check = 0;
     unsigned last_a = 0xFFFFFFFF, last_b = 0xFFFFFFFF, last_cfg = 0xFFFFFFFF;
+    unsigned cand_a = 0xFFFFFFFF, cand_b = 0xFFFFFFFF;
+    avr_cycle_count_t cand_cycle = 0;
     for (;;) {
         int state = avr_run(avr);
         if (state == cpu_Done || state == cpu_Crashed) {
             printf("CRASH %llu state %d\n", t_us(), state);
             break;
         }
+        /* A 16-bit OCR1x write is two byte stores here, so a value is reported only once it
+         * has held for PWM_SETTLE_CYCLES (the half-written one in between never reaches a
+         * pulse), with the time it first appeared. */
         unsigned a = avr->data[A_OCR1AL] | (unsigned)avr->data[A_OCR1AL + 1] << 8;
         unsigned b = avr->data[A_OCR1BL] | (unsigned)avr->data[A_OCR1BL + 1] << 8;
-        if (a != last_a || b != last_b) {
+        if (a != cand_a || b != cand_b) {
+            cand_a = a;
+            cand_b = b;
+            cand_cycle = avr->cycle;
+        } else if ((a != last_a || b != last_b) && avr->cycle - cand_cycle >= PWM_SETTLE_CYCLES) {
             last_a = a;
             last_b = b;
-            printf("PWM %llu %u %u %u %u\n", t_us(), (a + 1) / 2, (b + 1) / 2, a, b);
+            printf("PWM %llu %u %u %u %u\n",
+                   (unsigned long long)(cand_cycle * 1000000ULL / F_CPU),
+                   (a + 1) / 2, (b + 1) / 2, a, b);
         }
         feed_uart(uart_in);
         if (avr->cycle < next_check)
@@ -334,7 +371,7 @@ int main(int argc, char **argv)
         poll_port();
         struct pollfd in = {.fd = 0, .events = POLLIN};
         if (poll(&in, 1, 0) > 0) {
-            if (!command())
+            if (!commands())
                 break;
         }
         double sim = (double)avr->cycle / (double)F_CPU;

@@ -1,0 +1,176 @@
+"""Firmware in the loop: the real serial_bridge node drives the Nano firmware running in simavr.
+
+firmware/sim/monet_sim.c runs build output monet_nano.elf with its UART on a pty and reports, in
+simulated time, every frame on the wire and every OCR1A/OCR1B value (and the pin pulses they
+give). All timing assertions are on those simulated-time stamps, never on wall-clock durations.
+"""
+import os
+import signal
+import threading
+
+import pytest
+from geometry_msgs.msg import TwistStamped
+
+import firmware_harness as fh
+from monet_ros.nodes import conversions as conv
+from monet_ros.nodes import qos
+from monet_ros.vehicle import protocol as p
+from ros_harness import NodeProcess, Probe
+
+NEUTRAL = (1500, 1500)
+FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
+        'backoff_max_s': 0.2}
+
+
+@pytest.fixture(scope='module')
+def sim_build(tmp_path_factory):
+    fh.require_tools()
+    out = tmp_path_factory.mktemp('fitl')
+    elf, _, _ = fh.build_firmware(out / 'obj')
+    return fh.build_sim(out), elf
+
+
+class Streamer:
+    """Publishes one command at 50 Hz with a fresh stamp."""
+
+    def __init__(self, probe):
+        self._probe = probe
+        self._pub = probe.publisher(TwistStamped, '/monet/command', qos.COMMAND)
+        self.value = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        while not self._stop.wait(0.02):
+            if self.value is not None:
+                stamp = self._probe.node.get_clock().now().nanoseconds
+                self._pub.publish(conv.command_to_msg(*self.value, stamp_ns=stamp))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+
+
+def _frames(event):
+    return p.FrameDecoder().feed(bytes.fromhex(event[2][0])) if event[2] else []
+
+
+def _us(steering, throttle):
+    return p.command_to_us(round(steering * 1000)), p.command_to_us(round(throttle * 1000))
+
+
+def _pwm(e):
+    return int(e[2][0]), int(e[2][1])
+
+
+def test_bridge_drives_the_emulated_nano(sim_build, tmp_path):
+    """Commands -> documented pulse widths; a stall -> neutral within 250 ms (simulated);
+    unplug/replug -> HELLO and re-arming before anything non-neutral; RC override wins."""
+    sim_exe, elf = sim_build
+    link = tmp_path / 'ttyNANO'
+    with fh.SimBoard(sim_exe, elf, link) as board, Probe('fitl_probe') as probe, \
+            NodeProcess('serial_bridge', params={'port': str(link), 'arm_on_start': True,
+                                                 'require_pty': True, **FAST}) as node:
+        model = Streamer(probe)
+        try:
+            # Timer1 as the firmware sets it: fast PWM mode 14, prescaler 8, TOP 39999 (50 Hz),
+            # OC1A/OC1B non-inverting, D9 and D10 outputs.
+            timer = board.wait_event(lambda e: e[0] == 'TIMER1' and e[2][2] == '39999', 20.0)
+            assert timer is not None, board.output()
+            tccr1a, tccr1b, _, ddrb = map(int, timer[2])
+            assert tccr1a == 0b10100010 and tccr1b == 0b00011010 and ddrb & 0b110 == 0b110
+
+            # Commands map to the documented pulse widths (OCR1A/OCR1B, in microseconds).
+            for value in ((0.5, -0.25), (-1.0, 1.0), (1.0, -1.0), (0.003, -0.003)):
+                model.value = value
+                want = _us(*value)
+                hit = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 30.0)
+                assert hit is not None, (value, board.output(), node.output)
+
+            # Stall: the bridge process stops dead (SIGSTOP), the port stays open.
+            model.value = (0.5, 0.5)
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == (1750, 1750), 20.0)
+            mark = len(board.snapshot())
+            os.killpg(node.proc.pid, signal.SIGSTOP)
+            try:
+                neutral = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == NEUTRAL,
+                                           30.0, start=mark)
+            finally:
+                os.killpg(node.proc.pid, signal.SIGCONT)
+            assert neutral is not None, board.output()
+            events = board.snapshot()
+            last_rx = max(e[1] for e in events if e[0] == 'RX' and e[1] < neutral[1])
+            stall_ms = (neutral[1] - last_rx) / 1000
+            print(f'\nFITL stall: last host frame at {last_rx} us, neutral at {neutral[1]} us: '
+                  f'{stall_ms:.3f} ms (simulated)')
+            # 250 ms on the board's clock from the frame's arrival; measured from the moment the
+            # harness put its last byte into the emulated UART, which adds simavr's receive
+            # latency (about 0.5 ms here) and the loop's. The watchdog counts whole millisecond
+            # ticks, so never earlier than 249 ms and up to one tick late (measured: 250.3 to
+            # 250.8 ms).
+            assert 249.0 <= stall_ms <= 252.0, stall_ms
+            # A gap is a new board session: the bridge re-arms echoing its HELLO, then drives.
+            back = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == (1750, 1750), 30.0,
+                                    start=mark)
+            assert back is not None, (board.output(), node.output)
+            seg = [e for e in board.snapshot() if neutral[1] <= e[1] <= back[1]]
+            hellos = [f.message for e in seg if e[0] == 'TX' for f in _frames(e)
+                      if f.type is p.FrameType.HELLO]
+            arms = [f.message for e in seg if e[0] == 'RX' for f in _frames(e)
+                    if f.type is p.FrameType.ARM]
+            assert hellos and arms and arms[-1].session == hellos[-1].session
+
+            # Unplug (the board runs on, on battery) and replug.
+            mark = len(board.snapshot())
+            board.command('unplug')
+            assert board.wait_event(lambda e: e[0] == 'UNPLUG', 30.0, start=mark) is not None
+            # Unplugged, the board runs on (on battery) until its watchdog goes neutral.
+            mark = len(board.snapshot())
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == NEUTRAL, 30.0,
+                                    start=mark) is not None
+            mark = len(board.snapshot())
+            board.command('replug')
+            model.value = (-0.5, 0.25)
+            want = _us(-0.5, 0.25)
+            drive = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 60.0,
+                                     start=mark)
+            assert drive is not None, (board.output(), node.output)
+            seq = [e for e in board.snapshot()[mark:] if e[1] <= drive[1]]
+            kinds = [e[0] for e in seq]
+            assert kinds.index('PLUG') < kinds.index('OPEN') < kinds.index('RESET')
+            reset = kinds.index('RESET')
+            after = seq[reset:]
+            # Nothing drives away from neutral between the plug and the drive, except the drive
+            # itself: each channel is neutral, or 0 (Timer1 in its reset state: no pulse at all)
+            # while the reset firmware sets up.
+            assert all(e is drive or all(us in (1500, 0) for us in _pwm(e))
+                       for e in seq if e[0] == 'PWM'), \
+                [(e[0], e[1], e[2][:2]) for e in seq if e[0] in ('PWM', 'PLUG', 'OPEN', 'RESET')]
+            tx = [(e[1], f) for e in after if e[0] == 'TX' for f in _frames(e)]
+            rx = [(e[1], f) for e in after if e[0] == 'RX' for f in _frames(e)]
+            assert tx[0][1].type is p.FrameType.HELLO
+            hello_t, hello = tx[0][0], tx[0][1].message
+            assert hello.reset_cause is p.ResetCause.EXTERNAL
+            assert rx and rx[0][0] > hello_t
+            arm_i = next(i for i, (_, f) in enumerate(rx) if f.type is p.FrameType.ARM)
+            assert rx[arm_i][1].message.session == hello.session
+            assert len(rx) - arm_i > hello.arm_frames
+            t0 = seq[kinds.index('OPEN')][1]
+            trail = [f'{(t - t0) / 1000:.1f} ms {f.type.name}' for t, f in
+                     sorted([(t, f) for t, f in tx[:2]] + rx[:arm_i + hello.arm_frames + 2],
+                            key=lambda x: x[0])]
+            print(f'FITL replug (from the host opening the port): reset at '
+                  f'{(seq[reset][1] - t0) / 1000:.1f} ms, ' + ', '.join(trail)
+                  + f', first non-neutral PWM at {(drive[1] - t0) / 1000:.1f} ms')
+
+            # The RC receiver (pin-change interrupts) with the mode switch on wins.
+            board.command('rc 1200 1700 2000')
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == (1200, 1700),
+                                    30.0) is not None, board.output()
+            board.command('rc 1200 1700 1000')
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 30.0,
+                                    start=len(board.snapshot())) is not None
+            assert node.alive()
+        finally:
+            model.close()
