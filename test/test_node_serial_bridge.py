@@ -266,7 +266,8 @@ def test_stale_and_future_stamped_commands_drive_neutral(arduino):
 
             rig.model.send(-0.3, 0.4)
             assert va.wait_for(lambda v: v.output_us == _us(-0.3, 0.4), 20.0), node.output
-            assert va.counters()['watchdog_trips'] == 0
+            # No watchdog-trip assertion here: a loaded CI machine may pause the bridge past
+            # the board's 250 ms (that path is the stall test's); the stamps are this test's.
         finally:
             rig.close()
 
