@@ -104,12 +104,13 @@ def test_bridge_drives_the_emulated_nano(sim_build, tmp_path):
             stall_ms = (neutral[1] - last_rx) / 1000
             print(f'\nFITL stall: last host frame at {last_rx} us, neutral at {neutral[1]} us: '
                   f'{stall_ms:.3f} ms (simulated)')
-            # 250 ms on the board's clock from the frame's arrival; measured from the moment the
-            # harness put its last byte into the emulated UART, which adds simavr's receive
-            # latency (about 0.5 ms here) and the loop's. The watchdog counts whole millisecond
-            # ticks, so never earlier than 249 ms and up to one tick late (measured: 250.3 to
-            # 250.8 ms).
-            assert 249.0 <= stall_ms <= 252.0, stall_ms
+            # 250 ms on the board's clock from the moment its main loop took the frame in;
+            # measured from the moment the harness put the frame's last byte into the emulated
+            # UART. That adds simavr's receive latency (about 0.5 ms), the whole-millisecond
+            # tick, and the loop's own delay when it was writing a HELLO/STATUS frame at that
+            # moment (at most one 65-byte frame at 115200 baud: 5.6 ms). Measured here 250.3 to
+            # 252.3 ms; never earlier than 249 ms.
+            assert 249.0 <= stall_ms <= 256.0, stall_ms
             # A gap is a new board session: the bridge re-arms echoing its HELLO, then drives.
             back = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == (1750, 1750), 30.0,
                                     start=mark)
