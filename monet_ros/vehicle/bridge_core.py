@@ -378,7 +378,9 @@ class BridgeCore:
     @staticmethod
     def _frame_for(mode, want_board_armed, steering, throttle, session):
         if not want_board_armed:
-            if mode is Mode.ARMED:
+            # DISARM while the board may be armed: it says so, or its STATUS is stale (a busy
+            # host, the last tick before the port closes). A heartbeat only when it is not.
+            if mode is Mode.ARMED or mode is None:
                 return 'disarm', protocol.Disarm()
             return 'heartbeat', protocol.Heartbeat()
         if mode is Mode.ARMED:
