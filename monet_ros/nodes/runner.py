@@ -69,6 +69,11 @@ def spin_node(node_factory, args=None):
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             executor.spin_once(timeout_sec=STOP_POLL_S)
+        # Asked to stop: a node with last things to send (the serial bridge's DISARM) keeps
+        # its callbacks running until it is done, before it is destroyed.
+        finish = getattr(node, 'finish', None)
+        if finish is not None and rclpy.ok():
+            finish(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except StartupError as exc:

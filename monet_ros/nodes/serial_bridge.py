@@ -15,6 +15,7 @@ of the node clock (sim time under use_sim_time) it drives neutral and is counted
 ``stale_commands`` / ``future_commands`` in /diagnostics.
 """
 import sys
+import time
 from dataclasses import dataclass, field
 
 from geometry_msgs.msg import TwistStamped
@@ -30,6 +31,7 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore, stamp_verdict
 from monet_ros.vehicle.link import LinkConfig, LinkError
+from monet_ros.vehicle.protocol import Mode
 
 COMMAND_TOPIC = '/monet/command'
 OVERRIDE_TOPIC = '/teleop/command'
@@ -38,6 +40,8 @@ RC_TOPIC = '/rc/command'
 MODE_TOPIC = '/vehicle/mode'
 # The board sends STATUS at 20 Hz; /rc/command and /vehicle/mode are checked as often.
 STATUS_PERIOD_S = 0.05
+# On a stop request, how long the bridge keeps ticking DISARM for the board to report it.
+FINISH_TIMEOUT_S = 2.0
 # Tick reasons that mean "neutral because something upstream is wrong".
 _UPSTREAM_FAULTS = ('stale', 'stale_stamp', 'future_stamp', 'non_finite', 'out_of_range',
                     'override_non_finite', 'override_out_of_range')
@@ -292,6 +296,21 @@ class SerialBridgeNode(Node):
             self.diag.problem(f'sending neutral: {reason}')
         else:
             self.diag.clear()
+
+    def finish(self, executor, timeout_s=FINISH_TIMEOUT_S):
+        """On a stop request: disarm, and keep ticking until the board reports DISARMED.
+
+        The ticks go on at their rate (DISARM until the board says it is disarmed), so a busy
+        host or a board that went to failsafe meanwhile is still disarmed rather than left to
+        its watchdog; gives up after ``timeout_s`` (no board, a lost port).
+        """
+        core = self.core
+        if core is None:
+            return
+        core.disarm()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and core.board_mode() is not Mode.DISARMED:
+            executor.spin_once(timeout_sec=0.02)
 
     def destroy_node(self):
         """Disarm the board with a last frame, then close the port."""

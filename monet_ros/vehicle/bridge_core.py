@@ -378,9 +378,10 @@ class BridgeCore:
     @staticmethod
     def _frame_for(mode, want_board_armed, steering, throttle, session):
         if not want_board_armed:
-            # DISARM while the board may be armed: it says so, or its STATUS is stale (a busy
-            # host, the last tick before the port closes). A heartbeat only when it is not.
-            if mode is Mode.ARMED or mode is None:
+            # DISARM until the board says it is disarmed: while it is armed, in failsafe after
+            # a gap, or its STATUS is stale (a busy host, the ticks before the port closes). A
+            # heartbeat once it is disarmed, or while the human has it (RC override).
+            if mode not in (Mode.DISARMED, Mode.RC_OVERRIDE):
                 return 'disarm', protocol.Disarm()
             return 'heartbeat', protocol.Heartbeat()
         if mode is Mode.ARMED:
