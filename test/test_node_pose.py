@@ -103,9 +103,13 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
         with NodeProcess('pose', params={'map_file': str(map_yaml)}) as node:
             assert _wait_subscribed(probe, pub), node.output
             # No initial pose yet: nothing is published.
-            _drive(probe, pub, lidar, [true_pose] * 3, lockstep=False)
-            assert probe.wait_for(
-                lambda: _status(probe)[0].get('state') == 'waiting for /initialpose', 10.0)
+            # Scans are best effort: on a loaded machine a few may be lost, so keep sending one
+            # every 0.2 s until the node reports its state (or 30 s pass).
+
+            def waiting():
+                _drive(probe, pub, lidar, [true_pose], period_s=0.2, lockstep=False)
+                return _status(probe)[0].get('state') == 'waiting for /initialpose'
+            assert probe.wait_for(waiting, 30.0), node.output
             assert probe.messages(POSE) == []
             # Malformed and stale scans.
             bad = _scan_msg(lidar, true_pose, probe.node.get_clock().now().nanoseconds)
