@@ -34,7 +34,6 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
@@ -55,13 +54,6 @@ INITIAL_POSE_TOPIC = '/initialpose'
 ODOMETRY_TOPIC = '/localization/odometry'
 TF_TOPIC = '/tf'
 TF_STATIC_TOPIC = '/tf_static'
-# tf2_ros's TransformBroadcaster (DynamicBroadcasterQoS) and StaticTransformBroadcaster
-# (StaticBroadcasterQoS) profiles, so RViz, Foxglove and tf2 listeners match them.
-TF_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                    durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
-TF_STATIC_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                           history=HistoryPolicy.KEEP_LAST)
 # Rotation from a camera body frame (x forward, z up) to its optical frame (z forward, x right,
 # y down): roll -pi/2, yaw -pi/2.
 OPTICAL_RPY = (-math.pi / 2.0, 0.0, -math.pi / 2.0)
@@ -232,8 +224,8 @@ class PoseNode(Node):
         self._frames = Rep105Frames(p.odom_jump_m, p.odom_jump_rad)
         self._reset_frames = False
         self._last_pose = None  # (stamp_ns, pose) for the odometry twist
-        self._tf_pub = self.create_publisher(TFMessage, TF_TOPIC, TF_QOS) if p.publish_tf else None
-        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, TF_STATIC_QOS)
+        self._tf_pub = self.create_publisher(TFMessage, TF_TOPIC, qos.TF) if p.publish_tf else None
+        self._tf_static_pub = self.create_publisher(TFMessage, TF_STATIC_TOPIC, qos.TF_STATIC)
         self._tf_static_pub.publish(self._static_transforms(loc_cfg))
         self._worker = LatestWorker(self._localise, name='localise',
                                     on_error=self._on_worker_error).start()

@@ -21,6 +21,12 @@ DECISION = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 DIAGNOSTICS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
+# tf2_ros's TransformBroadcaster profile (DynamicBroadcasterQoS), so RViz, Foxglove and tf2
+# listeners match /tf; its StaticTransformBroadcaster profile is LATCHED (depth 1) for /tf_static.
+TF = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+TF_STATIC = LATCHED
+
 PROFILES = {'sensor': SENSOR, 'command': COMMAND, 'latched': LATCHED, 'decision': DECISION,
             'diagnostics': DIAGNOSTICS}
 
