@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from monet_ros.interpret.rsm import class_similarity, row_softmax, similarity_score
+from monet_ros.model.rsm import class_similarity, row_softmax, similarity_score
 
 CLASSES = ('ST', 'LT', 'RT', 'CA')
 

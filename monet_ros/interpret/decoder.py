@@ -11,13 +11,13 @@ import re
 
 import numpy as np
 
-from monet_ros.interpret.arrays import as_numpy, feature_matrix
+from monet_ros.model.arrays import as_numpy, feature_matrix
+from monet_ros.model.rsm import TASK_CLASSES, TASK_MERGE, merge_labels
 
 FORMAT_NAME = 'monet_ros.decoder'
 FORMAT_VERSION = 1
-DEFAULT_CLASSES = ('ST', 'LT', 'RT', 'CA')
-# The paper merges straight-through-intersection into straight driving (appendix).
-DEFAULT_MERGE = {'SI': 'ST'}
+DEFAULT_CLASSES = TASK_CLASSES
+DEFAULT_MERGE = TASK_MERGE
 DEFAULT_FEATURE = 'latent_decision'
 DEFAULT_C_GRID = (0.001, 0.01, 0.1, 1.0, 10.0, 100.0)
 PROBABILITY_RULE = ('per-class Platt sigmoids P_k = 1 / (1 + exp(a_k * f_k + b_k)) '
@@ -62,11 +62,6 @@ def entropy(p):
         raise ValueError('probabilities must sum to 1 along the last axis')
     terms = np.where(q > 0, q * np.log(np.where(q > 0, q, 1.0)), 0.0)
     return -terms.sum(axis=-1)
-
-
-def merge_labels(labels, mapping):
-    """Return ``labels`` (strings) with every label that is a key of ``mapping`` replaced."""
-    return np.array([mapping.get(str(s), str(s)) for s in labels], dtype=object).astype(str)
 
 
 def _platt_fit(decision, positive, *, max_iter=100, min_step=1e-10, sigma=1e-12, eps=1e-5):

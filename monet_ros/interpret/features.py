@@ -6,11 +6,10 @@ predicted and demonstrated actions, and the task labels (used only here, never i
 """
 import numpy as np
 
-from monet_ros.interpret.decoder import DEFAULT_MERGE, merge_labels
-from monet_ros.interpret.rsm import class_similarity
+from monet_ros.model.rsm import TASK_CLASSES, TASK_MERGE, task_similarity
 
 FEATURES = ('latent_decision', 'z_p', 'z_c')
-DECODER_CLASSES = ('ST', 'LT', 'RT', 'CA')
+DECODER_CLASSES = TASK_CLASSES
 
 
 def extract_features(model, dataset, *, batch_size=64, limit=0, threads=0):
@@ -40,16 +39,11 @@ def extract_features(model, dataset, *, batch_size=64, limit=0, threads=0):
 
 
 def similarity_table(features, task_ids, task_names, *, classes=DECODER_CLASSES,
-                     merge=DEFAULT_MERGE):
+                     merge=TASK_MERGE):
     """Return {feature: RSMResult} for each feature present (SI merged into ST as in the paper)."""
-    labels = merge_labels(np.asarray(task_names)[np.asarray(task_ids)], merge)
-    keep = np.asarray(task_ids) >= 0
-    results = {}
-    for key in FEATURES:
-        if key in features:
-            results[key] = class_similarity(features[key][keep], labels[keep],
-                                            classes=list(classes), missing='drop')
-    return results
+    return {key: task_similarity(features[key], task_ids, task_names, classes=classes,
+                                 merge=merge)
+            for key in FEATURES if key in features}
 
 
 def add_arguments(parser):

@@ -7,7 +7,7 @@ import math
 import cv2
 import numpy as np
 
-from monet_ros.interpret.arrays import as_numpy
+from monet_ros.model.arrays import as_numpy
 
 NORMALISE_MODES = ('minmax', 'max', 'none')
 

@@ -7,6 +7,11 @@ VARIANTS = ('monet', 'vitnet', 'monet_mul', 'monet_iden', 'monet_nolgc')
 # How the planning encoder's 129 output tokens become h_d: mean-pool then Linear(65 -> N_d)
 # (authors' release), or flatten all tokens then Linear(129 * 65 -> N_d).
 PLANNING_READOUTS = ('mean', 'flatten')
+# How the planning block normalises its 129 tokens: 'token' is the pre-LayerNorm encoder block
+# of the paper (each token normalised on its own, before attention and before the MLP);
+# 'matrix' is the authors' release: one LayerNorm over the whole (129, 65) token matrix before
+# attention and one more after the attention residual (docs/model.md).
+PLANNING_NORMS = ('token', 'matrix')
 
 # The three conv blocks of the CNN trunk as (kernel, stride, padding) per layer, in order:
 # conv7x7/2 p3, maxpool3/2 p0, conv3x3/1 p1, maxpool3/2 p0, conv3x3/2 p1, maxpool3/2 p0.
@@ -51,6 +56,7 @@ class ModelConfig:
     # Planning transformer: each scalar of z_p becomes a token of this width (+ pos channels).
     planning_token_dim: int = 64
     planning_readout: str = 'mean'
+    planning_norm: str = 'token'
     # Latent decision h_d.
     latent_dim: int = 16
     # Optional softmax-with-temperature on h_d (authors' release); off by default (paper).
@@ -67,6 +73,9 @@ class ModelConfig:
         if self.planning_readout not in PLANNING_READOUTS:
             raise ValueError(f'model.planning_readout {self.planning_readout!r} is not one of '
                              f'{PLANNING_READOUTS}')
+        if self.planning_norm not in PLANNING_NORMS:
+            raise ValueError(f'model.planning_norm {self.planning_norm!r} is not one of '
+                             f'{PLANNING_NORMS}')
         if self.latent_temperature <= 0:
             raise ValueError('model.latent_temperature must be > 0')
         for name in ('image_channels', 'image_size', 'map_channels', 'map_size', 'cnn_channels',

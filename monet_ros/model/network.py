@@ -100,6 +100,32 @@ class EncoderBlock(nn.Module):
         return tokens, attention
 
 
+class MatrixNormBlock(nn.Module):
+    """The authors' planning block: LayerNorm over the whole token matrix, not per token.
+
+    z = LN_NW(z_in); z' = Drop(MSA(z)) + z; z'' = LN_NW(z'); z_out = Drop(MLP(z'')) + z'',
+    where LN_NW normalises all N x W values of a sample together (with N x W affine weights).
+    """
+
+    def __init__(self, *, tokens, width, attn_dim, mlp_ratio, dropout):
+        super().__init__()
+        hidden = max(1, int(round(width * mlp_ratio)))
+        self.norm_in = nn.LayerNorm((tokens, width))
+        self.attn = SelfAttention(width=width, attn_dim=attn_dim)
+        self.drop_attn = nn.Dropout(dropout)
+        self.norm_post = nn.LayerNorm((tokens, width))
+        self.mlp = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, width))
+        self.drop_mlp = nn.Dropout(dropout)
+
+    def forward(self, tokens):
+        """Map (B, N, width) tokens to ((B, N, width), (B, N, N) attention)."""
+        tokens = self.norm_in(tokens)
+        mixed, attention = self.attn(tokens)
+        tokens = self.norm_post(tokens + self.drop_attn(mixed))
+        tokens = tokens + self.drop_mlp(self.mlp(tokens))
+        return tokens, attention
+
+
 class Perception(nn.Module):
     """Module P: image CNN + ViT block -> z_att; map CNN -> z_M; z_p = [z_att, z_M] (Eq. 1)."""
 
@@ -137,6 +163,7 @@ class Planning(nn.Module):
     module's mean-pool, and it keeps h_d's read-out small (1k weights). 'flatten' reads all
     tokens, Linear(129 * 65 -> N_d) (134k weights), for when token order should matter more.
     No activation on h_d (paper); an optional softmax with temperature (authors' release).
+    ``cfg.planning_norm`` 'matrix' swaps the pre-LN block for the authors' MatrixNormBlock.
     """
 
     def __init__(self, *, cfg):
@@ -144,8 +171,13 @@ class Planning(nn.Module):
         width = cfg.planning_token_dim + cfg.pos_channels
         self.embed = nn.Linear(1, cfg.planning_token_dim)
         self.pos = nn.Parameter(torch.randn(1, cfg.fusion_dim, cfg.pos_channels))
-        self.encoder = EncoderBlock(width=width, attn_dim=cfg.attn_dim,
-                                    mlp_ratio=cfg.mlp_ratio, dropout=cfg.attn_dropout)
+        if cfg.planning_norm == 'matrix':
+            self.encoder = MatrixNormBlock(tokens=cfg.fusion_dim, width=width,
+                                           attn_dim=cfg.attn_dim, mlp_ratio=cfg.mlp_ratio,
+                                           dropout=cfg.attn_dropout)
+        else:
+            self.encoder = EncoderBlock(width=width, attn_dim=cfg.attn_dim,
+                                        mlp_ratio=cfg.mlp_ratio, dropout=cfg.attn_dropout)
         self.flatten_readout = cfg.planning_readout == 'flatten'
         readout_in = width * cfg.fusion_dim if self.flatten_readout else width
         self.readout = nn.Linear(readout_in, cfg.latent_dim)

@@ -7,9 +7,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from monet_ros.interpret.arrays import feature_matrix
+from monet_ros.model.arrays import as_numpy, feature_matrix
 
 MISSING_MODES = ('error', 'drop')
+# The decoder's four task classes; the paper merges straight-through-intersection (SI) into
+# straight driving (ST) for the analysis (appendix).
+TASK_CLASSES = ('ST', 'LT', 'RT', 'CA')
+TASK_MERGE = {'SI': 'ST'}
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,3 +105,22 @@ def class_similarity(features, labels, *, classes=None, include_self_pairs=False
 def similarity_score(features, labels, **kwargs):
     """Return the similarity score (trace of the row-softmaxed RSM); see ``class_similarity``."""
     return class_similarity(features, labels, **kwargs).score
+
+
+def merge_labels(labels, mapping):
+    """Return ``labels`` (strings) with every label that is a key of ``mapping`` replaced."""
+    return np.array([mapping.get(str(s), str(s)) for s in labels], dtype=object).astype(str)
+
+
+def task_similarity(features, task_ids, task_names, *, classes=TASK_CLASSES, merge=None):
+    """Return the RSMResult of ``features`` (N, D) by task, SI merged into ST as in the paper.
+
+    ``task_ids`` (N,) index ``task_names``; a negative id (no label) drops the row; classes
+    without samples are left out (``missing='drop'``). ``merge`` defaults to TASK_MERGE.
+    """
+    ids = np.asarray(task_ids).reshape(-1)
+    keep = ids >= 0
+    names = np.asarray(task_names, dtype=str)
+    labels = merge_labels(names[ids[keep]], TASK_MERGE if merge is None else merge)
+    return class_similarity(as_numpy(features)[keep], labels, classes=list(classes),
+                            missing='drop')
