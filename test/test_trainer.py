@@ -244,3 +244,58 @@ def test_metrics_say_whether_h_d_collapsed(tmp_path):
     for row in rows:
         assert 0.0 <= row['lgc_positive_fraction'] <= 1.0
         assert 0.0 < row['val_hd_mean_energy'] <= 1.0 + 1e-9
+        # The synthetic set has ST, LT and RT frames: a score between 1 and 3e/(e+2).
+        assert 1.0 - 1e-9 <= row['val_hd_score'] <= 3 * math.e / (math.e + 2) + 1e-9
+
+
+def test_hd_score_is_the_rsm_score_of_the_validation_latents(tmp_path):
+    """val_hd_score equals the similarity score computed by hand from the same h_d."""
+    from monet_ros.model.rsm import class_similarity
+    from monet_ros.training.data import TASK_NAMES
+    cfg = tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2', 'val_batch_size=16')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path)
+    row = trainer.fit()
+    model = trainer.model.eval()
+    samples = [data[i] for i in range(len(data))]
+    with torch.no_grad():
+        h = model(torch.stack([torch.as_tensor(s['image']) for s in samples]),
+                  torch.stack([torch.as_tensor(s['map']) for s in samples])).latent_decision
+    labels = [TASK_NAMES[s['task']] for s in samples]
+    expected = class_similarity(h.numpy(), labels, classes=[c for c in ('ST', 'LT', 'RT')
+                                                            if c in labels]).score
+    assert row['val_hd_score'] == pytest.approx(expected, abs=1e-6)
+
+
+def test_bf16_autocast_trains_and_keeps_fp32_weights(tmp_path):
+    """precision=bf16 runs the forward in bfloat16; weights, losses and metrics stay fp32."""
+    cfg = tiny_cfg('batch_size=8', 'max_steps=3', 'eval_every=3', 'precision=bf16')
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path)
+    seen = []
+    loss_fn = trainer.loss_fn
+    trainer.loss_fn = lambda out, batch: seen.append(out.action.dtype) or loss_fn(out, batch)
+    row = trainer.fit()
+    assert seen == [torch.float32] * 3  # losses see fp32 copies of the bf16 outputs
+    assert all(p.dtype == torch.float32 for p in trainer.model.parameters())
+    assert math.isfinite(row['val_l1'])
+    with pytest.raises(ValueError, match='precision'):
+        tiny_cfg('precision=fp8')
+
+
+def test_init_checkpoint_starts_from_weights_with_a_fresh_optimizer(tmp_path):
+    """init_checkpoint copies the weights only: step 0, fresh Adam; a foreign config is refused."""
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    first = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2'), train_set=data,
+                    val_set=data, out_dir=tmp_path / 'a')
+    first.fit()
+    path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
+    tuned = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}'),
+                    train_set=data, val_set=data, out_dir=tmp_path / 'b')
+    assert tuned.step == 0 and not tuned.optimizer.state
+    for a, b in zip(first.model.state_dict().values(), tuned.model.state_dict().values()):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(TrainingError, match='model_cfg differs'):
+        Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}',
+                         'model.latent_dim=8'), train_set=data, val_set=data,
+                out_dir=tmp_path / 'c')

@@ -74,6 +74,9 @@ class DataConfig:
             raise ValueError('data.synthetic_train_size and synthetic_val_size must be >= 1')
 
 
+PRECISIONS = ('fp32', 'bf16')
+
+
 @dataclass
 class TrainConfig:
     """Everything a training run needs; the resolved copy is written as RUN_DIR/config.yaml."""
@@ -104,6 +107,13 @@ class TrainConfig:
     quiet: bool = False
     # torch intra-op threads per process (0 = torch's default).
     threads: int = 0
+    # Forward and loss under CPU autocast: 'fp32' (none) or 'bf16' (matmuls and convolutions
+    # in bfloat16, on AMX/AVX-512-BF16 where the CPU has them); weights, optimizer state and
+    # gradients stay fp32. Evaluation always runs fp32.
+    precision: str = 'fp32'
+    # Fine-tuning: a checkpoint whose weights the model starts from (same model config); the
+    # optimizer, schedule and step start fresh. Empty: the seeded initialisation.
+    init_checkpoint: str = ''
 
     def __post_init__(self):
         for name in ('batch_size', 'max_steps', 'eval_every', 'checkpoint_every',
@@ -114,6 +124,8 @@ class TrainConfig:
         for name in ('keep_checkpoints', 'max_val_batches', 'threads', 'stop_step'):
             if getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0')
+        if self.precision not in PRECISIONS:
+            raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
         if not 0 <= self.seed < 2 ** 32:
             raise ValueError(f'seed must be in [0, 2**32), got {self.seed}')
 

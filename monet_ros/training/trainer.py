@@ -18,6 +18,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from monet_ros import configio
 from monet_ros.training.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
+from monet_ros.training.data import TASK_NAMES as DEFAULT_TASK_NAMES
 from monet_ros.training.seed import get_rng_state, seed_everything, set_rng_state
 
 CORE_COLUMNS = ('step', 'epoch', 'train_l1', 'train_lgc', 'train_loss', 'val_l1',
@@ -113,6 +114,8 @@ class Trainer:
             from monet_ros.model.network import build_model
             seed_everything(cfg.seed)
             model = build_model(cfg.model)
+            if cfg.init_checkpoint:
+                self._init_weights(model, cfg.init_checkpoint, cfg.model)
         self.model = model
         self.model_cfg = getattr(model, 'cfg', cfg.model)
         self.train_set = train_set
@@ -156,6 +159,18 @@ class Trainer:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             configio.save_yaml(cfg, self.out_dir / 'config.yaml')
 
+    @staticmethod
+    def _init_weights(model, path, model_cfg):
+        """Start from the weights of checkpoint ``path`` (fresh optimizer, schedule and step)."""
+        ckpt = load_checkpoint(path)
+        stored = ckpt.get('model_cfg') or {}
+        current = configio.to_dict(model_cfg)
+        if stored != current:
+            diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
+            raise TrainingError(f'init_checkpoint {path}: its model_cfg differs from this run '
+                                f'in {diff}')
+        model.load_state_dict(ckpt['model'])
+
     @property
     def is_main(self):
         """Whether this process writes files (rank 0)."""
@@ -187,8 +202,11 @@ class Trainer:
     def train_step(self, batch):
         """One optimizer step on ``batch``; returns the float losses and the gradient norm."""
         self.net.train()
-        output = self.net(batch['image'], batch['map'])
-        losses = self.loss_fn(output, batch)
+        with torch.autocast('cpu', dtype=torch.bfloat16,
+                            enabled=self.cfg.precision == 'bf16'):
+            output = self.net(batch['image'], batch['map'])
+        # The losses (cosines of LGC included) are computed in fp32 on fp32 copies.
+        losses = self.loss_fn(_float32(output), batch)
         self.optimizer.zero_grad(set_to_none=True)
         losses['total'].backward()
         clip = self.cfg.optim.grad_clip
@@ -233,6 +251,7 @@ class Trainer:
         self.model.eval()
         sums = [0.0, 0.0, 0.0]
         h_sum, h_energy = None, 0.0
+        latents, tasks = [], []
         for batch in self._loader(self.val_set, batches):
             output = self.model(batch['image'], batch['map'])
             error = (output.action - batch['action']).abs()  # (B, 2)
@@ -243,6 +262,9 @@ class Trainer:
                 h = output.latent_decision.double()
                 h_sum = h.sum(dim=0) if h_sum is None else h_sum + h.sum(dim=0)
                 h_energy += float((h * h).sum())
+                if 'task' in batch:
+                    latents.append(output.latent_decision.numpy())
+                    tasks.append(batch['task'].numpy())
         self.model.train()
         steer, throttle, count = _all_reduce_sum(sums)
         if count == 0:
@@ -257,7 +279,25 @@ class Trainer:
             totals = _all_reduce_sum([*h_sum.tolist(), h_energy])
             mean = torch.tensor(totals[:-1], dtype=torch.float64) / count
             row['val_hd_mean_energy'] = float(count * mean.dot(mean) / max(totals[-1], 1e-300))
+        if latents and self.is_main:
+            row['val_hd_score'] = self._hd_score(latents, tasks)
         return row
+
+    def _hd_score(self, latents, tasks):
+        """Similarity score of h_d by task on rank 0's validation samples (NaN if < 2 tasks).
+
+        The paper's task-specificity measure (section 4.2): 1.0 when h_d looks the same for
+        every task, up to K e / (e + K - 1) for K orthogonal task clusters.
+        """
+        import numpy as np
+        from monet_ros.model.rsm import task_similarity
+        names = getattr(self.val_set, 'task_names', None) or DEFAULT_TASK_NAMES
+        ids = np.concatenate(tasks)
+        try:
+            result = task_similarity(np.concatenate(latents), ids, names)
+        except (ValueError, IndexError):
+            return math.nan  # too few labelled samples of any task to compare
+        return result.score if len(result.classes) >= 2 else math.nan
 
     def evaluate(self):
         """Compute validation metrics and hooks into one metrics.csv row (rank 0); return it."""
@@ -389,8 +429,10 @@ class Trainer:
                     if self.step % cfg.eval_every == 0 or last:
                         row = self.evaluate()
                         if self.is_main and not cfg.quiet:
-                            bar.write(f'step {self.step}: train_l1 {row["train_l1"]:.4f} '
-                                      f'val_l1 {row["val_l1"]:.4f} lr {row["lr"]:.2e}')
+                            bar.write(progress_line(row))
+                            bar.set_postfix(loss=f'{values["total"]:.4f}',
+                                            val_l1=f'{row["val_l1"]:.4f}',
+                                            hd_score=_fmt(row.get('val_hd_score')))
                         if row['val_l1'] < self.best_val_l1:
                             self.best_val_l1 = row['val_l1']
                             self.save('best.pt')
@@ -402,6 +444,35 @@ class Trainer:
             bar.close()
         self.sync_buffers()
         return row
+
+
+def _float32(output):
+    """Return a model output (a NamedTuple of tensors, or a tensor) with float tensors in fp32."""
+    def cast(value):
+        if torch.is_tensor(value) and value.is_floating_point():
+            return value.float()
+        return value
+    if hasattr(output, '_replace') and hasattr(output, '_fields'):
+        return output._replace(**{k: cast(getattr(output, k)) for k in output._fields})
+    return cast(output)
+
+
+def _fmt(value, digits=3):
+    """Format a metric for a log line: '-' when it is missing or NaN."""
+    if value is None or value == '' or (isinstance(value, float) and not math.isfinite(value)):
+        return '-'
+    return f'{float(value):.{digits}f}'
+
+
+def progress_line(row):
+    """Return the one-line summary of a metrics row that training prints at each evaluation."""
+    line = (f'step {row["step"]}: train_l1 {row["train_l1"]:.4f} val_l1 {row["val_l1"]:.4f} '
+            f'lr {row["lr"]:.2e}')
+    if 'val_hd_score' in row or 'val_hd_mean_energy' in row:
+        line += (f' | h_d score {_fmt(row.get("val_hd_score"))} mean-energy '
+                 f'{_fmt(row.get("val_hd_mean_energy"))} LGC positives '
+                 f'{_fmt(row.get("lgc_positive_fraction"), 2)}')
+    return line
 
 
 def _number(text):
