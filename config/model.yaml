@@ -20,6 +20,9 @@ map_feature_dim: 64
 # Planning: each z_p scalar -> a token of this width; read-out 'mean' (authors) or 'flatten'.
 planning_token_dim: 64
 planning_readout: mean
+# Planning normalisation: 'token' (paper: pre-LN per token) or 'matrix' (authors' release: one
+# LayerNorm over the whole token matrix, and one after attention).
+planning_norm: token
 # Latent decision h_d (N_d) and the optional softmax with temperature on it (off: paper).
 latent_dim: 16
 latent_softmax: false

@@ -149,6 +149,31 @@ def test_latent_softmax_and_flatten_readout():
         check_output(flat.eval()(*inputs(flat.cfg, 2)), flat.cfg, 2)
 
 
+def test_matrix_planning_norm_normalises_the_whole_token_matrix():
+    """'matrix' (authors' release): one LayerNorm over all 129 x 65 values, one after MSA."""
+    cfg = tiny_cfg(planning_norm='matrix')
+    model = build_model(cfg).eval()
+    block = model.planning.encoder
+    width = cfg.planning_token_dim + cfg.pos_channels
+    assert tuple(block.norm_in.normalized_shape) == (cfg.fusion_dim, width)
+    assert tuple(block.norm_post.normalized_shape) == (cfg.fusion_dim, width)
+    # Hand check: with unit affine weights, LN over the matrix leaves each sample's whole
+    # token matrix with mean 0 and variance 1, while single tokens keep their own offsets.
+    tokens = torch.randn(3, cfg.fusion_dim, width) * 4.0 + torch.arange(cfg.fusion_dim)[:, None]
+    with torch.no_grad():
+        normed = block.norm_in(tokens)
+    torch.testing.assert_close(normed.mean(dim=(1, 2)), torch.zeros(3), atol=1e-5, rtol=0)
+    torch.testing.assert_close(normed.var(dim=(1, 2), unbiased=False), torch.ones(3),
+                               atol=1e-4, rtol=0)
+    assert float(normed.mean(dim=2).std()) > 0.5
+    with torch.no_grad():
+        check_output(model(*inputs(cfg, 2)), cfg, 2)
+    token = build_model(tiny_cfg())
+    assert tuple(token.planning.encoder.norm_attn.normalized_shape) == (width,)
+    with pytest.raises(ValueError, match='planning_norm'):
+        tiny_cfg(planning_norm='batch')
+
+
 def test_config_rejects_bad_values():
     """Unknown variant or read-out, and impossible sizes, are refused with the field's name."""
     with pytest.raises(ValueError, match='variant'):

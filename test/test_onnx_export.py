@@ -18,12 +18,14 @@ TINY = dict(image_size=64, cnn_channels=8, planning_token_dim=8, attn_dim=8,
             control_pre_hidden=(32, 32))
 
 
-@pytest.mark.parametrize('variant, second', [('monet', 'latent_decision'), ('vitnet', 'z_c'),
-                                             ('monet_iden', 'latent_decision')])
-def test_onnx_matches_torch(tmp_path, variant, second):
+@pytest.mark.parametrize('variant, second, norm', [('monet', 'latent_decision', 'token'),
+                                                   ('vitnet', 'z_c', 'token'),
+                                                   ('monet_iden', 'latent_decision', 'token'),
+                                                   ('monet', 'latent_decision', 'matrix')])
+def test_onnx_matches_torch(tmp_path, variant, second, norm):
     """Outputs are named for the variant, the batch is dynamic, values match torch."""
     torch.manual_seed(0)
-    cfg = ModelConfig(variant=variant, **TINY)
+    cfg = ModelConfig(variant=variant, planning_norm=norm, **TINY)
     model = build_model(cfg)
     path = tmp_path / 'model.onnx'
     names = export_onnx(model, path)
