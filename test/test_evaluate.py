@@ -7,7 +7,7 @@ import pytest
 
 from monet_ros import cli
 from monet_ros.sim.episode import EpisodeConfig, SimCar
-from monet_ros.sim.evaluate import (EvaluationResults, ModelPolicy, OnnxPolicy, evaluate,
+from monet_ros.sim.evaluate import (EvaluationResults, evaluate, load_policy, NetworkDriver,
                                     run_scenario)
 from monet_ros.sim.expert import ExpertConfig, expert_factory
 from monet_ros.sim.scenarios import (ObstacleSpec, ScenarioError, ScenarioSpec, build_scenario,
@@ -254,14 +254,28 @@ def test_model_and_onnx_policies_match_the_network(tiny_model, heldout):
     sc = heldout['si_t_east']
     car = SimCar(sc.world, sc.route, start_pose=sc.start_pose)
     obs = car.observe()
-    policy = ModelPolicy(path)
-    steering, throttle = policy.act(obs)
-    image, topology_map = ModelPolicy.inputs(obs)
+    from monet_ros.model.inference import Policy
+    from monet_ros.navigation.topology_map import to_model_input
+    from monet_ros.sensors.preprocess import preprocess_image
+    driver = NetworkDriver(load_policy(path), keep_trace=True)
+    assert isinstance(driver.policy, Policy)  # the monet node's class: one inference path
+    steering, throttle = driver.act(obs)
+    # By hand: the shared preprocessing, then the network itself.
+    image = preprocess_image(obs.camera)[None, None]
+    topology_map = to_model_input(obs.topology_map)[None]
     assert image.shape == (1, 1, 224, 224) and topology_map.shape == (1, 3, 64, 64)
     with torch.no_grad():
-        expected = model(torch.from_numpy(image), torch.from_numpy(topology_map)).action[0]
-    assert (steering, throttle) == pytest.approx(tuple(expected.tolist()), abs=1e-6)
+        out = model(torch.from_numpy(image), torch.from_numpy(topology_map))
+    assert (steering, throttle) == pytest.approx(tuple(out.action[0].tolist()), abs=1e-6)
     assert -1.0 <= steering <= 1.0 and -1.0 <= throttle <= 1.0
+    assert len(driver.trace) == 1
+    np.testing.assert_allclose(driver.trace[0]['latent_decision'],
+                               out.latent_decision[0].numpy(), atol=1e-6)
     onnx_path = path.with_suffix('.onnx')
     export_onnx(model, onnx_path)
-    assert OnnxPolicy(onnx_path).act(obs) == pytest.approx((steering, throttle), abs=1e-4)
+    onnx_driver = NetworkDriver(load_policy(onnx_path))
+    assert onnx_driver.policy.backend == 'onnx'
+    assert onnx_driver.act(obs) == pytest.approx((steering, throttle), abs=1e-4)
+    assert onnx_driver.trace == []  # no trace unless asked for
+    with pytest.raises(ValueError, match='expert, a .pt checkpoint or an .onnx'):
+        load_policy(path.with_suffix('.txt'))

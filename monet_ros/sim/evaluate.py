@@ -127,74 +127,39 @@ def evaluate(policy_factory, world, scenarios, seed=0, *, cfg=None, policy_name=
 
 
 # ----- learnt policies -------------------------------------------------------------------------
-class ModelPolicy:
-    """A trained network as a policy: raw frame + topology map -> (steering, throttle).
+class NetworkDriver:
+    """A trained network as a closed-loop policy, through the car's own inference path.
 
-    Loads a checkpoint (monet_ros.training.checkpoint.load_model: weights only, no pickle),
-    preprocesses with the shared preprocess_image and to_model_input, and runs the model in
-    eval mode under torch.no_grad.
+    Wraps a ``model.inference.Policy`` (the class the monet node drives with: same
+    preprocessing, same torch or ONNX Runtime runner), so the offline evaluator and the car
+    run one code path. ``act(obs)`` returns (steering, throttle). With ``keep_trace`` every
+    step's latent decision and action are kept in ``trace`` (for timelines and the study).
     """
 
-    def __init__(self, path, *, expected_sha256=None):
-        import torch
-        from monet_ros.training.checkpoint import load_model
-        self._torch = torch
-        self.model, self.checkpoint = load_model(path, expected_sha256)
-        self.model.eval()
-        self.path = str(path)
-        self._check_sizes(self.model.cfg.image_size, self.model.cfg.map_size)
-
-    @staticmethod
-    def _check_sizes(image_size, map_size):
-        from monet_ros.navigation.topology_map import TopologyMapConfig
-        from monet_ros.sensors.preprocess import PreprocessConfig
-        if int(image_size) != PreprocessConfig().output_size:
-            raise ValueError(f'model image size {image_size} differs from the preprocessing '
-                             f'output size {PreprocessConfig().output_size}')
-        if int(map_size) != TopologyMapConfig().output_size:
-            raise ValueError(f'model map size {map_size} differs from the topology map size '
-                             f'{TopologyMapConfig().output_size}')
-
-    @staticmethod
-    def inputs(obs):
-        """Model inputs of an observation: image (1, 1, S, S) and map (1, 3, 64, 64), float32."""
-        from monet_ros.navigation.topology_map import to_model_input
-        from monet_ros.sensors.preprocess import preprocess_image
-        image = preprocess_image(obs.camera)[None, None]  # (S, S) -> (1, 1, S, S)
-        topology_map = to_model_input(obs.topology_map)[None]  # (3, 64, 64) -> (1, 3, 64, 64)
-        return image, topology_map
+    def __init__(self, policy, *, keep_trace=False):
+        self.policy = policy
+        self.keep_trace = bool(keep_trace)
+        self.trace = []
 
     def act(self, obs):
-        """Run the network on the observation's camera frame and topology map."""
-        torch = self._torch
-        image, topology_map = self.inputs(obs)
-        with torch.no_grad():
-            out = self.model(torch.from_numpy(image), torch.from_numpy(topology_map))
-        steering, throttle = (float(v) for v in out.action[0])
-        return steering, throttle
+        """Run the network on the observation's raw camera frame and topology map."""
+        out = self.policy(obs.camera, obs.topology_map)
+        if self.keep_trace:
+            self.trace.append({'time_s': float(obs.stamp_ns) * 1e-9,
+                               'task': obs.task, 'action': out.action.copy(),
+                               'latent_decision': None if out.latent_decision is None
+                               else out.latent_decision.copy()})
+        return out.steering, out.throttle
 
 
-class OnnxPolicy:
-    """An exported ONNX graph (training/export_onnx) as a policy, run with onnxruntime."""
-
-    def __init__(self, path):
-        import onnxruntime
-        self.path = str(path)
-        if not pathlib.Path(path).is_file():
-            raise FileNotFoundError(f'{path}: ONNX file not found')
-        self.session = onnxruntime.InferenceSession(self.path,
-                                                    providers=['CPUExecutionProvider'])
-        names = [i.name for i in self.session.get_inputs()]
-        if names[:2] != ['image', 'topology_map']:
-            raise ValueError(f'{path}: expected inputs (image, topology_map), got {names}')
-        shape = self.session.get_inputs()[0].shape
-        ModelPolicy._check_sizes(shape[-1], self.session.get_inputs()[1].shape[-1])
-
-    def act(self, obs):
-        """Run the graph on the observation; its first output is the action."""
-        image, topology_map = ModelPolicy.inputs(obs)
-        action = self.session.run(None, {'image': image, 'topology_map': topology_map})[0]
-        return float(action[0, 0]), float(action[0, 1])
+def load_policy(spec, *, num_threads=0):
+    """Return the ``model.inference.Policy`` of a .pt checkpoint or an .onnx export."""
+    from monet_ros.model.inference import Policy
+    path = pathlib.Path(spec)
+    if path.suffix not in ('.onnx', '.pt', '.pth', '.ckpt'):
+        raise ValueError(f'--policy must be expert, a .pt checkpoint or an .onnx file, '
+                         f'got {spec!r}')
+    return Policy.load(path, num_threads=num_threads)
 
 
 def policy_factory_for(spec):
@@ -202,16 +167,9 @@ def policy_factory_for(spec):
     if spec == 'expert':
         from monet_ros.sim.expert import expert_factory
         return expert_factory(), 'expert'
-    path = pathlib.Path(spec)
-    if path.suffix == '.onnx':
-        policy = OnnxPolicy(path)
-    elif path.suffix in ('.pt', '.pth', '.ckpt'):
-        policy = ModelPolicy(path)
-    else:
-        raise ValueError(f'--policy must be expert, a .pt checkpoint or an .onnx file, '
-                         f'got {spec!r}')
+    driver = NetworkDriver(load_policy(spec))
     # The network is stateless across steps: one loaded copy serves every scenario.
-    return (lambda car, seed: policy), str(path)
+    return (lambda car, seed: driver), str(spec)
 
 
 # ----- command line ----------------------------------------------------------------------------
@@ -245,7 +203,7 @@ def run(args):
     except (ScenarioError, WorldError, ValueError, OSError) as exc:
         print(f'monet-ros evaluate: {exc}', file=sys.stderr)
         return 2
-    except RuntimeError as exc:  # CheckpointError: one line naming the file
+    except RuntimeError as exc:  # PolicyError: one line naming the file
         print(f'monet-ros evaluate: {exc}', file=sys.stderr)
         return 2
 
