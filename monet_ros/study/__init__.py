@@ -1,0 +1,1 @@
+"""Studies: the five MoNet models trained and judged alike (monet-ros study)."""

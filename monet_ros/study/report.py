@@ -1,0 +1,307 @@
+"""``monet-ros study report``: study/REPORT.md and its summary figures, from committed results.
+
+Reads every ``<results_dir>/*/result.json`` (nothing else: no checkpoint, no dataset), so the
+report can be rebuilt anywhere from what is committed. The paper's figures stand beside ours;
+``study/NOTES.md`` (hand-written discussion) is appended when it exists.
+"""
+import json
+import math
+import pathlib
+
+import numpy as np
+
+from monet_ros.model.config import VARIANTS
+
+# Paper section 4.2 (terminal similarity scores, Fig. 5 C text) and Table 1 (real car).
+PAPER_SCORES = {('monet', 'latent_decision'): 1.47, ('monet_mul', 'latent_decision'): 1.58,
+                ('monet_iden', 'latent_decision'): 1.29, ('vitnet', 'z_p'): 1.37,
+                ('vitnet', 'z_c'): 1.15, ('monet_nolgc', 'latent_decision'): 1.0}
+PAPER_SUCCESS = {'monet': {'ST': (76, 76), 'SI': (32, 32), 'LT': (8, 8), 'RT': (8, 8),
+                           'CA': (18, 19)},
+                 'vitnet': {'ST': (76, 76), 'SI': (32, 32), 'LT': (8, 8), 'RT': (5, 8),
+                            'CA': (17, 19)}}
+TASKS = ('ST', 'SI', 'LT', 'RT', 'CA')
+FEATURE_NAMES = {'latent_decision': 'h_d', 'z_p': 'z_p', 'z_c': 'z_c'}
+# The rows of the score table: (model, feature) in the paper's order.
+SCORE_ROWS = (('monet', 'latent_decision'), ('monet_mul', 'latent_decision'),
+              ('monet_iden', 'latent_decision'), ('monet_nolgc', 'latent_decision'),
+              ('vitnet', 'z_p'), ('vitnet', 'z_c'), ('monet', 'z_p'))
+MAX_SCORE = 4 * math.e / (math.e + 3)  # four orthogonal task clusters
+
+
+def load_results(results_dir):
+    """Return every run's result dict, sorted by model (VARIANTS order) then seed."""
+    results = []
+    for path in sorted(pathlib.Path(results_dir).glob('*/result.json')):
+        data = json.loads(path.read_text(encoding='utf-8'))
+        if data.get('format') != 'monet_ros.study.result':
+            raise ValueError(f'{path}: not a study result')
+        data['_dir'] = path.parent
+        results.append(data)
+    order = {m: i for i, m in enumerate(VARIANTS)}
+    return sorted(results, key=lambda r: (order.get(r['model'], 99), r['seed']))
+
+
+def _by_model(results):
+    out = {}
+    for r in results:
+        out.setdefault(r['model'], []).append(r)
+    return out
+
+
+def scores(runs, feature):
+    """Similarity scores of ``feature`` over the runs that have it (one per seed)."""
+    return [r['similarity'][feature]['score'] for r in runs if feature in r['similarity']]
+
+
+def lt_rt_gap(entry):
+    """Largest difference between the LT and RT rows of an RSM (0: LT and RT look the same)."""
+    classes = entry['classes']
+    if 'LT' not in classes or 'RT' not in classes:
+        return None
+    m = np.asarray(entry['rsm'])
+    return float(np.abs(m[classes.index('LT')] - m[classes.index('RT')]).max())
+
+
+def success(runs, task):
+    """(successes, total) of ``task`` summed over the runs."""
+    k = sum(r['closed_loop']['per_task'][task]['success'] for r in runs)
+    n = sum(r['closed_loop']['per_task'][task]['total'] for r in runs)
+    return k, n
+
+
+def _mean(values):
+    return float(np.mean(values)) if values else None
+
+
+def _f(value, digits=3):
+    return '-' if value is None else f'{value:.{digits}f}'
+
+
+def _rate(k, n):
+    return '-' if not n else f'{k / n:.2f} ({k}/{n})'
+
+
+def orderings(results):
+    """Check the paper's orderings: a list of (claim, holds: bool or None, the numbers)."""
+    by = _by_model(results)
+    mean = {key: _mean(scores(by.get(key[0], []), key[1])) for key in SCORE_ROWS}
+    checks = []
+
+    def compare(claim, left, right, margin=0.0):
+        a, b = mean.get(left), mean.get(right)
+        holds = None if a is None or b is None else a > b + margin
+        checks.append((claim, holds, f'{_f(a)} vs {_f(b)}'))
+    compare('MoNet h_d above ViTNet z_p', ('monet', 'latent_decision'), ('vitnet', 'z_p'))
+    compare('ViTNet z_p above ViTNet z_c', ('vitnet', 'z_p'), ('vitnet', 'z_c'))
+    compare('MoNet h_d above MoNet-NoLGC h_d', ('monet', 'latent_decision'),
+            ('monet_nolgc', 'latent_decision'))
+    nolgc = mean.get(('monet_nolgc', 'latent_decision'))
+    checks.append(('MoNet-NoLGC h_d near 1.0 (within 0.05)',
+                   None if nolgc is None else abs(nolgc - 1.0) <= 0.05, _f(nolgc)))
+    compare('MoNet-MUL h_d above MoNet h_d (paper: 1.58 vs 1.47)',
+            ('monet_mul', 'latent_decision'), ('monet', 'latent_decision'))
+    compare('MoNet-Iden h_d above ViTNet z_c (paper: 1.29 vs 1.15)',
+            ('monet_iden', 'latent_decision'), ('vitnet', 'z_c'))
+    compare('MoNet h_d above MoNet-Iden h_d (paper: 1.47 vs 1.29)',
+            ('monet', 'latent_decision'), ('monet_iden', 'latent_decision'))
+    gaps = [lt_rt_gap(r['similarity']['latent_decision']) for r in by.get('monet', [])
+            if 'latent_decision' in r['similarity']]
+    gaps = [g for g in gaps if g is not None]
+    checks.append(('MoNet h_d tells LT from RT (RSM rows differ by > 0.05 in every seed)',
+                   None if not gaps else min(gaps) > 0.05,
+                   'row gaps ' + ', '.join(f'{g:.3f}' for g in gaps)))
+    for task in ('LT', 'RT', 'CA'):
+        if by.get('monet') and by.get('vitnet'):
+            km, nm = success(by['monet'], task)
+            kv, nv = success(by['vitnet'], task)
+            holds = km / nm >= kv / nv if nm and nv else None
+            checks.append((f'MoNet at least ViTNet on {task} in closed loop', holds,
+                           f'{km}/{nm} vs {kv}/{nv}'))
+    return checks
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def score_figure(path, results):
+    """Bar chart: our similarity scores (mean and seeds) beside the paper's, per feature."""
+    plt = _pyplot()
+    by = _by_model(results)
+    rows = [key for key in SCORE_ROWS if scores(by.get(key[0], []), key[1])]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    x = np.arange(len(rows))
+    ours = [_mean(scores(by[m], f)) for m, f in rows]
+    paper = [PAPER_SCORES.get(key, np.nan) for key in rows]
+    ax.bar(x - 0.2, ours, 0.4, label='here (mean over seeds)')
+    ax.bar(x + 0.2, paper, 0.4, label='paper', alpha=0.6)
+    for i, (m, f) in enumerate(rows):
+        ax.scatter([i - 0.2] * len(scores(by[m], f)), scores(by[m], f), color='k', s=10,
+                   zorder=3)
+    ax.axhline(1.0, color='grey', linestyle=':', linewidth=0.8)
+    ax.set_xticks(x, [f'{m}\n{FEATURE_NAMES[f]}' for m, f in rows], fontsize=8)
+    ax.set_ylabel('similarity score')
+    ax.set_ylim(0.9, max(1.7, max(ours) + 0.05))
+    ax.legend(fontsize=8)
+    ax.set_title('Task specificity on held-out frames (1.0 = the same for every task)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def success_figure(path, results):
+    """Draw grouped bars: closed-loop success rate per task and model, summed over seeds."""
+    plt = _pyplot()
+    by = _by_model(results)
+    models = list(by)
+    fig, ax = plt.subplots(figsize=(9, 4))
+    width = 0.8 / max(1, len(models))
+    for i, m in enumerate(models):
+        rates = []
+        for task in TASKS:
+            k, n = success(by[m], task)
+            rates.append(k / n if n else np.nan)
+        ax.bar(np.arange(len(TASKS)) + (i - (len(models) - 1) / 2) * width, rates, width,
+               label=m)
+    ax.set_xticks(range(len(TASKS)), TASKS)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel('success rate')
+    ax.legend(fontsize=8, ncol=3)
+    ax.set_title('Closed loop on the held-out world (all seeds together)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def _hours(seconds):
+    return f'{seconds / 60:.0f} min' if seconds < 5400 else f'{seconds / 3600:.1f} h'
+
+
+def build_report(results, *, study_dir, notes=None, figure_dir=None):
+    """Return the markdown of the report (and draw its figures into ``figure_dir``)."""
+    study_dir = pathlib.Path(study_dir)
+    by = _by_model(results)
+    lines = ['# MoNet study: five models, measured here', '',
+             'Generated by `monet-ros study report` from `study/results/*/result.json`; do not '
+             'edit by hand (the discussion is `study/NOTES.md`, appended below). Every rate '
+             'gives its counts. "Held-out" means the `heldout` world, which no run trains on.', '']
+    if not results:
+        return '\n'.join(lines + ['No finished runs yet.', ''])
+    if figure_dir is not None:
+        figure_dir = pathlib.Path(figure_dir)
+        figure_dir.mkdir(parents=True, exist_ok=True)
+        score_figure(figure_dir / 'scores.png', results)
+        success_figure(figure_dir / 'success.png', results)
+    missing = [f'{m}-{s}' for m in VARIANTS for s in sorted({r['seed'] for r in results})
+               if not any(r['model'] == m and r['seed'] == s for r in results)]
+    if missing:
+        lines += [f'**Incomplete:** runs not finished yet: {", ".join(missing)}.', '']
+
+    lines += ['## Budget and time', '',
+              "| run | steps x batch | samples | share of the paper's | precision | train | "
+              'features | closed loop |', '| --- | --- | --- | --- | --- | --- | --- | --- |']
+    for r in results:
+        b, t = r['budget'], r['timing_s']
+        lines.append(f'| {r["name"]} | {b["steps"]} x {b["batch_size"]} | {b["samples"]} | '
+                     f'{b["fraction_of_paper"]:.2e} | {b["precision"]}, {b["threads"]} thread | '
+                     f'{_hours(t["train"])} | {_hours(t["features"])} | '
+                     f'{_hours(t["closed_loop"])} |')
+    first = results[0]
+    lines += ['', f'The paper trains {first["budget"]["paper_samples"]:,} samples (650k steps at '
+              'batch 512). Machine: ' + str(first['machine'].get('cpu')) + f', '
+              f'{first["machine"].get("cores")} cores; torch {first["versions"].get("torch")}.',
+              '']
+
+    lines += ['## Task specificity: similarity score on held-out frames', '',
+              f'1.0 when a feature looks the same for every task; {MAX_SCORE:.2f} for four '
+              'orthogonal task clusters. Mean over seeds, each seed in brackets.', '',
+              '| model | feature | here | seeds | LT/RT row gap | paper |',
+              '| --- | --- | --- | --- | --- | --- |']
+    for model, feature in SCORE_ROWS:
+        runs = by.get(model, [])
+        vals = scores(runs, feature)
+        if not vals:
+            continue
+        gaps = [lt_rt_gap(r['similarity'][feature]) for r in runs if feature in r['similarity']]
+        gap = ', '.join(_f(g) for g in gaps)
+        paper = PAPER_SCORES.get((model, feature))
+        lines.append(f'| {model} | {FEATURE_NAMES[feature]} | {_f(_mean(vals))} | '
+                     f'{", ".join(_f(v) for v in vals)} | {gap} | {_f(paper, 2)} |')
+    lines += ['', 'Frames per task (first run): ' + ', '.join(
+        f'{c} {n}' for c, n in first['similarity'][next(iter(first['similarity']))]
+        ['counts'].items()) + '.', '']
+
+    lines += ['## Decoder accuracy and imitation error', '',
+              'The decoder (linear SVM + Platt) is fitted on the validation split of the '
+              'training worlds and scored on the held-out frames.', '',
+              '| run | decoded feature | held-out accuracy | CV accuracy (val) | val L1 | '
+              'held-out L1 steer / throttle |', '| --- | --- | --- | --- | --- | --- |']
+    for r in results:
+        d, v = r['decoder'], r['validation']
+        lines.append(f'| {r["name"]} | {FEATURE_NAMES[d["feature"]]} | '
+                     f'{_rate(d["heldout_correct"], d["heldout_total"])} | '
+                     f'{_f(d["cv_accuracy"])} | {_f(v["val_l1"], 4)} | '
+                     f'{_f(v["heldout_l1"]["steer"], 4)} / {_f(v["heldout_l1"]["throttle"], 4)} |')
+
+    lines += ['', '## Closed loop: success per task on the 35 held-out scenarios', '',
+              "Counts are summed over seeds (7 scenarios per task per seed). The paper's "
+              'figures are from the real car (16 episodes, 143 tasks), so they compare only '
+              'in ordering.', '',
+              '| model | ' + ' | '.join(TASKS) + ' | all |',
+              '| --- |' + ' --- |' * (len(TASKS) + 1)]
+    for model, runs in by.items():
+        cells = [_rate(*success(runs, t)) for t in (*TASKS, 'all')]
+        lines.append(f'| {model} | ' + ' | '.join(cells) + ' |')
+        if model in PAPER_SUCCESS:
+            paper = PAPER_SUCCESS[model]
+            lines.append(f'| {model} (paper) | ' + ' | '.join(
+                _rate(*paper[t]) for t in TASKS) + ' | - |')
+    lines += ['', 'Per seed:', '', '| run | ' + ' | '.join(TASKS) + ' | outcomes |',
+              '| --- |' + ' --- |' * (len(TASKS) + 1)]
+    for r in results:
+        pt = r['closed_loop']['per_task']
+        outcomes = ', '.join(f'{k} {v}' for k, v in r['closed_loop']['outcomes'].items() if v)
+        lines.append(f'| {r["name"]} | ' + ' | '.join(
+            f'{pt[t]["success"]}/{pt[t]["total"]}' for t in TASKS) + f' | {outcomes} |')
+
+    lines += ['', "## The paper's orderings", '', '| claim | here | numbers |',
+              '| --- | --- | --- |']
+    for claim, holds, numbers in orderings(results):
+        verdict = 'not measured' if holds is None else ('holds' if holds else 'does not hold')
+        lines.append(f'| {claim} | {verdict} | {numbers} |')
+
+    lines += ['', '## Figures', '']
+    if figure_dir is not None:
+        rel = figure_dir.relative_to(study_dir) if figure_dir.is_relative_to(study_dir) \
+            else figure_dir
+        lines += [f'![similarity scores]({rel}/scores.png)', '',
+                  f'![closed-loop success]({rel}/success.png)', '']
+    lines += ['Per run (RSM heat maps, t-SNE of the decoded feature coloured by task, Fig. 7 '
+              'style timelines of one held-out scenario per task, learning curves):', '']
+    for r in results:
+        d = pathlib.Path(r['_dir'])
+        rel = d.relative_to(study_dir) if d.is_relative_to(study_dir) else d
+        lines.append(f'- {r["name"]}: [RSM]({rel}/rsm.png), [t-SNE]({rel}/tsne.png), '
+                     f'[timeline]({rel}/timeline.png), '
+                     f'[learning curves]({rel}/learning_curves.png)')
+    lines.append('')
+    if notes:
+        lines += ['## Notes', '', notes.strip(), '']
+    return '\n'.join(lines)
+
+
+def write_report(study, *, out=None):
+    """Write study/REPORT.md (or ``out``) and study/figures/; return the report's path."""
+    results_dir = study.path(study.results_dir)
+    study_dir = results_dir.parent
+    out = pathlib.Path(out) if out else study_dir / 'REPORT.md'
+    notes_path = study_dir / 'NOTES.md'
+    notes = notes_path.read_text(encoding='utf-8') if notes_path.is_file() else None
+    text = build_report(load_results(results_dir), study_dir=out.parent, notes=notes,
+                        figure_dir=out.parent / 'figures')
+    out.write_text(text, encoding='utf-8')
+    return out

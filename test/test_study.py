@@ -1,0 +1,139 @@
+"""monet-ros study: a tiny study end to end (train, resume, judge, report) on real shards."""
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from monet_ros import cli
+from monet_ros.study.config import load_study_config, train_config
+from monet_ros.study.report import build_report, load_results, orderings
+
+IMAGE = 96
+TINY_MODEL = {'image_size': IMAGE, 'cnn_channels': 8, 'attn_dim': 8, 'map_feature_dim': 8,
+              'planning_token_dim': 8, 'latent_dim': 4, 'control_pre_hidden': [16],
+              'attn_dropout': 0.0}
+
+
+@pytest.fixture(scope='module')
+def shards(tmp_path_factory):
+    root = tmp_path_factory.mktemp('study_data')
+    for name, world, seed in (('train', 'env1', 1), ('heldout', 'heldout', 2)):
+        assert cli.main(['collect', '--out', str(root / f'{name}_bag'), '--world', world,
+                         '--minutes', '0.4', '--seed', str(seed), '-o', 'fsync=false',
+                         '--quiet']) == 0
+    assert cli.main(['build-dataset', str(root / 'train_bag'), '--out', str(root / 'ds'),
+                     '--image-size', str(IMAGE), '--block-s', '3', '--quiet']) == 0
+    assert cli.main(['build-dataset', str(root / 'heldout_bag'), '--out',
+                     str(root / 'ds_heldout'), '--image-size', str(IMAGE), '--val-fraction', '0',
+                     '--quiet']) == 0
+    return root
+
+
+def _study_yaml(root, shards, *, models, steps):
+    cfg = {'name': 'tiny', 'data': str(shards / 'ds'), 'heldout_data': str(shards / 'ds_heldout'),
+           'runs_dir': str(root / 'runs'), 'results_dir': str(root / 'study' / 'results'),
+           'models': models, 'seeds': [0], 'features_limit': 200, 'decoder_limit': 200,
+           'tsne_points': 100, 'eval_tasks': ['CA'], 'threads': 1,
+           'train': {'model': TINY_MODEL, 'batch_size': 16, 'max_steps': steps,
+                     'eval_every': 4, 'checkpoint_every': 4, 'val_batch_size': 64,
+                     'max_val_batches': 2, 'precision': 'bf16',
+                     'loss': {'lambda_lgc': 1.0, 'pair_features': 'centred'},
+                     'data': {'augment': {'min_shift_px': 20, 'max_shift_px': 40}}}}
+    path = root / 'study.yaml'
+    path.write_text(yaml.safe_dump(cfg))
+    return path
+
+
+def test_study_config_sets_model_seed_and_data_per_run(tmp_path):
+    path = tmp_path / 's.yaml'
+    path.write_text(yaml.safe_dump({'models': ['vitnet'], 'seeds': [3],
+                                    'train': {'batch_size': 8, 'loss': {'lambda_lgc': 1.0}}}))
+    study = load_study_config(path)
+    cfg = train_config(study, 'vitnet', 3)
+    assert (cfg.model.variant, cfg.seed, cfg.batch_size, cfg.loss.lambda_lgc) == \
+        ('vitnet', 3, 8, 1.0)
+    assert cfg.data.source.endswith('data/study/ds')
+    path.write_text(yaml.safe_dump({'train': {'seed': 1}}))
+    with pytest.raises(ValueError, match='may not set'):
+        load_study_config(path)
+    path.write_text(yaml.safe_dump({'models': ['monet', 'resnet']}))
+    with pytest.raises(ValueError, match='resnet'):
+        load_study_config(path)
+
+
+def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys):
+    config = _study_yaml(tmp_path, shards, models=['monet', 'vitnet'], steps=8)
+    # A run cut off at step 4 (as by the end of a session) ...
+    assert cli.main(['study', 'run', '--config', str(config), '--model', 'monet',
+                     '-o', 'train.stop_step=4']) == 0
+    first = json.loads((tmp_path / 'study/results/monet-0/result.json').read_text())
+    assert first['budget']['steps'] == 4
+    # ... is judged again at its full budget only when forced; a new run resumes at step 4.
+    assert cli.main(['study', 'run', '--config', str(config), '--force']) == 0
+    out = capsys.readouterr().out
+    assert 'monet-0: resuming at step 4 of 8' in out
+    results = load_results(tmp_path / 'study/results')
+    assert [r['name'] for r in results] == ['monet-0', 'vitnet-0']
+    monet, vitnet = results
+    assert monet['budget']['steps'] == 8 and monet['budget']['samples'] == 8 * 16
+    sessions = monet['timing_s']['train_sessions']
+    assert [(s['from_step'], s['to_step']) for s in sessions] == [(0, 4), (4, 8)]
+    # MoNet is judged on h_d, z_p and z_c; ViTNet on z_p and z_c (no planning module).
+    assert set(monet['similarity']) == {'latent_decision', 'z_p', 'z_c'}
+    assert set(vitnet['similarity']) == {'z_p', 'z_c'}
+    assert vitnet['decoder']['feature'] == 'z_c'
+    for r in results:
+        for entry in r['similarity'].values():
+            k = len(entry['classes'])
+            assert 1.0 - 1e-9 <= entry['score'] <= k * np.e / (np.e + k - 1) + 1e-9
+            assert np.allclose(np.asarray(entry['rsm']).sum(axis=1), 1.0, atol=1e-4)
+        ca = r['closed_loop']['per_task']['CA']
+        assert ca['total'] == 7 and 0 <= ca['success'] <= 7
+        assert r['closed_loop']['per_task']['ST']['total'] == 0
+        assert r['decoder']['heldout_total'] > 0
+        for name in ('rsm.png', 'tsne.png', 'timeline.png', 'learning_curves.png',
+                     'metrics.csv', 'config.yaml', 'timelines.json'):
+            assert (tmp_path / 'study/results' / r['name'] / name).is_file(), name
+    # The metrics CSV has the h_d columns the trainer logs at every evaluation.
+    header = (tmp_path / 'study/results/monet-0/metrics.csv').read_text().splitlines()[0]
+    for column in ('val_hd_score', 'val_hd_mean_energy', 'lgc_positive_fraction'):
+        assert column in header
+    # A finished run is skipped.
+    assert cli.main(['study', 'run', '--config', str(config), '--model', 'vitnet']) == 0
+    assert 'vitnet-0: finished earlier' in capsys.readouterr().out
+
+    assert cli.main(['study', 'report', '--config', str(config)]) == 0
+    report = (tmp_path / 'study' / 'REPORT.md').read_text()
+    assert '| monet | h_d |' in report and '| vitnet | z_c |' in report
+    assert 'monet_mul-0' in report  # listed as not finished yet
+    assert (tmp_path / 'study/figures/scores.png').is_file()
+    assert (tmp_path / 'study/figures/success.png').is_file()
+
+
+def _result(model, seed, scores, success):
+    sim = {f: {'score': s, 'classes': ['ST', 'LT', 'RT', 'CA'], 'counts': {'ST': 5},
+               'rsm': np.eye(4).tolist() if f == 'latent_decision' else
+               np.full((4, 4), 0.25).tolist()}
+           for f, s in scores.items()}
+    per_task = {t: {'success': success.get(t, 0), 'total': 7} for t in
+                ('ST', 'SI', 'LT', 'RT', 'CA', 'all')}
+    return {'model': model, 'seed': seed, 'name': f'{model}-{seed}', 'similarity': sim,
+            'closed_loop': {'per_task': per_task, 'outcomes': {}}}
+
+
+def test_orderings_say_which_claims_hold():
+    results = [_result('monet', 0, {'latent_decision': 1.4, 'z_p': 1.1}, {'CA': 6, 'RT': 7}),
+               _result('vitnet', 0, {'z_p': 1.2, 'z_c': 1.3}, {'CA': 3, 'RT': 7}),
+               _result('monet_nolgc', 0, {'latent_decision': 1.01}, {})]
+    verdicts = {claim: holds for claim, holds, _ in orderings(results)}
+    assert verdicts['MoNet h_d above ViTNet z_p'] is True
+    assert verdicts['ViTNet z_p above ViTNet z_c'] is False
+    assert verdicts['MoNet-NoLGC h_d near 1.0 (within 0.05)'] is True
+    assert verdicts['MoNet-MUL h_d above MoNet h_d (paper: 1.58 vs 1.47)'] is None
+    assert verdicts['MoNet at least ViTNet on CA in closed loop'] is True
+    assert verdicts['MoNet h_d tells LT from RT (RSM rows differ by > 0.05 in every seed)']
+
+
+def test_report_without_results_says_so(tmp_path):
+    assert 'No finished runs yet.' in build_report([], study_dir=tmp_path)
