@@ -27,6 +27,7 @@ data:
   synthetic_train_size: 4096
   synthetic_val_size: 1024
   num_workers: 0
+  balance_tasks: false # equal draws per task label (simulator labels; sampling only)
   augment:
     # Random horizontal shift with steering correction (Bojarski et al. 2016), near-straight
     # samples only. Shift px are of the stored model-input image; the gain is uncalibrated.

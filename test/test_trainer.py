@@ -299,3 +299,33 @@ def test_init_checkpoint_starts_from_weights_with_a_fresh_optimizer(tmp_path):
         Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}',
                          'model.latent_dim=8'), train_set=data, val_set=data,
                 out_dir=tmp_path / 'c')
+
+
+def test_balanced_sampling_draws_every_task_equally_and_reproducibly(tmp_path):
+    """data.balance_tasks: a 90/10 split of two tasks is drawn about 50/50, the same per seed."""
+    from monet_ros.training.shards import ShardDataset
+    rng = np.random.default_rng(0)
+    n = 200
+    tasks = np.where(np.arange(n) < 180, 0, 4).astype(np.int8)  # 180 ST, 20 CA
+    with ShardWriter(tmp_path / 'ds', image_size=64) as w:
+        w.append_batch('train', images=rng.integers(0, 256, (n, 64, 64), dtype=np.uint8),
+                       maps=rng.integers(0, 256, (n, 64, 64, 3), dtype=np.uint8),
+                       actions=rng.uniform(-1, 1, (n, 2)), stamps=np.arange(n), tasks=tasks)
+    data = ShardDataset(tmp_path / 'ds', 'train')
+
+    def epoch_indices(balance, seed=0, epoch=0):
+        cfg = tiny_cfg('batch_size=10', 'max_steps=2', f'seed={seed}',
+                       f'data.balance_tasks={str(balance).lower()}')
+        trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path / 'run')
+        return trainer._balanced(epoch) if balance else list(trainer.sampler)
+    drawn = epoch_indices(True)
+    assert len(drawn) == n
+    share_ca = float(np.mean(tasks[drawn] == 4))
+    assert 0.4 < share_ca < 0.6  # 0.1 without balancing
+    assert drawn == epoch_indices(True)  # same seed and epoch: the same draw (exact resume)
+    assert drawn != epoch_indices(True, epoch=1)
+    assert float(np.mean(tasks[epoch_indices(False)] == 4)) == pytest.approx(0.1)
+    cfg = tiny_cfg('batch_size=8', 'max_steps=1', 'data.balance_tasks=true')
+    with pytest.raises(TrainingError, match='task labels'):
+        synthetic = SyntheticDataset(16, seed=0, image_size=64)
+        Trainer(cfg, train_set=synthetic, val_set=synthetic, out_dir=tmp_path / 's').fit()

@@ -66,6 +66,10 @@ class DataConfig:
     # DataLoader worker processes per rank (0 = load in the training process).
     num_workers: int = 0
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    # Draw each epoch's samples with replacement, weighted so every task label (ST, SI, LT, RT,
+    # CA, unknown) is drawn equally often. It reads the simulator's labels, and only to sample
+    # (the losses never see them); car recordings have no labels, so it is off by default.
+    balance_tasks: bool = False
 
     def __post_init__(self):
         if self.num_workers < 0:

@@ -193,10 +193,28 @@ class Trainer:
         self.sampler.set_epoch(epoch)
         if hasattr(self.train_set, 'set_epoch'):
             self.train_set.set_epoch(epoch)
-        indices = list(self.sampler)
+        indices = self._balanced(epoch) if self.cfg.data.balance_tasks else list(self.sampler)
         b = self.rank_batch
         batches = [indices[i * b:(i + 1) * b] for i in range(self.steps_per_epoch)]
         return self._loader(self.train_set, batches[skip:])
+
+    def _balanced(self, epoch):
+        """This rank's indices of an epoch drawn with equal weight per task label.
+
+        Seeded by (seed, epoch), so a resumed run draws the same samples; every rank draws the
+        same global list and takes every W-th entry.
+        """
+        import numpy as np
+        tasks = getattr(self.train_set, 'tasks', None)
+        if tasks is None:
+            raise TrainingError('data.balance_tasks needs a data set with task labels')
+        tasks = np.asarray(tasks)
+        labels, inverse, counts = np.unique(tasks, return_inverse=True, return_counts=True)
+        weights = 1.0 / counts[inverse]
+        rng = np.random.default_rng([self.cfg.seed, epoch, 7])
+        total = len(self.sampler) * self.world_size
+        drawn = rng.choice(len(tasks), size=total, replace=True, p=weights / weights.sum())
+        return drawn[self.rank::self.world_size].tolist()
 
     # ---- one step ---------------------------------------------------------------------------
     def train_step(self, batch):
