@@ -88,7 +88,8 @@ def train_config(study, model, seed):
     """Return the TrainConfig of one run: the study's overrides, this variant and seed."""
     from monet_ros.training.config import TrainConfig
     cfg = configio.merge(TrainConfig, TrainConfig(), study.train)
-    data = str(study.path(study.data))
-    return configio.merge(TrainConfig, cfg, {'model': {'variant': model}, 'seed': int(seed),
-                                             'data': {'source': data}, 'quiet': True,
-                                             'threads': int(study.threads)})
+    extra = {'model': {'variant': model}, 'seed': int(seed), 'quiet': True,
+             'data': {'source': str(study.path(study.data))}, 'threads': int(study.threads)}
+    if cfg.init_checkpoint:
+        extra['init_checkpoint'] = str(study.path(cfg.init_checkpoint))
+    return configio.merge(TrainConfig, cfg, extra)
