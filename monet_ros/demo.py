@@ -129,6 +129,7 @@ def step_stack(out, refs, scenario_names, timeout_s):
 def run(args):
     """Run the demo steps and print the report; return the exit status."""
     from monet_ros import reference
+    from monet_ros.hashing import file_sha256
     from monet_ros.interpret.stack_report import write_report
 
     out = pathlib.Path(args.out).resolve()
@@ -140,7 +141,7 @@ def run(args):
     except reference.ReferenceError as exc:
         print(f'monet-ros demo: {exc}', file=sys.stderr)
         return 2
-    report = {'reference': {k: reference.sha256(v) for k, v in refs.items()}}
+    report = {'reference': {k: file_sha256(v) for k, v in refs.items()}}
     if 'collect' not in skip:
         report['collect'] = step_collect(out, args.collect_minutes)
     if 'evaluate' not in skip:

@@ -8,7 +8,8 @@ from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import MapBuffer, Policy, PolicyError
 from monet_ros.model.network import build_model
 from monet_ros.sensors.preprocess import preprocess_image
-from monet_ros.training.checkpoint import file_sha256, make_checkpoint, save_checkpoint
+from monet_ros.hashing import file_sha256
+from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 
 # Small widths at the paper's 224 input, so preprocessing and the 6x6 token grid are the real ones.

@@ -16,7 +16,8 @@ from monet_ros.model.network import build_model
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.interpreter import stamp_of
-from monet_ros.training.checkpoint import file_sha256, make_checkpoint, save_checkpoint
+from monet_ros.hashing import file_sha256
+from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 from ros_harness import NodeProcess, Probe
 

@@ -5,6 +5,7 @@ import json
 import pytest
 
 from monet_ros import reference
+from monet_ros.hashing import file_sha256
 
 
 @pytest.fixture
@@ -43,7 +44,7 @@ def test_shipped_files_verify_and_belong_together():
 
     paths = reference.verify()
     assert set(paths) == {'monet_ref.pt', 'monet_ref.onnx', 'decoder.json'}
-    ckpt_sha = reference.sha256(paths['monet_ref.pt'])
+    ckpt_sha = file_sha256(paths['monet_ref.pt'])
     decoder = json.loads(paths['decoder.json'].read_text())
     assert decoder['checkpoint']['sha256'] == ckpt_sha
     meta = {p.key: p.value for p in onnx.load(str(paths['monet_ref.onnx'])).metadata_props}

@@ -165,8 +165,9 @@ def test_reference_model_reaches_the_goal(tmp_path):
 
     With the shipped decoder this is the default `up sim` (no model or decoder parameter).
     """
+    from monet_ros.hashing import file_sha256
     from monet_ros.interpret.decoder import fit_decoder
-    from monet_ros.training.checkpoint import file_sha256, load_checkpoint, model_config_of
+    from monet_ros.training.checkpoint import load_checkpoint, model_config_of
     if reference.SUMS.is_file() and REFERENCE.name in reference.recorded_sums():
         reference.verify([REFERENCE.name])       # a corrupted or swapped file fails here
     sha = file_sha256(REFERENCE)

@@ -97,6 +97,7 @@ def load_features(path, feature):
 
 def run(args):
     """Fit and save the decoder; print the cross-validation result and the counts."""
+    from monet_ros.hashing import file_sha256
     from monet_ros.interpret import decoder as dec
 
     try:
@@ -112,7 +113,7 @@ def run(args):
                 raise ValueError(f'--c-grid {args.c_grid!r}: expected numbers') from None
         x, labels = load_features(args.features, args.feature)
         try:
-            sha = dec.sha256_of_file(args.checkpoint)
+            sha = file_sha256(args.checkpoint)
         except OSError as exc:
             raise ValueError(f'{args.checkpoint}: cannot read checkpoint '
                              f'({exc.strerror or exc})') from None

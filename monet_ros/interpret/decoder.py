@@ -3,7 +3,6 @@
 Fitting uses scikit-learn; loading and prediction need numpy only, and the file is plain JSON.
 """
 import dataclasses
-import hashlib
 import json
 import math
 import os
@@ -36,15 +35,6 @@ class DecoderError(ValueError):
 
 class CheckpointMismatchError(DecoderError):
     """A decoder file fitted on another checkpoint than the one it is loaded with."""
-
-
-def sha256_of_file(path, *, chunk_size=1 << 20):
-    """Return the hex SHA-256 of the bytes of the file at ``path`` (read in chunks)."""
-    digest = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for chunk in iter(lambda: f.read(chunk_size), b''):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def entropy(p):

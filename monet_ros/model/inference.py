@@ -14,7 +14,7 @@ from typing import Optional
 import numpy as np
 
 from monet_ros import configio
-from monet_ros.interpret.decoder import sha256_of_file
+from monet_ros.hashing import file_sha256
 from monet_ros.interpret.saliency import saliency_maps, to_mono8
 from monet_ros.model.config import ModelConfig
 from monet_ros.navigation.topology_map import to_model_input
@@ -158,7 +158,7 @@ class Policy:
         if not path.is_file():
             raise PolicyError(f'{path}: model file not found')
         try:
-            sha = sha256_of_file(path)
+            sha = file_sha256(path)
         except OSError as exc:
             raise PolicyError(f'{path}: model file unreadable ({exc.strerror or exc})') from None
         if expected_sha256 and sha != str(expected_sha256).strip().lower():

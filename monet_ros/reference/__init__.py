@@ -3,8 +3,9 @@
 ``tools/build_reference.sh`` rebuilds every file here; SHA256SUMS records their hashes and
 ``verify()`` checks them, so a corrupted or swapped file is refused before it is loaded.
 """
-import hashlib
 import pathlib
+
+from monet_ros.hashing import file_sha256
 
 HERE = pathlib.Path(__file__).resolve().parent
 CHECKPOINT = HERE / 'monet_ref.pt'
@@ -29,15 +30,6 @@ def recorded_sums():
     return sums
 
 
-def sha256(path):
-    """Return the SHA-256 hex digest of the file at ``path``."""
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for block in iter(lambda: f.read(1 << 20), b''):
-            h.update(block)
-    return h.hexdigest()
-
-
 def verify(names=None):
     """Check the reference files against SHA256SUMS; return {name: path}, or raise."""
     sums = recorded_sums()
@@ -48,7 +40,7 @@ def verify(names=None):
             raise ReferenceError(f'{path}: not listed in {SUMS}')
         if not path.is_file():
             raise ReferenceError(f'{path}: missing (rebuild with tools/build_reference.sh)')
-        actual = sha256(path)
+        actual = file_sha256(path)
         if actual != sums[name]:
             raise ReferenceError(f'{path}: SHA-256 {actual} does not match the recorded '
                                  f'{sums[name]}')

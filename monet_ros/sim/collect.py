@@ -12,7 +12,6 @@ gets a fresh route from where it stands; after a collision it respawns ``restart
 (sim time runs on; the gap shows in the recording).
 """
 from dataclasses import dataclass, field
-import hashlib
 import pathlib
 import sys
 import time
@@ -21,6 +20,7 @@ from typing import Optional
 import numpy as np
 import yaml
 
+from monet_ros.hashing import file_sha256
 from monet_ros import configio
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.writer import BagWriter, WriterConfig
@@ -389,7 +389,7 @@ def _world_file(name_or_path):
     if not (text.endswith(('.yaml', '.yml')) or '/' in text):
         path = WORLDS_DIR / f'{text}.yaml'
     return {'file': str(path.resolve()),
-            'sha256': hashlib.sha256(path.read_bytes()).hexdigest()}
+            'sha256': file_sha256(path)}
 
 
 def write_recording_file(out, cfg, world, world_seed, summary):

@@ -326,7 +326,7 @@ def run_study(study, model, seed, *, force=False):
     """Train and judge one run; return the path of its result.json (existing runs: kept)."""
     import torch
     from monet_ros.interpret.figures import learning_curves
-    from monet_ros.training.checkpoint import file_sha256
+    from monet_ros.hashing import file_sha256
     from monet_ros.training.export_onnx import export_onnx
 
     name = run_name(model, seed)

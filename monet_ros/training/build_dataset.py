@@ -16,7 +16,6 @@ blocks of ``block_s`` seconds (never single frames) to val with a seeded rule (`
 """
 from collections import deque
 from dataclasses import dataclass, field
-import hashlib
 import math
 import pathlib
 import struct
@@ -25,6 +24,7 @@ import time
 import numpy as np
 import yaml
 
+from monet_ros.hashing import file_sha256
 from monet_ros import configio
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.reader import BagError, open_bag
@@ -352,11 +352,7 @@ def describe_source(path, how='sha256'):
         st = p.stat()
         entry = {'name': p.name, 'size': st.st_size}
         if how == 'sha256':
-            digest = hashlib.sha256()
-            with open(p, 'rb') as f:
-                for block in iter(lambda: f.read(1 << 22), b''):
-                    digest.update(block)
-            entry['sha256'] = digest.hexdigest()
+            entry['sha256'] = file_sha256(p, chunk_bytes=1 << 22)
         else:
             entry['mtime_ns'] = st.st_mtime_ns
         out.append(entry)

@@ -5,7 +5,6 @@ step, metrics, versions (monet_ros, torch, python), plus optional extras (rng, w
 Loading uses ``torch.load(weights_only=True)``: tensors and plain containers only, no pickle
 code (RELIABILITY.md 12); every failure is one CheckpointError line naming the file (13).
 """
-import hashlib
 import os
 import pathlib
 import platform
@@ -13,6 +12,7 @@ import tempfile
 
 import torch
 
+from monet_ros.hashing import file_sha256
 import monet_ros
 from monet_ros import configio
 
@@ -22,15 +22,6 @@ REQUIRED_KEYS = ('version', 'model', 'model_cfg', 'step')
 
 class CheckpointError(RuntimeError):
     """A checkpoint file that is missing, foreign, of an unknown version or tampered with."""
-
-
-def file_sha256(path, chunk_bytes=1 << 20):
-    """Return the hex SHA-256 of the file at ``path``."""
-    digest = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for chunk in iter(lambda: f.read(chunk_bytes), b''):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def software_versions():

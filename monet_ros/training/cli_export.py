@@ -21,7 +21,8 @@ def run(args):
     import os
     import pathlib
 
-    from monet_ros.training.checkpoint import CheckpointError, file_sha256, load_model
+    from monet_ros.hashing import file_sha256
+    from monet_ros.training.checkpoint import CheckpointError, load_model
     from monet_ros.training.export_onnx import compare_with_torch, export_onnx
 
     try:

@@ -199,7 +199,7 @@ class Trainer:
         return self._loader(self.train_set, batches[skip:])
 
     def _balanced(self, epoch):
-        """This rank's indices of an epoch drawn with equal weight per task label.
+        """Return this rank's indices of an epoch, drawn with equal weight per task label.
 
         Seeded by (seed, epoch), so a resumed run draws the same samples; every rank draws the
         same global list and takes every W-th entry.
