@@ -30,7 +30,7 @@ SUBCOMMANDS = {
     'demo': ('monet_ros.demo', 'The main job: collect, evaluate, run the ROS stack closed loop'),
     'study': ('monet_ros.study.cli',
               'Train and judge MoNet, ViTNet, MUL, Iden and NoLGC alike; write the report'),
-    'export-map': ('monet_ros.navigation.cli_export_map',
+    'export-map': ('monet_ros.sim.cli_export_map',
                    'Write a simulator world as a nav2 map_server map and a nav2_route graph'),
 }
 

@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from monet_ros.training.data import AugmentedDataset, make_sample
+from monet_ros.training.samples import AugmentedDataset, make_sample
 
 FORMAT = 'monet_ros.shards'
 VERSION = 1
