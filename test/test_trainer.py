@@ -329,3 +329,26 @@ def test_balanced_sampling_draws_every_task_equally_and_reproducibly(tmp_path):
     with pytest.raises(TrainingError, match='task labels'):
         synthetic = SyntheticDataset(16, seed=0, image_size=64)
         Trainer(cfg, train_set=synthetic, val_set=synthetic, out_dir=tmp_path / 's').fit()
+
+
+def test_checkpoint_from_before_a_new_switch_still_initialises_and_resumes(tmp_path):
+    """A model_cfg without a later field (e.g. planning_norm) means that field's default."""
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    first = Trainer(tiny_cfg('batch_size=8', 'max_steps=4', 'stop_step=2', 'eval_every=2'),
+                    train_set=data, val_set=data, out_dir=tmp_path / 'a')
+    first.fit()
+    path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
+    ckpt = load_checkpoint(path)
+    del ckpt['model_cfg']['planning_norm']
+    from monet_ros.training.checkpoint import save_checkpoint
+    old = tmp_path / 'old.pt'
+    save_checkpoint(ckpt, old)
+    Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={old}'), train_set=data,
+            val_set=data, out_dir=tmp_path / 'b')
+    resumed = Trainer(tiny_cfg('batch_size=8', 'max_steps=4', 'eval_every=2'), train_set=data,
+                      val_set=data, out_dir=tmp_path / 'a')
+    assert resumed.resume(old)['step'] == 2
+    with pytest.raises(TrainingError, match='planning_norm'):
+        Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={old}',
+                         'model.planning_norm=matrix'), train_set=data, val_set=data,
+                out_dir=tmp_path / 'c')

@@ -163,7 +163,7 @@ class Trainer:
     def _init_weights(model, path, model_cfg):
         """Start from the weights of checkpoint ``path`` (fresh optimizer, schedule and step)."""
         ckpt = load_checkpoint(path)
-        stored = ckpt.get('model_cfg') or {}
+        stored = _filled_model_cfg(ckpt.get('model_cfg') or {}, model_cfg)
         current = configio.to_dict(model_cfg)
         if stored != current:
             diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
@@ -384,7 +384,7 @@ class Trainer:
     def resume(self, path, expected_sha256=None):
         """Restore model, optimizer, scheduler, step, RNG and metrics from a checkpoint."""
         ckpt = load_checkpoint(path, expected_sha256)
-        stored = ckpt.get('model_cfg')
+        stored = _filled_model_cfg(ckpt.get('model_cfg') or {}, self.model_cfg)
         current = configio.to_dict(self.model_cfg)
         if stored != current:
             diff = sorted(k for k in set(stored) | set(current) if stored.get(k) != current.get(k))
@@ -462,6 +462,16 @@ class Trainer:
             bar.close()
         self.sync_buffers()
         return row
+
+
+def _filled_model_cfg(stored, current):
+    """Return a checkpoint's model_cfg with fields added since it was written at their defaults.
+
+    A checkpoint from before a new ModelConfig switch (all switches default to the paper's
+    network) describes the same network as one that names the switch's default.
+    """
+    defaults = configio.to_dict(type(current)())
+    return {**{k: v for k, v in defaults.items() if k not in stored}, **stored}
 
 
 def _float32(output):
