@@ -114,3 +114,40 @@ def test_declare_params_defaults_overrides_and_ranges(context):
             declare_params(node, _Params)
     finally:
         node.destroy_node()
+
+
+def test_node_and_bag_builders_are_one_code_path():
+    """A node's message and a bag's message of the same values carry the same CDR content.
+
+    nodes/conversions.py builds with bags/messages.py and rclpy's classes, so the two cannot
+    drift apart (checks included).
+    """
+    from rclpy.serialization import serialize_message
+
+    from monet_ros.bags import messages as bagmsg
+    rng = np.random.default_rng(1)
+    pixels = rng.integers(0, 256, (6, 8), dtype=np.uint8)
+    ranges = rng.uniform(0.1, 20.0, 1081).astype(np.float32)
+    cases = [
+        ('numpy_to_image', (pixels,), {'stamp_ns': 12_000_000_345, 'frame_id': 'camera'}),
+        ('command_to_msg', (0.25, -0.5), {'stamp_ns': 7, 'frame_id': 'base_link'}),
+        ('pose_to_msg', (1.5, -2.0, 0.3), {'stamp_ns': 9, 'frame_id': 'map'}),
+        ('scan_to_msg', (ranges,), {'angle_min': -2.356, 'angle_increment': 0.00436,
+                                    'range_min': 0.02, 'range_max': 20.0, 'stamp_ns': 11,
+                                    'frame_id': 'laser'}),
+        ('float_array', ([0.1, 0.2, 0.3, 0.4], ['ST', 'LT', 'RT', 'CA']), {}),
+    ]
+    for name, args, kwargs in cases:
+        node_msg = getattr(conv, name)(*args, **kwargs)
+        bag_msg = getattr(bagmsg, name)(*args, **kwargs)
+        msgtype = bagmsg.msgtype_of(bag_msg)
+        # Through rosbags' reader, so alignment padding (which rclpy leaves unset) is zeroed.
+        node_cdr = bagmsg.serialize(bagmsg.deserialize(serialize_message(node_msg), msgtype))
+        assert node_cdr == bagmsg.serialize(bag_msg), name
+    # The bag side's checks now hold for the nodes too.
+    with pytest.raises(ValueError, match='commas'):
+        conv.float_array([1.0, 2.0], ['a,b', 'c'])
+    with pytest.raises(ValueError, match='does not fit'):
+        conv.numpy_to_image(pixels, stamp_ns=0, frame_id='c', encoding='rgb8')
+    with pytest.raises(ValueError, match='int32'):
+        conv.ns_to_stamp(2**31 * 1_000_000_000)

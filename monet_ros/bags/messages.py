@@ -1,6 +1,9 @@
-"""The messages the stack records, as rosbags (Jazzy typestore) objects, built from plain values.
+"""The one set of message builders and readers, ROS-free; stamps are int nanoseconds.
 
-Mirrors monet_ros/nodes/conversions.py for bag data, without rclpy; stamps are int nanoseconds.
+Builders make rosbags (Jazzy typestore) objects by default. Given ``types=`` another
+``MessageTypes`` they make that library's objects instead: nodes/conversions.py passes rclpy's
+message classes, so the nodes and the bags share every check. Readers only read fields, so they
+serve rclpy messages and rosbags objects alike.
 """
 import dataclasses
 import functools
@@ -34,18 +37,39 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def _types():
-    return typestore().types
+class MessageTypes:
+    """Where message classes come from, and how the two array field kinds are filled.
+
+    ``lookup('sensor_msgs/msg/Image')`` returns the class; ``uint8_array`` and
+    ``float32_array`` turn a flat numpy array into what that library stores in a ``uint8[]`` or
+    ``float32[]`` field (rosbags: numpy arrays; rclpy: bytes and array.array).
+    """
+
+    def __init__(self, lookup, *, uint8_array, float32_array):
+        self._lookup = lookup
+        self.uint8_array = uint8_array
+        self.float32_array = float32_array
+
+    def __getitem__(self, name):
+        return self._lookup(name)
 
 
-def ns_to_time(stamp_ns):
+ROSBAGS = MessageTypes(lambda name: typestore().types[name],
+                       uint8_array=lambda a: a.copy(), float32_array=lambda a: a)
+
+
+def _types(types=None):
+    return ROSBAGS if types is None else types
+
+
+def ns_to_time(stamp_ns, *, types=None):
     """Int nanoseconds -> builtin_interfaces/Time (sec must fit int32, as in the message)."""
     if isinstance(stamp_ns, bool) or not isinstance(stamp_ns, (int, np.integer)):
         raise ValueError(f'stamp must be int nanoseconds, got {stamp_ns!r}')
     sec, nanosec = divmod(int(stamp_ns), _NS)
     if not -_INT32_MAX - 1 <= sec <= _INT32_MAX:
         raise ValueError(f'stamp {stamp_ns} ns does not fit builtin_interfaces/Time (int32 sec)')
-    return _types()['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
+    return _types(types)['builtin_interfaces/msg/Time'](sec=sec, nanosec=nanosec)
 
 
 def time_to_ns(stamp):
@@ -53,12 +77,13 @@ def time_to_ns(stamp):
     return int(stamp.sec) * _NS + int(stamp.nanosec)
 
 
-def header(stamp_ns, frame_id=''):
+def header(stamp_ns, frame_id='', *, types=None):
     """Build a std_msgs/Header."""
-    return _types()['std_msgs/msg/Header'](stamp=ns_to_time(stamp_ns), frame_id=str(frame_id))
+    return _types(types)['std_msgs/msg/Header'](stamp=ns_to_time(stamp_ns, types=types),
+                                                frame_id=str(frame_id))
 
 
-def numpy_to_image(pixels, *, stamp_ns, frame_id, encoding=None):
+def numpy_to_image(pixels, *, stamp_ns, frame_id, encoding=None, types=None):
     """Build a sensor_msgs/Image from (H, W) mono8 or (H, W, 3) rgb8 uint8 pixels."""
     pixels = np.ascontiguousarray(pixels)
     if pixels.dtype != np.uint8:
@@ -72,10 +97,11 @@ def numpy_to_image(pixels, *, stamp_ns, frame_id, encoding=None):
     if _CHANNELS.get(encoding) != (1 if pixels.ndim == 2 else 3):
         raise ValueError(f'encoding {encoding!r} does not fit pixels of shape {pixels.shape}')
     height, width = int(pixels.shape[0]), int(pixels.shape[1])
-    return _types()[IMAGE](
-        header=header(stamp_ns, frame_id), height=height, width=width, encoding=encoding,
-        is_bigendian=0, step=width * _CHANNELS[encoding],
-        data=pixels.reshape(-1).copy())  # (H, W[, 3]) -> (H * W * C,)
+    t = _types(types)
+    return t[IMAGE](
+        header=header(stamp_ns, frame_id, types=t), height=height, width=width,
+        encoding=encoding, is_bigendian=0, step=width * _CHANNELS[encoding],
+        data=t.uint8_array(pixels.reshape(-1)))  # (H, W[, 3]) -> (H * W * C,)
 
 
 def image_to_numpy(msg, *, encoding=None, height=None, width=None):
@@ -104,7 +130,7 @@ def image_to_numpy(msg, *, encoding=None, height=None, width=None):
 
 
 def scan_to_msg(ranges, *, angle_min, angle_increment, range_min, range_max, stamp_ns,
-                frame_id='laser', scan_time=0.025, intensities=None):
+                frame_id='laser', scan_time=0.025, intensities=None, types=None):
     """Build a LaserScan from a ranges array and its geometry (angle_max is derived)."""
     ranges = np.asarray(ranges, dtype=np.float32).ravel()
     if intensities is None:
@@ -112,13 +138,14 @@ def scan_to_msg(ranges, *, angle_min, angle_increment, range_min, range_max, sta
     intensities = np.asarray(intensities, dtype=np.float32).ravel()
     if intensities.size not in (0, ranges.size):
         raise ValueError(f'{intensities.size} intensities for {ranges.size} ranges')
-    return _types()[LASER_SCAN](
-        header=header(stamp_ns, frame_id), angle_min=float(angle_min),
+    t = _types(types)
+    return t[LASER_SCAN](
+        header=header(stamp_ns, frame_id, types=t), angle_min=float(angle_min),
         angle_max=float(angle_min + angle_increment * (ranges.size - 1)),
         angle_increment=float(angle_increment),
         time_increment=float(scan_time / max(ranges.size, 1)), scan_time=float(scan_time),
-        range_min=float(range_min), range_max=float(range_max), ranges=ranges,
-        intensities=intensities)
+        range_min=float(range_min), range_max=float(range_max),
+        ranges=t.float32_array(ranges), intensities=t.float32_array(intensities))
 
 
 def msg_to_scan(msg):
@@ -129,14 +156,14 @@ def msg_to_scan(msg):
             time_to_ns(msg.header.stamp))
 
 
-def pose_to_msg(x, y, yaw, *, stamp_ns, frame_id='map'):
+def pose_to_msg(x, y, yaw, *, stamp_ns, frame_id='map', types=None):
     """Build a planar PoseStamped (z = 0, rotation about z by ``yaw``)."""
-    t = _types()
+    t = _types(types)
     pose = t['geometry_msgs/msg/Pose'](
         position=t['geometry_msgs/msg/Point'](x=float(x), y=float(y), z=0.0),
         orientation=t['geometry_msgs/msg/Quaternion'](
             x=0.0, y=0.0, z=math.sin(yaw / 2.0), w=math.cos(yaw / 2.0)))
-    return t[POSE_STAMPED](header=header(stamp_ns, frame_id), pose=pose)
+    return t[POSE_STAMPED](header=header(stamp_ns, frame_id, types=t), pose=pose)
 
 
 def msg_to_pose(msg):
@@ -147,13 +174,13 @@ def msg_to_pose(msg):
             time_to_ns(msg.header.stamp))
 
 
-def command_to_msg(steering, throttle, *, stamp_ns, frame_id='base_link'):
+def command_to_msg(steering, throttle, *, stamp_ns, frame_id='base_link', types=None):
     """Build a command TwistStamped: angular.z = steering (+ left), linear.x = throttle."""
-    t = _types()
+    t = _types(types)
     vector = t['geometry_msgs/msg/Vector3']
     twist = t['geometry_msgs/msg/Twist'](linear=vector(x=float(throttle), y=0.0, z=0.0),
                                          angular=vector(x=0.0, y=0.0, z=float(steering)))
-    return t[TWIST_STAMPED](header=header(stamp_ns, frame_id), twist=twist)
+    return t[TWIST_STAMPED](header=header(stamp_ns, frame_id, types=t), twist=twist)
 
 
 def msg_to_command(msg):
@@ -162,21 +189,21 @@ def msg_to_command(msg):
             time_to_ns(msg.header.stamp))
 
 
-def string_to_msg(text):
+def string_to_msg(text, *, types=None):
     """Build a std_msgs/String (task labels such as 'LT')."""
     if not isinstance(text, str):
         raise ValueError(f'std_msgs/String needs str, got {type(text).__name__}')
-    return _types()[STRING](data=text)
+    return _types(types)[STRING](data=text)
 
 
-def float32_to_msg(value):
+def float32_to_msg(value, *, types=None):
     """Build a std_msgs/Float32 (the decision entropy)."""
-    return _types()[FLOAT32](data=float(value))
+    return _types(types)[FLOAT32](data=float(value))
 
 
-def float_array(values, labels=None):
+def float_array(values, labels=None, *, types=None):
     """Build a Float32MultiArray; ``labels`` (class names) go comma-separated in dim[0].label."""
-    t = _types()
+    t = _types(types)
     values = np.asarray(values, dtype=np.float32).ravel()
     labels = list(labels) if labels is not None else None
     if labels is not None and any(',' in name for name in labels):
@@ -185,7 +212,8 @@ def float_array(values, labels=None):
         label=','.join(labels) if labels is not None else '', size=int(values.size),
         stride=int(values.size))
     return t[FLOAT32_MULTI_ARRAY](
-        layout=t['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0), data=values)
+        layout=t['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0),
+        data=t.float32_array(values))
 
 
 def float_array_values(msg):
@@ -208,9 +236,9 @@ class Status:
     values: tuple = ()  # ((key, value), ...) strings, order kept
 
 
-def diagnostics_to_msg(statuses, *, stamp_ns):
+def diagnostics_to_msg(statuses, *, stamp_ns, types=None):
     """Build a DiagnosticArray from ``Status`` values."""
-    t = _types()
+    t = _types(types)
     out = []
     for s in statuses:
         if not 0 <= int(s.level) <= 3:
@@ -220,7 +248,7 @@ def diagnostics_to_msg(statuses, *, stamp_ns):
         out.append(t['diagnostic_msgs/msg/DiagnosticStatus'](
             level=int(s.level), name=s.name, message=s.message, hardware_id=s.hardware_id,
             values=values))
-    return t[DIAGNOSTIC_ARRAY](header=header(stamp_ns), status=out)
+    return t[DIAGNOSTIC_ARRAY](header=header(stamp_ns, types=t), status=out)
 
 
 def msg_to_diagnostics(msg):
@@ -253,7 +281,7 @@ def serialize(msg, msgtype=None):
 
 def deserialize(raw, msgtype):
     """Return the typestore object that the CDR bytes ``raw`` encode as ``msgtype``."""
-    if msgtype not in _types():
+    if msgtype not in typestore().types:
         raise BagError(f'message type {msgtype!r} is not in the Jazzy typestore')
     try:
         return typestore().deserialize_cdr(raw, msgtype)
