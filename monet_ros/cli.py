@@ -30,6 +30,8 @@ SUBCOMMANDS = {
     'demo': ('monet_ros.demo', 'The main job: collect, evaluate, run the ROS stack closed loop'),
     'study': ('monet_ros.study.cli',
               'Train and judge MoNet, ViTNet, MUL, Iden and NoLGC alike; write the report'),
+    'write-config': ('monet_ros.nodes.config_files',
+                     "Write config/<node>.yaml from the nodes' parameter dataclasses"),
     'export-map': ('monet_ros.sim.cli_export_map',
                    'Write a simulator world as a nav2 map_server map and a nav2_route graph'),
 }

@@ -181,3 +181,19 @@ def test_a_missing_or_broken_params_file_is_one_line(tmp_path, case):
         assert node.wait(timeout=60.0) == 1
     _fatal_one_line(node, str(path))
     assert '.c:' not in node.output
+
+
+def test_config_files_are_generated_from_the_dataclasses(tmp_path):
+    """config/<node>.yaml is exactly what `monet-ros write-config` writes (one home a default)."""
+    from monet_ros import cli
+    from monet_ros.nodes.config_files import write_all
+    assert write_all(check=True) == [], 'run `monet-ros write-config` and commit config/'
+    # The check can fail: a hand-edited default is found, and writing repairs it.
+    for path in CONFIG.glob('*.yaml'):
+        (tmp_path / path.name).write_text(path.read_text())
+    edited = tmp_path / 'camera.yaml'
+    edited.write_text(edited.read_text().replace('rate_hz: 15.0', 'rate_hz: 20.0'))
+    assert cli.main(['write-config', '--check', '--config-dir', str(tmp_path)]) == 1
+    assert write_all(tmp_path, check=True) == [edited]
+    assert cli.main(['write-config', '--config-dir', str(tmp_path)]) == 0
+    assert write_all(tmp_path, check=True) == []
