@@ -137,7 +137,7 @@ def test_message_errors_are_clear():
 
 def test_cdr_matches_rclpy():
     """Our CDR bytes decode with rclpy's type support and rclpy's bytes decode with ours."""
-    ser = pytest.importorskip('rclpy.serialization')
+    from rclpy import serialization as ser
     from geometry_msgs.msg import TwistStamped
     from sensor_msgs.msg import Image
     from std_msgs.msg import Float32MultiArray

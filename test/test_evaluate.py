@@ -234,7 +234,7 @@ def test_cli_evaluate_writes_results(tmp_path, capsys):
 
 @pytest.fixture(scope='module')
 def tiny_model(tmp_path_factory):
-    torch = pytest.importorskip('torch')
+    import torch
     from monet_ros.model.config import ModelConfig
     from monet_ros.model.network import build_model
     from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint

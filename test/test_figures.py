@@ -1,14 +1,14 @@
-"""The interpretation figures are written as real PNGs and refuse inconsistent inputs."""
+"""The interpretation figures draw what they are given, and refuse inconsistent inputs."""
 import numpy as np
 import pytest
 
+from figure_checks import assert_not_blank, line_count, saved_figures
 from monet_ros.interpret.figures import decision_timeline, learning_curves
 
-PNG_MAGIC = b'\x89PNG\r\n\x1a\n'
 
-
-def test_timeline_png(tmp_path):
-    """A timeline with snapshots is a PNG of the expected pixel size."""
+def test_timeline_draws_probabilities_entropy_steering_and_snapshots(tmp_path, monkeypatch):
+    """A Fig. 7 timeline: 2 snapshot panels, 4 probability curves, entropy, steering."""
+    figures = saved_figures(monkeypatch)
     t = np.linspace(0, 10, 50)
     p = np.abs(np.stack([np.sin(t), np.cos(t), t * 0 + 0.1, t * 0 + 0.2], 1)) + 1e-3
     p /= p.sum(1, keepdims=True)
@@ -18,10 +18,19 @@ def test_timeline_png(tmp_path):
     out = decision_timeline(tmp_path / 'fig7.png', times_s=t, probabilities=p,
                             class_names=['ST', 'LT', 'RT', 'CA'], entropy=ent,
                             steering=(t, np.sin(t)), snapshots=snap, max_entropy=np.log(4))
-    data = out.read_bytes()
-    assert data[:8] == PNG_MAGIC
-    width, height = int.from_bytes(data[16:20], 'big'), int.from_bytes(data[20:24], 'big')
-    assert (width, height) == (1200, 850)
+    pixels = assert_not_blank(out)
+    assert pixels.shape[:2] == (850, 1200)
+    (fig,) = figures
+    snapshots, probs, entropy, steering = (fig.axes[:2], fig.axes[2], fig.axes[3], fig.axes[4])
+    assert len(fig.axes) == 5 and all(ax.images for ax in snapshots)
+    assert [ax.get_title() for ax in snapshots] == ['t = 2.0 s', 't = 6.0 s']
+    assert line_count(probs) == 4
+    assert [t.get_text() for t in probs.get_legend().get_texts()] == ['ST', 'LT', 'RT', 'CA']
+    np.testing.assert_allclose(probs.get_lines()[1].get_ydata(), p[:, 1])
+    assert line_count(entropy) == 1 and entropy.get_ylabel() == 'entropy (nats)'
+    np.testing.assert_allclose(entropy.get_lines()[0].get_ydata(), ent)
+    assert line_count(steering) == 1
+    np.testing.assert_allclose(steering.get_lines()[0].get_ydata(), np.sin(t))
 
 
 def test_timeline_rejects_mismatched_classes(tmp_path):
@@ -31,8 +40,17 @@ def test_timeline_rejects_mismatched_classes(tmp_path):
                           class_names=['ST', 'LT', 'RT'], entropy=[0, 0], steering=[0, 0])
 
 
-def test_learning_curves_png(tmp_path):
-    """Learning curves skip empty cells and write a PNG."""
+def test_learning_curves_plot_each_key_and_skip_empty_cells(tmp_path, monkeypatch):
+    """One panel per key; an empty cell is left out of its series, not drawn as zero."""
+    figures = saved_figures(monkeypatch)
     rows = [{'step': 0, 'train_l1': '0.3', 'val_l1': ''},
-            {'step': 10, 'train_l1': '0.2', 'val_l1': '0.25'}]
-    assert learning_curves(tmp_path / 'lc.png', rows).read_bytes()[:8] == PNG_MAGIC
+            {'step': 10, 'train_l1': '0.2', 'val_l1': '0.25'},
+            {'step': 20, 'train_l1': '0.1', 'val_l1': '0.15'}]
+    out = learning_curves(tmp_path / 'lc.png', rows)
+    assert_not_blank(out)
+    (fig,) = figures
+    train, val = fig.axes
+    assert (train.get_ylabel(), val.get_ylabel()) == ('train_l1', 'val_l1')
+    np.testing.assert_allclose(train.get_lines()[0].get_xydata(), [[0, 0.3], [10, 0.2],
+                                                                   [20, 0.1]])
+    np.testing.assert_allclose(val.get_lines()[0].get_xydata(), [[10, 0.25], [20, 0.15]])

@@ -1,5 +1,6 @@
 """MoNet network family: shapes, invariants, variant semantics, ONNX export and the benchmark."""
 import json
+import pathlib
 
 import pytest
 import torch
@@ -218,7 +219,7 @@ class _ExportWrapper(torch.nn.Module):
 
 def test_onnx_export_matches_torch(tmp_path):
     """The legacy (tracing) exporter writes the model; onnxruntime agrees at another batch size."""
-    onnxruntime = pytest.importorskip('onnxruntime')
+    import onnxruntime
     torch.manual_seed(0)
     cfg = tiny_cfg()
     wrapper = _ExportWrapper(build_model(cfg)).eval()
@@ -316,3 +317,37 @@ def test_bench_cli_writes_json(tmp_path, capsys):
     assert rc == 0 and 'vitnet' in printed
     with pytest.raises(ValueError, match='batch'):
         benchmark(base_cfg=tiny_cfg(), batch=1)
+
+
+# Paper-size parameter counts, by hand (conv trunks have no bias, each conv is followed by a
+# BatchNorm with 2 x 64 parameters; tokens are 65 wide, attention 64, MLP hidden 130):
+#   image trunk 1*64*49 + 2*(64*64*9) + 3*128 = 77,248; map trunk 3*64*49 + 2*36,864 + 384
+#   = 83,520; image positions 36; map FC 64*64 + 64 = 4,160; an encoder block: 2 LayerNorms
+#   (260) + Q, K, V 3*(65*64 + 64) + proj 64*65 + 65 + MLP (65*130 + 130) + (130*65 + 65)
+#   = 34,252. Perception 199,216.
+#   Planning: embed 1*64 + 64, positions 129, block 34,252, read-out 65*16 + 16: 35,565.
+#   Control: 129*256 + 256, 256*256 + 256, 256*16 + 16, FC 16*16 + 16, post 16*2 + 2: 103,490.
+#   MoNet-Iden's control works at 129 wide: 33,280 + 65,792 + 33,153 + 16,770 + 260 = 149,255.
+PUBLISHED_PARAMETERS = {'monet': 338_271, 'vitnet': 302_706, 'monet_mul': 338_271,
+                        'monet_iden': 348_471, 'monet_nolgc': 338_271}
+# FLOPs per frame at 224x224, batch 1 (2 x multiply-adds), from the hand count above in
+# expected_flops, written out so a change to either side shows.
+PUBLISHED_FLOPS = {'monet': 369_082_632, 'vitnet': 356_150_624, 'monet_mul': 369_082_632,
+                   'monet_iden': 356_241_702, 'monet_nolgc': 369_082_632}
+
+
+@pytest.mark.parametrize('variant', VARIANTS)
+def test_published_parameter_and_flop_counts(variant):
+    """The counts the README publishes equal the built network's and the hand counts."""
+    import re
+
+    from monet_ros.model.profile import count_parameters
+    cfg = ModelConfig(variant=variant)
+    model = build_model(cfg)
+    assert count_parameters(model) == PUBLISHED_PARAMETERS[variant]
+    assert flops_per_frame(model, cfg) == PUBLISHED_FLOPS[variant]
+    readme = (pathlib.Path(__file__).resolve().parents[1] / 'README.md').read_text()
+    row = re.search(rf'^\| {variant} \| ([\d,]+) \| ([\d.]+) \|', readme, re.M)
+    assert row, f'README has no bench-model row for {variant}'
+    assert int(row.group(1).replace(',', '')) == PUBLISHED_PARAMETERS[variant]
+    assert float(row.group(2)) == round(PUBLISHED_FLOPS[variant] / 1e9, 3)

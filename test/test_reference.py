@@ -37,7 +37,6 @@ def test_tampered_missing_and_unlisted_files_are_refused(fake_ref):
         reference.verify(['monet_ref.onnx'])
 
 
-@pytest.mark.skipif(not reference.SUMS.is_file(), reason='no reference files shipped')
 def test_shipped_files_verify_and_belong_together():
     """The shipped checkpoint, its ONNX export and the decoder all name the same checkpoint."""
     import onnx

@@ -76,7 +76,7 @@ def test_other_grid_sizes_and_torch_input():
     s = saliency_maps(attention_on(15, 16), size=64)
     r, c = np.unravel_index(np.argmax(s), s.shape)
     assert r >= 48 and c >= 48  # token 15 is the bottom-right cell of 4x4
-    torch = pytest.importorskip('torch')
+    import torch
     t = torch.from_numpy(attention_on(7))
     np.testing.assert_array_equal(saliency_maps(t), saliency_maps(attention_on(7)))
 

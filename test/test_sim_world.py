@@ -233,7 +233,6 @@ def test_world_sizes_match_the_paper():
 
 
 def test_road_graph_is_built_from_the_world():
-    pytest.importorskip('monet_ros.navigation.road_graph')
     w = load_world('env1')
     graph = w.road_graph()
     assert graph.num_nodes == len(w.graph_nodes) == 16

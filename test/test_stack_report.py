@@ -61,12 +61,20 @@ def test_success_table():
     assert table == {'CA': {'success': 1, 'total': 2}, 'ST': {'success': 1, 'total': 1}}
 
 
-def test_write_report(tmp_path):
+def test_write_report(tmp_path, monkeypatch):
     """The report holds the figures and a PNG with camera + saliency snapshots is written."""
+    from figure_checks import assert_not_blank, line_count, saved_figures
+    figures = saved_figures(monkeypatch)
     bag = tmp_path / 'run'
     _write_run(bag)
     report = write_report(bag, tmp_path / 'out')
     assert report['command_latency']['median_ms'] == 30.0
     assert report['success_per_task']['CA'] == {'success': 1, 'total': 2}
-    assert (tmp_path / 'out' / 'fig7.png').read_bytes()[:4] == b'\x89PNG'
+    assert_not_blank(tmp_path / 'out' / 'fig7.png')
+    (fig,) = figures
+    snapshots = [ax for ax in fig.axes if ax.images]
+    curves = [ax for ax in fig.axes if not ax.images]
+    assert snapshots, 'no camera + saliency snapshot drawn'
+    # Probabilities (one curve per class), entropy, steering.
+    assert [line_count(ax) for ax in curves][1:] == [1, 1] and line_count(curves[0]) >= 2
     assert json.loads((tmp_path / 'out' / 'report.json').read_text())['decisions'] == 12

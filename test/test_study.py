@@ -62,7 +62,9 @@ def test_study_config_sets_model_seed_and_data_per_run(tmp_path):
         load_study_config(path)
 
 
-def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys):
+def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys, monkeypatch):
+    from figure_checks import assert_not_blank, saved_figures
+    figures = saved_figures(monkeypatch)
     config = _study_yaml(tmp_path, shards, models=['monet', 'vitnet'], steps=8)
     # A run cut off at step 4 (as by the end of a session) ...
     assert cli.main(['study', 'run', '--config', str(config), '--model', 'monet',
@@ -95,6 +97,15 @@ def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys):
         for name in ('rsm.png', 'tsne.png', 'timeline.png', 'learning_curves.png',
                      'metrics.csv', 'config.yaml', 'timelines.json'):
             assert (tmp_path / 'study/results' / r['name'] / name).is_file(), name
+    # The figures show what they say: an RSM panel per feature, t-SNE points, learning curves.
+    titles = [fig.texts[0].get_text() if fig.texts else '' for fig in figures]
+    rsm = figures[titles.index('monet-0: RSM on held-out frames')]
+    assert [ax.get_title().split(':')[0] for ax in rsm.axes if ax.images] == \
+        ['latent_decision', 'z_p', 'z_c']
+    tsne = next(f for f in figures if f.axes and 't-SNE' in f.axes[0].get_title())
+    assert sum(len(c.get_offsets()) for c in tsne.axes[0].collections) > 10
+    for name in ('rsm.png', 'tsne.png', 'timeline.png', 'learning_curves.png'):
+        assert_not_blank(tmp_path / 'study/results/monet-0' / name)
     # The metrics CSV has the h_d columns the trainer logs at every evaluation.
     header = (tmp_path / 'study/results/monet-0/metrics.csv').read_text().splitlines()[0]
     for column in ('val_hd_score', 'val_hd_mean_energy', 'lgc_positive_fraction'):
@@ -107,8 +118,8 @@ def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys):
     report = (tmp_path / 'study' / 'REPORT.md').read_text()
     assert '| monet | h_d |' in report and '| vitnet | z_c |' in report
     assert 'monet_mul-0' in report  # listed as not finished yet
-    assert (tmp_path / 'study/figures/scores.png').is_file()
-    assert (tmp_path / 'study/figures/success.png').is_file()
+    assert_not_blank(tmp_path / 'study/figures/scores.png')
+    assert_not_blank(tmp_path / 'study/figures/success.png')
 
 
 def _result(model, seed, scores, success):
