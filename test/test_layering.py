@@ -6,9 +6,14 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / 'monet_ros'
 NODE_LAYER = {'nodes'}
 
 
+ROS_MODULES = ('rclpy', 'rosidl_runtime_py', 'rosbag2_py', 'rcl_interfaces', 'builtin_interfaces',
+               'ament_index_python', 'rosidl_parser', 'rpyutils')
+
+
 def _is_ros(module):
     top = module.split('.')[0]
-    return top in ('rclpy', 'rosidl_runtime_py', 'rosbag2_py') or top.endswith('_msgs')
+    return (top in ROS_MODULES or top.endswith('_msgs') or top.endswith('_interfaces')
+            or top == 'launch' or top.startswith('launch_'))
 
 
 def ros_imports(path):
@@ -28,8 +33,14 @@ def test_detector_sees_ros_imports(tmp_path):
     """The check itself catches the import forms it is meant to catch."""
     f = tmp_path / 'x.py'
     f.write_text('import rclpy\nfrom sensor_msgs.msg import Image\n'
+                 'from rcl_interfaces.msg import ParameterDescriptor\n'
+                 'import builtin_interfaces.msg\nfrom launch_ros.actions import Node\n'
+                 'import launch\nfrom ament_index_python.packages import get_package_prefix\n'
+                 'import launcher_tool\n'
                  'def f():\n    from std_msgs import msg\n')
-    assert ros_imports(f) == ['rclpy', 'sensor_msgs.msg', 'std_msgs']
+    assert ros_imports(f) == ['rclpy', 'sensor_msgs.msg', 'rcl_interfaces.msg',
+                              'builtin_interfaces.msg', 'launch_ros.actions', 'launch',
+                              'ament_index_python.packages', 'std_msgs']
 
 
 def test_no_ros_outside_node_layer():
