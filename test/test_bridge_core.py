@@ -47,10 +47,10 @@ class FakeLink:
         self._seq += 1
         self.on_frame(p.Frame(seq=self._seq, message=message))
 
-    def board_hello(self, flags=0):
+    def board_hello(self, flags=0, session=0x0777):
         self._frame(p.Hello(protocol_version=1, fw_major=0, fw_minor=1, fw_patch=0, board_id=7,
                             reset_cause=ResetCause.EXTERNAL, watchdog_ms=250, arm_frames=5,
-                            flags=flags, session=0x0777))
+                            flags=flags, session=session))
         self.ready = True
         self.on_state(LinkState.READY)
 
@@ -238,6 +238,43 @@ def test_unplug_forgets_the_board_and_rc_override_is_respected():
     d = core.tick()
     assert (d.action, d.reason) == ('heartbeat', 'rc_override')
     assert core.vehicle_mode() == 'rc_override'
+
+
+def test_handing_back_from_rc_never_resumes_autonomy():
+    """RC override drops the bridge's armed state: after hand-back it waits for arm() again."""
+    core, link, clock = armed_core()
+    core.set_command(0.5, 0.5)
+    assert core.tick().action == 'command'
+    link.board_status(Mode.RC_OVERRIDE, rc=(1250, 1750))
+    assert (core.tick().action, core.armed) == ('heartbeat', False)
+    assert core.counters['rc_override_releases'] == 1
+    # The human hands back: the board reports DISARMED, and the bridge does not re-arm it.
+    for _ in range(20):
+        clock.t += 0.02
+        link.board_status(Mode.DISARMED)
+        core.set_command(0.5, 0.5)
+        d = core.tick()
+        assert (d.action, d.reason) == ('heartbeat', 'not_armed'), d
+    assert not any(isinstance(m, p.Arm) for m in link.sent[-20:])
+    # Only an explicit arm (/vehicle/arm) asks the board to arm again.
+    core.arm()
+    assert core.tick().action == 'arm'
+    link.board_status(Mode.ARMED)
+    assert core.tick().action == 'command'
+
+
+def test_a_hand_back_the_bridge_saw_no_rc_status_of_still_disarms():
+    """ARMED -> DISARMED in one board session without our DISARM is a hand-back: disarm."""
+    core, link, clock = armed_core()
+    core.set_command(0.5, 0.5)
+    assert core.tick().action == 'command'
+    link.board_status(Mode.DISARMED)  # the RC_OVERRIDE STATUS frames were never seen
+    assert (core.tick().action, core.armed) == ('heartbeat', False)
+    # A new session (reset, watchdog gap) is not a hand-back: an armed bridge re-arms it.
+    core.arm()
+    link.board_hello(session=0x0999)
+    link.board_status(Mode.DISARMED)
+    assert (core.tick().action, core.armed) == ('arm', True)
 
 
 def test_rc_reading_normalised_with_the_board_reversal():

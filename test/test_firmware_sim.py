@@ -10,6 +10,7 @@ import threading
 
 import pytest
 from geometry_msgs.msg import TwistStamped
+from std_msgs.msg import Bool
 
 import firmware_harness as fh
 from monet_ros.nodes import conversions as conv
@@ -66,13 +67,15 @@ def _pwm(e):
 
 def test_bridge_drives_the_emulated_nano(sim_build, tmp_path):
     """Commands -> documented pulse widths; a stall -> neutral within 250 ms (simulated);
-    unplug/replug -> HELLO and re-arming before anything non-neutral; RC override wins."""
+    unplug/replug -> HELLO and re-arming before anything non-neutral; RC override wins, and
+    handing back leaves the car disarmed until /vehicle/arm."""
     sim_exe, elf = sim_build
     link = tmp_path / 'ttyNANO'
     with fh.SimBoard(sim_exe, elf, link) as board, Probe('fitl_probe') as probe, \
             NodeProcess('serial_bridge', params={'port': str(link), 'arm_on_start': True,
                                                  'require_pty': True, **FAST}) as node:
         model = Streamer(probe)
+        arm = probe.publisher(Bool, '/vehicle/arm', qos.COMMAND)
         try:
             # Timer1 as the firmware sets it: fast PWM mode 14, prescaler 8, TOP 39999 (50 Hz),
             # OC1A/OC1B non-inverting, D9 and D10 outputs.
@@ -169,9 +172,25 @@ def test_bridge_drives_the_emulated_nano(sim_build, tmp_path):
             board.command('rc 1200 1700 2000')
             assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == (1200, 1700),
                                     30.0) is not None, board.output()
+            # Handing back never resumes autonomy: the board is DISARMED (neutral) and the
+            # bridge does not re-arm it until /vehicle/arm says so.
+            mark = len(board.snapshot())
             board.command('rc 1200 1700 1000')
-            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 30.0,
-                                    start=len(board.snapshot())) is not None
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == NEUTRAL, 30.0,
+                                    start=mark) is not None, board.output()
+            assert board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 3.0,
+                                    start=mark) is None, 'autonomy resumed after hand-back'
+            # Arm again, resending until it drives: a message sent before DDS matched the
+            # bridge's subscription would be lost, not late.
+            mark = len(board.snapshot())
+            driving = None
+            for _ in range(60):
+                arm.publish(Bool(data=True))
+                driving = board.wait_event(lambda e: e[0] == 'PWM' and _pwm(e) == want, 0.5,
+                                           start=mark)
+                if driving is not None:
+                    break
+            assert driving is not None, (board.output(), node.output)
             assert node.alive()
         finally:
             model.close()

@@ -143,6 +143,8 @@ class BridgeCore:
         self._override = None
         self._override_active = False
         self._armed = bool(self.cfg.arm_on_start)
+        # Session in which the board was last seen ARMED (None: not since arm() or a HELLO).
+        self._board_armed_session = None
         self._status = None
         self._status_t = None
         self._hello = None
@@ -153,6 +155,7 @@ class BridgeCore:
         self.counters = {
             'ticks': 0, 'ticks_skipped': 0, 'frames_sent': 0, 'send_failures': 0,
             'hellos': 0, 'status_rx': 0, 'override_ticks': 0, 'override_releases': 0,
+            'rc_override_releases': 0,
             'link_state_changes': 0,
         }
         self.actions = dict.fromkeys(('command', 'arm', 'disarm', 'heartbeat', 'none'), 0)
@@ -221,6 +224,7 @@ class BridgeCore:
         """Allow the model's commands to drive (the board still arms only after HELLO)."""
         with self._lock:
             self._armed = True
+            self._board_armed_session = None
 
     def disarm(self):
         """Send neutral from the next tick on and disarm the board."""
@@ -243,6 +247,7 @@ class BridgeCore:
                 self._hello = frame.message
                 self._status = None
                 self._status_t = None
+                self._board_armed_session = None
                 self.board_session += 1
                 self.counters['hellos'] += 1
             elif frame.type is protocol.FrameType.STATUS:
@@ -353,6 +358,16 @@ class BridgeCore:
                 status = self._fresh_status(now)
                 mode = None if status is None else status.mode
                 session = self._hello.session if self._hello is not None else 0
+                if mode is Mode.ARMED:
+                    self._board_armed_session = session
+                elif (mode in (Mode.RC_OVERRIDE, Mode.DISARMED) and self._armed
+                      and self._board_armed_session == session):
+                    # The board left ARMED in this session without a DISARM from us: the
+                    # human took it with the RC switch (even one we saw no STATUS of). Handing
+                    # back never resumes autonomy: arm() must be called again (docs/safety.md).
+                    self._armed = False
+                    want_board_armed = source == 'override' or self._override_active
+                    self.counters['rc_override_releases'] += 1
                 action, message = self._frame_for(mode, want_board_armed, steering, throttle,
                                                   session)
                 if action != 'command' and reason == 'ok':
