@@ -58,7 +58,7 @@ def test_image_expected_size_and_encoding():
 
 
 def test_command_and_validity():
-    """Command fields follow STACK.md; non-finite and out-of-range values are invalid."""
+    """Command fields follow the README's message conventions; bad values are invalid."""
     msg = conv.command_to_msg(0.25, -0.5, stamp_ns=42)
     assert msg.twist.angular.z == 0.25 and msg.twist.linear.x == -0.5
     assert conv.msg_to_command(msg) == (0.25, -0.5, 42)

@@ -35,7 +35,7 @@ def cnn_output_side(size):
 
 @dataclass
 class ModelConfig:
-    """Every dimension of the network; the defaults reproduce the paper (MONET_SPEC.md)."""
+    """Every dimension of the network; the defaults reproduce the paper (docs/model.md)."""
 
     variant: str = 'monet'
     # Observation.

@@ -7,7 +7,7 @@ import heapq
 
 import numpy as np
 
-# How far ahead of the anchored point the topology map shows the route (MONET_SPEC.md).
+# How far ahead of the anchored point the topology map shows the route (docs/model.md, Inputs).
 LOOKAHEAD_M = 25.0
 
 

@@ -1,15 +1,15 @@
 """The ego-centric coarse topology map M (64x64x3 RGB, heading up) and its model-input form.
 
-A pure function of pose, road graph, route and config (MONET_SPEC.md).
+A pure function of pose, road graph, route and config (docs/model.md, Inputs).
 
-Window. MONET_SPEC gives two descriptions that disagree: "4 m behind to 8 m ahead and 6 m to
-each side" and "ego at column 50, row 60 of a 100x100 canvas" at 10 px/m (= 6 m ahead, 4 m
-behind, 5 m each side). The authors' renderer does both: it keeps points with -4 < x < 8 and
-|y| < 6 m, then clamps pixels into the 100x100 canvas, so what lands in the image is the 10 x 10
-m window and anything 6-8 m ahead (or 5-6 m aside) is squashed onto the border. The default here
-is the window the authors' images actually show (ahead 6, behind 4, side 5, 10 px/m, 100x100)
-without the clamping artefact; every bound is in TopologyMapConfig, so the 12 x 12 m reading is
-``ahead_m: 8, side_m: 6``.
+Window. The method's description gives two readings that disagree: "4 m behind to 8 m ahead and 6 m
+to each side" and "ego at column 50, row 60 of a 100x100 canvas" at 10 px/m (= 6 m ahead, 4 m
+behind, 5 m each side). The authors' renderer does both: it keeps points with -4 < x < 8 and |y| <
+6 m, then clamps pixels into the 100x100 canvas, so what lands in the image is the 10 x 10 m window
+and anything 6-8 m ahead (or 5-6 m aside) is squashed onto the border. The default here is the
+window the authors' images actually show (ahead 6, behind 4, side 5, 10 px/m, 100x100) without the
+clamping artefact; every bound is in TopologyMapConfig, so the 12 x 12 m reading is ``ahead_m: 8,
+side_m: 6``.
 
 Pixel geometry: heading up, image x (columns) to the car's right. Pixel (row r, col c) has its
 centre at continuous coordinates (r, c); the canvas spans [-0.5, W - 0.5], so the ego sits at

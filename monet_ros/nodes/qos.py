@@ -1,4 +1,4 @@
-"""The stack's QoS profiles, named once (STACK.md "Message conventions") and passed in by name."""
+"""The stack's QoS profiles, named once (README, "Nodes and topics") and passed in by name."""
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 

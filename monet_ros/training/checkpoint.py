@@ -3,7 +3,7 @@
 Keys: version, model (state_dict), model_cfg (plain dict), train_cfg, optimizer, scheduler,
 step, metrics, versions (monet_ros, torch, python), plus optional extras (rng, world_size).
 Loading uses ``torch.load(weights_only=True)``: tensors and plain containers only, no pickle
-code (RELIABILITY.md 12); every failure is one CheckpointError line naming the file (13).
+code is run; every failure is one CheckpointError line naming the file.
 """
 import os
 import pathlib
