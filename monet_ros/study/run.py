@@ -313,7 +313,7 @@ def timeline_figure(path, timelines, classes, title):
             ax_p.legend(fontsize=7, ncol=2)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=70)
     plt.close(fig)
 
 
