@@ -3,20 +3,10 @@
 pose:
   ros__parameters:
     # --- PoseParams
-    # Simulator world whose occupancy grid is the map (unused with map_file)
-    world: env1
-    # World seed (box obstacles); must equal the sim node's [0, 2147483647]
-    seed: 0
-    # Boxes in the world (-1: as the world file says); must equal the sim node's [-1, 1000]
-    obstacle_count: -1
-    # Cell size of the grid rasterised from the world, metres [0.005, 1.0]
-    map_resolution: 0.05
-    # Map YAML: nav2 map_server (image, e.g. from slam_toolbox or map_saver_cli) or the project's
-    #   (grid .npy); when set the world is not used
+    # Map YAML, required: nav2 map_server (image, e.g. from slam_toolbox or map_saver_cli) or the
+    #   project's (grid .npy); monet-ros export-map writes a simulator world's
     map_file: ''
-    # World spawn used as the initial pose (empty: none; ignored with map_file)
-    spawn: start
-    # Start at initial_x, initial_y, initial_yaw instead of a spawn
+    # Start at initial_x, initial_y, initial_yaw (else wait for /initialpose)
     use_initial_pose: false
     # Initial x in the map frame, m
     initial_x: 0.0

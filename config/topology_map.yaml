@@ -3,10 +3,8 @@
 topology_map:
   ros__parameters:
     # --- TopologyMapParams
-    # Simulator world whose road graph is used (unused with graph_file)
-    world: env1
-    # Road graph: a nav2_route GeoJSON or the project's YAML (nodes, edges); when set the world is
-    #   not used
+    # Road graph, required: a nav2_route GeoJSON or the project's YAML (nodes, edges); monet-ros
+    #   export-map writes a simulator world's
     graph_file: ''
     # Pose source: /localization/pose (pose node) or an external localiser, e.g. /amcl_pose
     pose_topic: /localization/pose

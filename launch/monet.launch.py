@@ -2,19 +2,40 @@
 
 The same node set as ``monet-ros up`` (monet_ros.bringup.MODES), one process per node, each with
 its config/<name>.yaml from the package share folder. Replay mode has no serial bridge.
+pose and topology_map read only map files: sim mode exports the sim's world (its config) into a
+temporary folder, as ``monet-ros up sim`` does, and so does replay for a ``monet-ros collect``
+bag; the folder is removed when the launch shuts down. map_file:= and graph_file:= are for
+robot and replay.
 """
 import os
+import shutil
+import tempfile
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import check_robot_maps, MODE_PARAMS, MODES, replay_setup
+from monet_ros.bringup import (check_robot_maps, MODE_PARAMS, MODES, replay_setup,
+                               sim_map_params)
 
 
 def _nodes(context):
+    """Return the mode's node actions; a map folder made for them goes when the launch ends."""
+    map_dir = tempfile.mkdtemp(prefix='monet-launch-')
+    try:
+        actions = _mode_nodes(context, map_dir)
+    except BaseException:
+        shutil.rmtree(map_dir, ignore_errors=True)
+        raise
+    return [RegisterEventHandler(OnShutdown(
+        on_shutdown=lambda event, context: shutil.rmtree(map_dir, ignore_errors=True))),
+        *actions]
+
+
+def _mode_nodes(context, map_dir):
     mode = LaunchConfiguration('mode').perform(context)
     if mode not in MODES:
         raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
@@ -22,35 +43,56 @@ def _nodes(context):
     bag = LaunchConfiguration('bag').perform(context)
     # The mode's own safety settings, as `monet-ros up` applies them (bringup.MODE_PARAMS): in
     # sim the bridge drives the sim's virtual Arduino on its pty, never a real port.
+    cfg_dir = os.path.join(share, 'config')
     names = MODES[mode]
     overrides = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
+    given = {}
     for node, key in (('pose', 'map_file'), ('topology_map', 'graph_file')):
         value = LaunchConfiguration(key).perform(context)
         if value:
-            overrides.setdefault(node, {})[key] = value
-    if mode == 'robot':
+            given.setdefault(node, {})[key] = value
+    actions = []
+    if mode == 'sim':
+        # As `monet-ros up sim`: the car nodes run on the world the sim simulates, never on
+        # another map (bringup.LOCKED).
+        if given:
+            raise RuntimeError('mode:=sim exports the simulated world as the map and road graph '
+                               "(the sim's world, seed, obstacle_count); map_file:= and "
+                               'graph_file:= are for mode:=robot and mode:=replay')
         try:
-            check_robot_maps(overrides, None, cfg_dir=os.path.join(share, 'config'))
+            exported = sim_map_params(map_dir, cfg_dir=cfg_dir)
+        except ValueError as exc:
+            raise RuntimeError(str(exc)) from None
+        for node, values in exported.items():
+            overrides.setdefault(node, {}).update(values)
+    if mode == 'robot':
+        for node, values in given.items():
+            overrides.setdefault(node, {}).update(values)
+        try:
+            check_robot_maps(overrides, None, cfg_dir=cfg_dir)
         except ValueError as exc:
             raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
     if mode == 'replay':
         if not bag:
             raise RuntimeError('mode:=replay needs bag:=PATH')
-        # The same plan as `monet-ros up replay BAG`: the bag's topics, /clock, use_sim_time.
-        setup = replay_setup(bag)
+        # The same plan as `monet-ros up replay BAG`: the bag's topics, /clock, use_sim_time,
+        # and the recorded world's map files for a collect bag.
+        try:
+            setup = replay_setup(bag, params=given, cfg_dir=cfg_dir, map_dir=map_dir)
+        except ValueError as exc:
+            raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
         for line in setup.notes:
             print(f'monet.launch.py: {line}')
         names = setup.nodes
         for node, values in setup.params.items():
             overrides.setdefault(node, {}).update(values)
-    nodes = []
     for name in names:
-        parameters = [os.path.join(share, 'config', f'{name}.yaml')]
+        parameters = [os.path.join(cfg_dir, f'{name}.yaml')]
         if name in overrides:
             parameters.append(overrides[name])
-        nodes.append(Node(package='monet_ros', executable=name, name=name, output='screen',
-                          parameters=parameters))
-    return nodes
+        actions.append(Node(package='monet_ros', executable=name, name=name, output='screen',
+                            parameters=parameters))
+    return actions
 
 
 def generate_launch_description():
@@ -60,8 +102,9 @@ def generate_launch_description():
                               description='robot, sim or replay'),
         DeclareLaunchArgument('bag', default_value='', description='bag to play (replay)'),
         DeclareLaunchArgument('map_file', default_value='',
-                              description="pose's map: a nav2 map_server YAML (robot)"),
+                              description="pose's map: a nav2 map_server YAML (robot, replay)"),
         DeclareLaunchArgument('graph_file', default_value='',
-                              description="topology_map's road graph: a nav2_route GeoJSON"),
+                              description="topology_map's road graph: a nav2_route GeoJSON "
+                                          '(robot, replay)'),
         OpaqueFunction(function=_nodes),
     ])

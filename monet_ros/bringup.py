@@ -10,14 +10,23 @@ anything starts, and each mode sets what keeps it safe (``MODE_PARAMS``, ``LOCKE
 wires the bridge to the simulator's virtual Arduino and to pseudo-terminals only, ``up robot``
 opens only the configured port, ``up replay`` runs no bridge at all.
 DDS stays on loopback unless the caller chose otherwise, on a domain id printed at start.
+
+The car's nodes (pose, topology_map) read only map files. ``up sim`` exports the world the sim
+node runs (its world, seed, obstacle_count; no random boxes when it runs scenarios, which place
+their own) as a nav2 map_server map and a nav2_route graph, and starts pose at the sim's spawn
+(``sim_map_params``); ``up replay`` does the same for a ``monet-ros collect`` bag, whose
+collect.yaml names its world. The files go into ``--map-dir`` (kept), else into a temporary
+folder that ``up`` removes when it ends.
 """
 import dataclasses
 import os
 import pathlib
 import random
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 
@@ -44,12 +53,21 @@ MODE_PARAMS = {
     'replay': {},
 }
 # The mode's own settings that neither --param nor --overlay may change, and why.
+_SIM_MAP = ('up sim exports the simulated world as this map: set sim.world, sim.seed, '
+            'sim.obstacle_count instead')
+_SIM_START = ('up sim starts pose where the sim starts the car: set sim.spawn, or '
+              'sim.use_spawn_pose with sim.spawn_x/spawn_y/spawn_yaw, instead')
 LOCKED = {
     'sim': {'serial_bridge': {
         'port': 'up sim drives the virtual Arduino on the pty the sim announces; a real board '
                 'is driven by up robot',
         'port_topic': 'up sim takes the port from /sim/serial_port',
-        'require_pty': 'up sim never opens a real device'}},
+        'require_pty': 'up sim never opens a real device'},
+        # The car nodes localise and route on the world the sim simulates, never another map.
+        'pose': {'map_file': _SIM_MAP, 'use_initial_pose': _SIM_START, 'initial_x': _SIM_START,
+                 'initial_y': _SIM_START, 'initial_yaw': _SIM_START},
+        'topology_map': {'graph_file': "up sim exports the simulated world's road graph as "
+                                       'this file: set sim.world instead'}},
     'robot': {'serial_bridge': {
         'port_topic': 'up robot opens the port its configuration names, never an announced one'}},
     'replay': {},
@@ -81,13 +99,21 @@ class ReplaySetup:
     notes: list                # lines for the user, 'warning: ...' for what is missing
 
 
-def replay_setup(bag_path, *, goal=None, params=None):
+def replay_setup(bag_path, *, goal=None, params=None, overlay=None, cfg_dir=None,
+                 map_dir=None):
     """Plan the replay of ``bag_path``; ``params`` are the user's overrides (they win).
 
-    Raises ValueError (one line) for a bag that cannot be opened or holds no camera frames.
+    pose needs a map (pose.map_file) and topology_map a road graph (topology_map.graph_file),
+    from ``params``, ``overlay`` or config/. Where one is missing and the bag's collect.yaml
+    (``monet-ros collect``) names its world, that world is exported into ``map_dir``
+    (``export_world``); else a node without its file is left out when the bag holds what it
+    would compute (/localization/pose, /topology_map), which is then played.
+    Raises ValueError (one line) for a bag that cannot be opened, holds no camera frames, or
+    needs a map file that neither the user nor the bag gives.
     """
     from monet_ros.bags import messages as bagmsg
     from monet_ros.bags.reader import BagError, open_bag
+    from monet_ros.sim.collect import RECORDING_FILE
     params = {node: dict(values) for node, values in (params or {}).items()}
     try:
         with open_bag(bag_path) as bag:
@@ -100,11 +126,25 @@ def replay_setup(bag_path, *, goal=None, params=None):
     if not topics.get(CAMERA) or not topics[CAMERA].count:
         raise ValueError(f'{bag_path}: no {CAMERA} messages in this bag, nothing to decide on; '
                          f'it has {sorted(topics)}')
+    has = {name for name, info in topics.items() if info.count}
+    # pose localises the scans; topology_map renders from pose's or the recorded poses.
+    wants_pose, wants_graph = SCAN in has, SCAN in has or POSE in has
+    files = {key: bool(str(effective_parameters(node, params, overlay, cfg_dir).get(key)
+                           or '').strip())
+             for node, key, _ in ROBOT_MAPS}
+    needed = {'map_file': wants_pose and not files['map_file'],
+              'graph_file': wants_graph and not files['graph_file']}
+    if any(needed.values()):
+        notes += _recorded_world_maps(bag_path, params, files, needed, map_dir)
     nodes = list(MODES['replay'])
     play = [CAMERA]
     waits = [LATENT]
-    has = {name for name, info in topics.items() if info.count}
-    if SCAN in has:
+    run_graph = wants_graph and files['graph_file']
+    missing = [(f'{node}.{key}', what) for node, key, what in ROBOT_MAPS
+               if not files[key] and (wants_pose if node == 'pose' else wants_graph)]
+    no_files = (f'no {" or ".join(name for name, _ in missing)} and the bag names no '
+                f'simulator world (no {RECORDING_FILE})')
+    if run_graph and wants_pose and files['map_file']:
         play.append(SCAN)
         waits += [POSE, MAP]
         if INITIAL_POSE in has:
@@ -115,17 +155,32 @@ def replay_setup(bag_path, *, goal=None, params=None):
                 {'use_initial_pose': True, 'initial_x': x, 'initial_y': y, 'initial_yaw': yaw})
             notes.append(f'pose starts at the first recorded {POSE} ({x:.2f}, {y:.2f}, '
                          f'{yaw:.2f} rad)')
-    elif POSE in has:
+        elif not effective_parameters('pose', params, overlay, cfg_dir).get('use_initial_pose'):
+            notes.append(f'warning: no {INITIAL_POSE} or {POSE} in the bag: pose waits for '
+                         f'{INITIAL_POSE} (or give --param pose.use_initial_pose=true and '
+                         'pose.initial_x, initial_y, initial_yaw)')
+    elif run_graph and POSE in has:
         nodes.remove('pose')
         play.append(POSE)
         waits.append(MAP)
-        notes.append(f'warning: no {SCAN} in the bag: playing the recorded {POSE} instead of '
-                     'localising')
+        if wants_pose:
+            notes.append(f'warning: {no_files}: playing the recorded {POSE} instead of '
+                         f'localising {SCAN} (--param pose.map_file=MAP.yaml localises)')
+        else:
+            notes.append(f'warning: no {SCAN} in the bag: playing the recorded {POSE} instead '
+                         'of localising')
     elif MAP in has:
         nodes.remove('pose')
         nodes.remove('topology_map')
         play.append(MAP)
-        notes.append(f'warning: no {SCAN} or {POSE} in the bag: playing the recorded {MAP}')
+        why = no_files if wants_graph else f'no {SCAN} or {POSE} in the bag'
+        notes.append(f'warning: {why}: playing the recorded {MAP}')
+    elif wants_graph:
+        give = ' and '.join(f'--param {name}=... ({what})' for name, what in missing)
+        raise ValueError(
+            f'{bag_path}: {no_files}, and no recorded {POSE if run_graph else MAP} to play '
+            f'instead: give {give}; `monet-ros export-map WORLD --out DIR` writes a simulator '
+            'world as both')
     else:
         nodes.remove('pose')
         nodes.remove('topology_map')
@@ -164,6 +219,41 @@ def replay_setup(bag_path, *, goal=None, params=None):
     return ReplaySetup(tuple(nodes), params, notes)
 
 
+def _recorded_world_maps(bag_path, params, files, needed, map_dir):
+    """Export the world a collect bag names for the ``needed`` map files the user did not give.
+
+    Sets ``params`` and ``files`` for them; returns the notes for the user ([] and nothing set
+    when the bag names no world).
+    """
+    recorded = recorded_world(bag_path)
+    if recorded is None:
+        return []
+    if map_dir is None:
+        raise ValueError(f'{bag_path}: replaying on its recorded world needs a folder for the '
+                         'map files (map_dir)')
+    try:
+        maps = export_world(recorded.world, map_dir, seed=recorded.seed)
+    except ValueError as exc:
+        raise ValueError(f'{bag_path}: recorded {exc}') from None
+    notes = list(recorded.notes)
+    if recorded.boxes is not None and len(maps.world.boxes) != recorded.boxes:
+        notes.append(f'warning: world {recorded.world} seed {recorded.seed} has '
+                     f'{len(maps.world.boxes)} boxes, the recording {recorded.boxes}: the map '
+                     'differs from the world the bag was driven in')
+    given = [f'{node}.{key}' for node, key, _ in ROBOT_MAPS if files[key]]
+    exported = []
+    for node, key, value in (('pose', 'map_file', maps.map_file),
+                             ('topology_map', 'graph_file', maps.graph_file)):
+        if needed[key]:
+            params.setdefault(node, {})[key] = str(value)
+            files[key] = True
+            exported.append(node)
+    notes.append(f'{" and ".join(exported)} on the recorded world {maps.world.name} seed '
+                 f'{recorded.seed} ({recorded.path})'
+                 + (f'; {" and ".join(given)} as given' if given else ''))
+    return notes
+
+
 def _first(bag, topic, topics, convert):
     if not topics.get(topic) or not topics[topic].count:
         return None
@@ -181,6 +271,154 @@ def _stamp_gap(bag, topics):
     except Exception:  # noqa: BLE001 - a frame that does not decode is the nodes' to report
         return None
     return (bagmsg.time_to_ns(header.stamp) - msg.stamp_ns) / 1e9
+
+
+def _one_line(exc):
+    return ' '.join(str(exc).split()) or type(exc).__name__
+
+
+def effective_parameters(node, params=None, overlay=None, cfg_dir=None):
+    """Return ``node``'s parameters as the node will get them, {name: value}.
+
+    config/<node>.yaml first, then the overlay's ``/**`` section and its ``node`` section, then
+    ``params[node]`` (--param), each winning over the one before, as rcl applies them. A
+    missing config file counts as empty; a bad overlay is a ValueError in one line.
+    """
+    import yaml
+    cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
+    path = cfg_dir / f'{node}.yaml'
+    data = (yaml.safe_load(path.read_text()) if path.is_file() else None) or {}
+    values = dict((data.get(node) or {}).get('ros__parameters') or {})
+    if overlay is not None:
+        sections = read_overlay(overlay)
+        values.update(sections.get('/**', {}))
+        values.update(sections.get(node, {}))
+    values.update((params or {}).get(node, {}))
+    return values
+
+
+# Metres per cell of an exported map, as `monet-ros export-map` writes it by default.
+MAP_RESOLUTION = 0.05
+
+
+@dataclasses.dataclass
+class WorldMaps:
+    """A simulator world written as the car nodes' files (``export_world``)."""
+
+    world: object              # the loaded monet_ros.sim.world.World
+    map_file: pathlib.Path     # nav2 map_server YAML (+ .pgm beside it): pose's map_file
+    graph_file: pathlib.Path   # nav2_route GeoJSON: topology_map's graph_file
+
+
+def export_world(world, out_dir, *, seed=0, obstacle_count=-1):
+    """Write simulator ``world`` (a name or a world YAML) as a map and a road graph.
+
+    The files are those of ``monet-ros export-map`` (monet_ros/sim/cli_export_map.py), in
+    ``out_dir``: ``<name>.yaml`` + ``<name>.pgm`` (nav2 map_server) and
+    ``<name>_graph.geojson`` (nav2_route). ``obstacle_count`` -1 keeps the world file's box
+    count. Returns a WorldMaps; a world that does not load or files that cannot be written are a
+    ValueError in one line.
+    """
+    from monet_ros.navigation.map_files import (MapFileError, save_map_server_map,
+                                                save_nav2_route_graph)
+    from monet_ros.sim.world import load_world
+    try:
+        count = int(obstacle_count)
+        overrides = {'obstacles': {'total': count}} if count >= 0 else None
+        loaded = load_world(world, seed=int(seed), overrides=overrides)
+        grid = loaded.occupancy_grid(MAP_RESOLUTION)
+        graph = loaded.road_graph()
+    except (OSError, ValueError, TypeError) as exc:  # WorldError is a ValueError
+        raise ValueError(f'world {world!r} (seed {seed}): {_one_line(exc)}') from None
+    out = pathlib.Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        map_file = save_map_server_map(out / f'{loaded.name}.yaml', grid.data,
+                                       resolution=grid.resolution,
+                                       origin=(grid.origin_x, grid.origin_y))
+        graph_file = save_nav2_route_graph(out / f'{loaded.name}_graph.geojson', graph,
+                                           name=f'{loaded.name}_graph')
+    except (OSError, MapFileError) as exc:
+        raise ValueError(f'map files of world {world!r} in {out}: {_one_line(exc)}') from None
+    return WorldMaps(loaded, map_file, graph_file)
+
+
+def sim_map_params(out_dir, *, params=None, overlay=None, cfg_dir=None):
+    """Export the world the sim node runs for pose and topology_map; return their parameters.
+
+    The sim's world, seed and obstacle_count as the sim will get them (config/sim.yaml, then
+    ``overlay``, then ``params``: ``effective_parameters``) give the map and the road graph,
+    written into ``out_dir`` by ``export_world``. With scenarios (sim.scenarios) the map has
+    no random boxes, obstacle_count 0: each scenario places its own, and the sim publishes its
+    start on /initialpose, so pose waits for that. Without, pose starts where the sim starts the
+    car (spawn_x, spawn_y, spawn_yaw with use_spawn_pose, else the named spawn). Returns
+    {'pose': {...}, 'topology_map': {...}}; a ValueError in one line names a bad sim setting.
+    """
+    sim = effective_parameters('sim', params, overlay, cfg_dir)
+    if not str(sim.get('world') or '').strip():
+        raise ValueError('sim.world is empty: up sim needs the world the sim runs')
+    scenarios = str(sim.get('scenarios') or '').strip()
+    count = 0 if scenarios else sim.get('obstacle_count', -1)
+    try:
+        maps = export_world(sim['world'], out_dir, seed=sim.get('seed', 0), obstacle_count=count)
+    except ValueError as exc:
+        raise ValueError(f'sim.world: {exc}') from None
+    pose = {'map_file': str(maps.map_file), 'use_initial_pose': not scenarios}
+    if not scenarios:
+        if sim.get('use_spawn_pose'):
+            keys = ('spawn_x', 'spawn_y', 'spawn_yaw')
+            try:
+                start = [float(sim.get(key, 0.0)) for key in keys]
+            except (TypeError, ValueError) as exc:
+                raise ValueError(f'sim.{"/".join(keys)}: {_one_line(exc)}') from None
+        else:
+            try:
+                start = [float(v) for v in maps.world.spawn_pose(str(sim.get('spawn', 'start')))]
+            except KeyError as exc:
+                raise ValueError(f'sim.spawn: {exc.args[0]}') from None
+        pose.update(zip(('initial_x', 'initial_y', 'initial_yaw'), start))
+    return {'pose': pose, 'topology_map': {'graph_file': str(maps.graph_file)}}
+
+
+@dataclasses.dataclass
+class RecordedWorld:
+    """The simulator world a ``monet-ros collect`` bag was driven in (its collect.yaml)."""
+
+    path: pathlib.Path         # the collect.yaml
+    world: str                 # the world file it names, if still there, else the world's name
+    seed: int                  # the seed of its boxes
+    boxes: object              # how many boxes it had (None when not recorded)
+    notes: list                # warnings for the user
+
+
+def recorded_world(bag_path):
+    """Return the RecordedWorld of the bag's collect.yaml, or None when it has none.
+
+    A collect.yaml that does not name a world and a seed is a ValueError in one line.
+    """
+    import yaml
+    from monet_ros.hashing import file_sha256
+    from monet_ros.sim.collect import RECORDING_FILE
+    bag = pathlib.Path(bag_path)
+    path = (bag if bag.is_dir() else bag.parent) / RECORDING_FILE
+    if not path.is_file():
+        return None
+    try:
+        world = yaml.safe_load(path.read_text())['world']
+        name, seed = str(world['name']), int(world['seed'])
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, TypeError, KeyError,
+            ValueError) as exc:
+        raise ValueError(f'{path}: no recorded world and seed ({_one_line(exc)})') from None
+    notes = []
+    source = str(world.get('file') or '')
+    if source and pathlib.Path(source).is_file():
+        if world.get('sha256') and file_sha256(source) != world['sha256']:
+            notes.append(f'warning: {source} changed since the bag was recorded ({path}): the '
+                         'map may differ from the world it was driven in')
+    else:
+        source = name
+    boxes = world.get('boxes')
+    return RecordedWorld(path, source, seed, boxes if isinstance(boxes, int) else None, notes)
 
 
 def config_dir():
@@ -302,13 +540,15 @@ def check_parameters(mode, names, params, overlay, cfg_dir):
 
 
 def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None,
-               nodes=None):
+               nodes=None, map_dir=None):
     """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides.
 
     ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
     Unknown parameters (misspelt names, in ``params`` or the ``overlay`` file), a missing or
     unreadable overlay and a parameter the mode sets itself (``LOCKED``) raise ValueError in
     one line before anything starts. The mode's own settings (``MODE_PARAMS``) go last.
+    In sim mode pose and topology_map get the sim's world as map files written into
+    ``map_dir`` (``sim_map_params``), which the caller keeps until the nodes have ended.
     """
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
@@ -320,6 +560,14 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
         raise ValueError(f'--param names node(s) {unknown} that mode {mode!r} does not run '
                          f'({", ".join(names)})')
     overlay_keys = check_parameters(mode, names, params, overlay, cfg_dir)
+    mode_params = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
+    if mode == 'sim' and {'pose', 'topology_map'} & set(names):
+        if map_dir is None:
+            raise ValueError('sim mode needs a folder for the map files of the sim world '
+                             '(map_dir)')
+        for node, values in sim_map_params(map_dir, params=params, overlay=overlay,
+                                           cfg_dir=cfg_dir).items():
+            mode_params.setdefault(node, {}).update(values)
     specs = []
     for name in names:
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
@@ -328,7 +576,7 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
             cmd += ['--params-file', str(base)]
         if overlay is not None:
             cmd += ['--params-file', str(overlay)]
-        values = {key: value for key, value in MODE_PARAMS[mode].get(name, {}).items()
+        values = {key: value for key, value in mode_params.get(name, {}).items()
                   if key not in overlay_keys.get(name, ())}
         values.update(params.get(name, {}))
         for key, value in values.items():
@@ -510,6 +758,10 @@ def add_arguments(parser):
                         help='stop after this many seconds (default: run until Ctrl-C)')
     parser.add_argument('--print', dest='print_only', action='store_true',
                         help='print the node command lines and exit')
+    parser.add_argument('--map-dir', metavar='DIR',
+                        help="sim, replay of a collect bag: write the simulated world's map and "
+                             'road graph for pose and topology_map into DIR and keep them '
+                             '(default: a temporary folder, removed when up ends)')
 
 
 def _goal(text):
@@ -532,23 +784,9 @@ def check_robot_maps(params, overlay, cfg_dir=None):
     The values come from config/<node>.yaml, then ``overlay``, then ``params`` (--param), as the
     nodes will see them. A topology_map that follows an external localiser still needs a graph.
     """
-    import yaml
-    cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
-    layers = []
-    for node, _, _ in ROBOT_MAPS:
-        path = cfg_dir / f'{node}.yaml'
-        data = yaml.safe_load(path.read_text()) if path.is_file() else {}
-        layers.append({node: (data.get(node) or {}).get('ros__parameters') or {}})
-    if overlay is not None:
-        values = read_overlay(overlay)
-        layers.append({node: {**values.get('/**', {}), **values.get(node, {})}
-                       for node, _, _ in ROBOT_MAPS})
-    layers.append(params)
     missing = []
     for node, key, what in ROBOT_MAPS:
-        value = ''
-        for layer in layers:
-            value = layer.get(node, {}).get(key, value)
+        value = effective_parameters(node, params, overlay, cfg_dir).get(key, '')
         if not str(value or '').strip():
             missing.append(f'{node}.{key} ({what})')
     if missing:
@@ -559,7 +797,31 @@ def check_robot_maps(params, overlay, cfg_dir=None):
 
 
 def run(args):
-    """Start the chosen mode and supervise it; return the exit status."""
+    """Start the chosen mode and supervise it; return the exit status.
+
+    The map files ``up`` writes (sim mode, a replayed collect bag) go into ``--map-dir`` and
+    stay there; without it into a temporary folder removed when the run ends (kept with
+    ``--print``, whose command lines name the files).
+    """
+    map_dir = getattr(args, 'map_dir', None)
+    temporary = None
+    if map_dir is None and args.mode in ('sim', 'replay'):
+        temporary = map_dir = tempfile.mkdtemp(prefix=f'monet-ros-up-{args.mode}-')
+    status = 2
+    try:
+        status = _run(args, map_dir, temporary)
+        return status
+    except KeyboardInterrupt:     # before any node started (the supervisor handles it after)
+        print('monet-ros up: Ctrl-C, stopping', file=sys.stderr)
+        status = 0
+        return status
+    finally:
+        if temporary is not None and not (args.print_only and status == 0
+                                          and any(os.scandir(temporary))):
+            shutil.rmtree(temporary, ignore_errors=True)
+
+
+def _run(args, map_dir, temporary):
     params = {}
     try:
         for text in args.param:
@@ -571,14 +833,16 @@ def run(args):
                 raise ValueError('replay mode needs a BAG argument')
             if not os.path.exists(args.bag):
                 raise ValueError(f'{args.bag}: no such bag')
-            setup = replay_setup(args.bag, goal=args.goal, params=params)
+            setup = replay_setup(args.bag, goal=args.goal, params=params, overlay=args.overlay,
+                                 map_dir=map_dir)
             for line in setup.notes:
                 print(f'monet-ros up: {line}', file=sys.stderr if line.startswith('warning')
                       else sys.stdout, flush=True)
             params, nodes = setup.params, setup.nodes
         elif args.bag or args.goal:
             raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
-        specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes)
+        specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes,
+                           map_dir=map_dir)
         if args.mode == 'robot':
             check_robot_maps(params, args.overlay)
     except (ValueError, FileNotFoundError) as exc:
@@ -587,6 +851,9 @@ def run(args):
     if args.print_only:
         for s in specs:
             print(f'{s.name}: {" ".join(s.cmd)}')
+        if temporary is not None and any(os.scandir(temporary)):
+            print(f'monet-ros up: the map files named above are kept in {temporary} (remove it '
+                  'when done; --map-dir DIR chooses the folder)', file=sys.stderr)
         return 0
     sup = Supervisor(specs)
     try:

@@ -8,7 +8,9 @@
    to the virtual Arduino over a pseudo-terminal, with record writing the run to a bag;
 4. a report from that bag: success per task through the stack, command latency, and a Fig. 7
    style PNG (camera + saliency, probabilities, entropy, steering over time).
-Everything is written under --out (default out/demo). DDS stays on loopback.
+Everything is written under --out (default out/demo), the map and road graph that pose and
+topology_map run on included (stack_maps/, the held-out world as map files). DDS stays on
+loopback.
 """
 import json
 import pathlib
@@ -84,7 +86,10 @@ def step_stack(out, refs, scenario_names, timeout_s):
 
     port_file = out / 'arduino_port'
     bag = out / 'stack_bag'
-    for p in (port_file, bag):
+    # up sim's map files of the sim's world, kept beside the run: pose and topology_map read
+    # only files (the scenarios place their own boxes, so the map has none of the random ones).
+    maps = out / 'stack_maps'
+    for p in (port_file, bag, maps):
         if p.is_dir():
             shutil.rmtree(p)
         elif p.exists():
@@ -93,14 +98,11 @@ def step_stack(out, refs, scenario_names, timeout_s):
         'sim': {'world': 'heldout', 'seed': 0, 'scenarios': 'heldout',
                 'scenario_names': scenario_names, 'exit_when_done': True, 'bridge': True,
                 'port_file': str(port_file)},
-        # The scenarios place their own boxes: localise against the walls alone.
-        'pose': {'world': 'heldout', 'seed': 0, 'obstacle_count': 0},
-        'topology_map': {'world': 'heldout'},
         'monet': {'model_path': str(refs['monet_ref.onnx'])},
         'interpreter': {'decoder_path': str(refs['decoder.json'])},
         'serial_bridge': {'arm_on_start': True},
     }
-    specs = {s.name: s for s in node_specs('sim', params=params)}
+    specs = {s.name: s for s in node_specs('sim', params=params, map_dir=maps)}
     record = NodeSpec(name='record', cmd=[
         sys.executable, '-m', 'monet_ros.nodes.record', '--ros-args',
         '-p', f'output:={bag}', '-p', f'topics:={",".join(RECORD_TOPICS)}'])

@@ -1,14 +1,19 @@
 """monet-ros up's supervisor: command lines per mode, and how a run ends and is reported."""
 import io
+import pathlib
 import sys
+import tempfile
 import time
 
 import numpy as np
 import pytest
+import yaml
 
 from monet_ros import bringup
 from monet_ros.bags import messages as m
 from monet_ros.bags.writer import BagWriter
+from monet_ros.navigation.map_files import load_map_server_map, load_road_graph
+from monet_ros.sim.world import load_world
 
 
 def _spec(name, code, finite=False):
@@ -87,13 +92,16 @@ def test_node_specs_per_mode(tmp_path):
         (tmp_path / f'{name}.yaml').write_text(
             f'{name}:\n  ros__parameters: {{world: env1, seed: 0, bridge: false}}\n')
     specs = bringup.node_specs('sim', params={'sim': {'world': 'heldout', 'seed': 3}},
-                               cfg_dir=tmp_path)
+                               cfg_dir=tmp_path, map_dir=tmp_path / 'maps')
     names = [s.name for s in specs]
     assert names == list(bringup.MODES['sim'])
     sim = specs[0].cmd
     assert sim[1:3] == ['-m', 'monet_ros.nodes.sim']
     assert ['--params-file', str(tmp_path / 'sim.yaml')] == sim[4:6]
     assert 'world:=heldout' in sim and 'seed:=3' in sim
+    assert f'map_file:={tmp_path / "maps" / "heldout.yaml"}' in specs[1].cmd
+    with pytest.raises(ValueError, match='map_dir'):
+        bringup.node_specs('sim', cfg_dir=tmp_path)
     assert 'serial_bridge' not in [s.name for s in bringup.node_specs('replay', cfg_dir=tmp_path)]
     with pytest.raises(ValueError, match='serial_bridge'):
         bringup.node_specs('replay', params={'serial_bridge': {'dry_run': False}},
@@ -108,6 +116,150 @@ def test_parse_param():
     assert bringup.parse_param('monet.model=/a/b.pt') == ('monet', 'model', '/a/b.pt')
     with pytest.raises(ValueError):
         bringup.parse_param('seed=3')
+
+
+def _args(spec):
+    """The ``-p key:=value`` overrides of a NodeSpec, {key: value text} (the last one wins)."""
+    cmd = spec.cmd
+    return dict(cmd[k + 1].split(':=', 1) for k in range(len(cmd) - 1) if cmd[k] == '-p')
+
+
+def _sim_maps(map_dir, **kwargs):
+    """{node: its -p overrides} of `up sim`, its map files written into ``map_dir``."""
+    return {s.name: _args(s) for s in bringup.node_specs('sim', map_dir=map_dir, **kwargs)}
+
+
+def _check_map(map_file, world):
+    """The exported map is the world's grid: same size, origin, cells (boxes included)."""
+    grid = world.occupancy_grid(0.05)
+    loaded = load_map_server_map(map_file)
+    assert loaded.data.shape == grid.data.shape and loaded.resolution == grid.resolution
+    assert loaded.origin[:2] == (grid.origin_x, grid.origin_y)
+    np.testing.assert_array_equal(loaded.data >= 50, grid.data >= 50)
+    return loaded
+
+
+def _cell(loaded, x, y):
+    """The map value of the cell holding map point (x, y)."""
+    col = int((x - loaded.origin[0]) / loaded.resolution)
+    row = int((y - loaded.origin[1]) / loaded.resolution)
+    return int(loaded.data[row, col])
+
+
+def test_up_sim_gives_the_car_nodes_the_simulated_world_as_files(tmp_path):
+    """pose gets the sim world's map (its seed's boxes) and spawn, topology_map its road graph."""
+    args = _sim_maps(tmp_path, params={'sim': {'world': 'heldout', 'seed': 0}})
+    world = load_world('heldout', seed=0)
+    assert args['pose']['map_file'] == str(tmp_path / 'heldout.yaml')
+    loaded = _check_map(args['pose']['map_file'], world)
+    x, y, yaw = world.spawn_pose('start')
+    assert _cell(loaded, x, y) == 0                      # the spawn is free
+    assert _cell(loaded, loaded.origin[0] + 0.01, loaded.origin[1] + 0.01) == 100  # border
+    box = world.boxes[0]
+    assert _cell(loaded, box.x, box.y) == 100            # the seed's boxes are in the map
+    assert args['pose']['use_initial_pose'] == 'true'
+    assert [float(args['pose'][f'initial_{k}']) for k in 'xy'] == [x, y]
+    assert float(args['pose']['initial_yaw']) == yaw
+    graph = load_road_graph(args['topology_map']['graph_file'])
+    truth = world.road_graph()
+    assert graph.num_nodes == truth.num_nodes and graph.num_edges == truth.num_edges
+    np.testing.assert_allclose(graph.nodes, truth.nodes)
+    # The sim's own start pose, when it has one.
+    args = _sim_maps(tmp_path, params={'sim': {'use_spawn_pose': True, 'spawn_x': 20.0,
+                                               'spawn_y': 1.0, 'spawn_yaw': 3.1}})
+    assert (args['pose']['initial_x'], args['pose']['initial_yaw']) == ('20.0', '3.1')
+    args = _sim_maps(tmp_path, params={'sim': {'spawn': 'west'}})
+    assert float(args['pose']['initial_x']) == load_world('env1').spawn_pose('west')[0]
+
+
+def test_up_sim_maps_follow_config_overlay_and_param(tmp_path):
+    """The sim's world, seed and obstacle_count: config/sim.yaml, then --overlay, then --param."""
+    default = _sim_maps(tmp_path / 'a')
+    _check_map(default['pose']['map_file'], load_world('env1', seed=0))
+    overlay = tmp_path / 'overlay.yaml'
+    overlay.write_text('sim:\n  ros__parameters:\n    world: heldout\n    seed: 3\n')
+    args = _sim_maps(tmp_path / 'b', overlay=overlay)
+    _check_map(args['pose']['map_file'], load_world('heldout', seed=3))
+    args = _sim_maps(tmp_path / 'c', overlay=overlay,
+                     params={'sim': {'world': 'env1', 'obstacle_count': 0}})
+    loaded = _check_map(args['pose']['map_file'], load_world(
+        'env1', seed=3, overrides={'obstacles': {'total': 0}}))
+    box = load_world('env1', seed=3).boxes[0]
+    assert _cell(loaded, box.x, box.y) == 0              # no boxes asked for: none in the map
+
+
+def test_up_sim_with_scenarios_maps_no_random_boxes(tmp_path):
+    """Scenarios place their own boxes: the map has none, pose waits for their /initialpose."""
+    args = _sim_maps(tmp_path, params={'sim': {'world': 'heldout', 'scenarios': 'heldout'}})
+    loaded = _check_map(args['pose']['map_file'], load_world(
+        'heldout', seed=0, overrides={'obstacles': {'total': 0}}))
+    assert all(_cell(loaded, b.x, b.y) == 0 for b in load_world('heldout', seed=0).boxes)
+    assert args['pose']['use_initial_pose'] == 'false' and 'initial_x' not in args['pose']
+    assert load_road_graph(args['topology_map']['graph_file']).num_nodes == \
+        load_world('heldout').road_graph().num_nodes
+
+
+def test_up_sim_refuses_other_maps_and_start_poses_with_the_reason(capsys, tmp_path):
+    """pose.map_file, its initial pose and topology_map.graph_file are up sim's: one line why."""
+    for key, reason in (('pose.map_file=/maps/track.yaml', 'set sim.world'),
+                        ('topology_map.graph_file=/maps/g.geojson', 'set sim.world'),
+                        ('pose.use_initial_pose=false', 'set sim.spawn'),
+                        ('pose.initial_x=4.0', 'set sim.spawn')):
+        code, _, err = _up(capsys, 'sim', '--param', key)
+        lines = [ln for ln in err.splitlines() if ln.strip()]
+        name = key.split('=')[0]
+        assert code == 2 and len(lines) == 1, err
+        assert f"{name} is set by mode 'sim'" in lines[0] and reason in lines[0], err
+    overlay = tmp_path / 'car.yaml'
+    overlay.write_text('pose:\n  ros__parameters:\n    map_file: /maps/track.yaml\n')
+    code, _, err = _up(capsys, 'sim', '--overlay', overlay)
+    assert code == 2 and f'--overlay {overlay}: pose.map_file is set by mode' in err
+    code, _, err = _up(capsys, 'sim', '--param', 'sim.world=atlantis')
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1 and "sim.world: world 'atlantis'" in lines[0], err
+    code, _, err = _up(capsys, 'sim', '--param', 'sim.spawn=nowhere')
+    assert code == 2 and "sim.spawn: world 'env1' has no spawn 'nowhere'" in err
+
+
+def test_up_sim_keeps_map_files_only_as_long_as_the_run(capsys, monkeypatch):
+    """Without --map-dir the files live in a temporary folder removed when up ends."""
+    from monet_ros import cli
+    seen = {}
+
+    class FakeSupervisor:
+        def __init__(self, specs):
+            pose = _args(next(s for s in specs if s.name == 'pose'))
+            seen['map_file'] = pathlib.Path(pose['map_file'])
+            seen['existed'] = seen['map_file'].is_file()
+
+        def start(self):
+            pass
+
+        def wait(self, timeout_s=None):
+            seen['during'] = seen['map_file'].is_file()
+            return 0
+    monkeypatch.setattr(bringup, 'Supervisor', FakeSupervisor)
+    assert cli.main(['up', 'sim']) == 0
+    assert seen['existed'] and seen['during']
+    assert not seen['map_file'].parent.exists()
+    # --print names the files, so it keeps them and says where.
+    monkeypatch.undo()
+    assert cli.main(['up', 'sim', '--print']) == 0
+    out = capsys.readouterr()
+    kept = pathlib.Path(_printed_args(out.out, 'pose')['map_file']).parent
+    try:
+        assert kept.is_dir() and f'kept in {kept}' in out.err
+    finally:
+        import shutil
+        shutil.rmtree(kept, ignore_errors=True)
+
+
+def _printed_args(text, node):
+    """The -p overrides of ``node``'s printed command line."""
+    line = next(ln for ln in text.splitlines() if ln.startswith(f'{node}: '))
+    words = line.split()
+    return dict(words[k + 1].split(':=', 1) for k in range(len(words) - 1)
+                if words[k] == '-p')
 
 
 def _bag(path, topics, *, n=3, t0=0, header_offset_ns=0):
@@ -135,18 +287,39 @@ def _bag(path, topics, *, n=3, t0=0, header_offset_ns=0):
     return path
 
 
-def _printed(capsys, *argv):
+def _printed(capsys, *argv, map_dir=None):
+    """`up replay ARGV --print`: (exit code, {node: line}, stdout, stderr)."""
     from monet_ros import cli
-    code = cli.main(['up', 'replay', *map(str, argv), '--print'])
+    with tempfile.TemporaryDirectory() as scratch:
+        code = cli.main(['up', 'replay', *map(str, argv), '--print',
+                         '--map-dir', str(map_dir or scratch)])
     out = capsys.readouterr()
     lines = {ln.split(':', 1)[0]: ln for ln in out.out.splitlines() if ': ' in ln}
     return code, lines, out.out, out.err
 
 
+# The car's map files, as a user gives them (`up replay` does not open them: the nodes do).
+CAR_MAPS = ('--param', 'pose.map_file=/maps/track.yaml',
+            '--param', 'topology_map.graph_file=/maps/track_graph.geojson')
+
+
+def _recording(bag, world='env1', seed=0):
+    """The collect.yaml `monet-ros collect` writes beside its bag (the part up replay reads)."""
+    boxes = len(load_world(world, seed=seed).boxes)
+    (bag / 'collect.yaml').write_text(yaml.safe_dump(
+        {'world': {'name': world, 'seed': seed, 'boxes': boxes}, 'config': {'world': world}}))
+    return bag
+
+
 def test_replay_of_a_collected_bag_needs_no_parameters(tmp_path, capsys):
-    """A sim recording (time from 0, no goal): sensors, pose seeded, bag time, no command."""
-    bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE, '/rc/command'])
-    code, lines, out, err = _printed(capsys, bag)
+    """A sim recording (time from 0, no goal): sensors, pose seeded, bag time, no command.
+
+    Its collect.yaml names the world (env1, the boxes of seed 3): pose and topology_map get it
+    as map files.
+    """
+    bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE,
+                                             '/rc/command']), seed=3)
+    code, lines, out, err = _printed(capsys, bag, map_dir=tmp_path / 'maps')
     assert code == 0, err
     replay = lines['replay']
     assert f'bag:={bag}' in replay and f'topics:={bringup.CAMERA},{bringup.SCAN}' in replay
@@ -158,15 +331,59 @@ def test_replay_of_a_collected_bag_needs_no_parameters(tmp_path, capsys):
     assert 'serial_bridge' not in out and '/rc/command' not in replay
     warnings = [ln for ln in err.splitlines() if 'warning' in ln]
     assert len(warnings) == 1 and bringup.GOAL in warnings[0]
+    pose, topology_map = _printed_args(out, 'pose'), _printed_args(out, 'topology_map')
+    assert pose['map_file'] == str(tmp_path / 'maps' / 'env1.yaml')
+    _check_map(pose['map_file'], load_world('env1', seed=3))
+    assert load_road_graph(topology_map['graph_file']).num_nodes == \
+        load_world('env1').road_graph().num_nodes
+    assert 'recorded world env1 seed 3' in out
+    # A map file the user gives wins; the other one still comes from the recording.
+    code, lines, out, err = _printed(capsys, bag, '--param', 'pose.map_file=/maps/track.yaml',
+                                     map_dir=tmp_path / 'maps2')
+    assert code == 0 and _printed_args(out, 'pose')['map_file'] == '/maps/track.yaml', err
+    assert _printed_args(out, 'topology_map')['graph_file'] == str(
+        tmp_path / 'maps2' / 'env1_graph.geojson')
+    # Recorded without /scan: only topology_map runs, on the recorded world's graph.
+    bag = _recording(_bag(tmp_path / 'no_scan', [bringup.CAMERA, bringup.POSE]))
+    code, lines, out, err = _printed(capsys, bag, map_dir=tmp_path / 'maps3')
+    assert code == 0 and 'pose' not in lines, err
+    assert _printed_args(out, 'topology_map')['graph_file'] == str(
+        tmp_path / 'maps3' / 'env1_graph.geojson')
+
+
+def test_replay_without_a_recorded_world_needs_the_map_files(tmp_path, capsys):
+    """A bag that names no world: the car's files by --param, or the recorded outputs played."""
+    bag = _bag(tmp_path / 'scan', [bringup.CAMERA, bringup.SCAN])
+    code, _, _, err = _printed(capsys, bag)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(lines) == 1, err
+    for text in ('--param pose.map_file=', '--param topology_map.graph_file=', 'collect.yaml',
+                 'monet-ros export-map WORLD --out DIR', str(bag)):
+        assert text in lines[0], (text, err)
+    code, lines, _, err = _printed(capsys, bag, *CAR_MAPS)
+    assert code == 0 and 'map_file:=/maps/track.yaml' in lines['pose'], err
+    # No recorded pose or /initialpose: pose waits for one, and says so.
+    assert any('warning' in ln and bringup.INITIAL_POSE in ln for ln in err.splitlines())
+    # Scan and pose, a graph but no map: the recorded pose is played instead of localising.
+    bag = _bag(tmp_path / 'pose', [bringup.CAMERA, bringup.SCAN, bringup.POSE])
+    code, lines, _, err = _printed(capsys, bag, *CAR_MAPS[2:])
+    assert code == 0 and 'pose' not in lines and 'topology_map' in lines, err
+    assert f'topics:={bringup.CAMERA},{bringup.POSE}' in lines['replay']
+    assert 'pose.map_file' in err
+    # Without the graph either, nothing left to render maps from.
+    code, _, _, err = _printed(capsys, bag)
+    assert code == 2 and 'topology_map.graph_file' in err and 'pose.map_file' in err
 
 
 def test_replay_goal_from_the_bag_or_the_command_line(tmp_path, capsys):
     """A recorded goal is played; --goal X,Y replaces it with the topology map's own goal."""
     bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.GOAL])
-    code, lines, _, err = _printed(capsys, bag)
-    assert code == 0 and bringup.GOAL in lines['replay'] and 'warning' not in err
+    code, lines, _, err = _printed(capsys, bag, *CAR_MAPS)
+    warnings = [ln for ln in err.splitlines() if 'warning' in ln]
+    assert code == 0 and bringup.GOAL in lines['replay'], err
+    assert len(warnings) == 1 and bringup.INITIAL_POSE in warnings[0], err   # only the start
     assert 'use_initial_pose' not in lines['pose']   # no recorded pose: pose's own default
-    code, lines, _, err = _printed(capsys, bag, '--goal', '12.5,-3')
+    code, lines, _, err = _printed(capsys, bag, '--goal', '12.5,-3', *CAR_MAPS)
     assert code == 0 and bringup.GOAL not in lines['replay'].split('topics:=')[1].split()[0]
     assert 'use_goal:=true' in lines['topology_map'] and 'goal_x:=12.5' in lines['topology_map']
     from monet_ros import cli
@@ -177,7 +394,7 @@ def test_replay_goal_from_the_bag_or_the_command_line(tmp_path, capsys):
 def test_replay_plays_recorded_outputs_where_an_input_is_missing(tmp_path, capsys):
     """Camera + pose (no scan): the pose node is left out and the recorded pose played."""
     bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.POSE])
-    code, lines, _, err = _printed(capsys, bag)
+    code, lines, _, err = _printed(capsys, bag, *CAR_MAPS[2:])
     assert code == 0 and 'pose' not in lines and 'topology_map' in lines
     assert f'topics:={bringup.CAMERA},{bringup.POSE}' in lines['replay']
     assert bringup.SCAN in err
@@ -200,7 +417,7 @@ def test_replay_warns_when_header_stamps_and_bag_time_disagree(tmp_path, capsys)
     """Stamps an hour from the receive times (recorded without sim time): one warning."""
     bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.GOAL],
                t0=10**18, header_offset_ns=-3600 * 10**9)
-    code, _, _, err = _printed(capsys, bag)
+    code, _, _, err = _printed(capsys, bag, *CAR_MAPS)
     assert code == 0 and '-3600.0 s' in err
 
 
@@ -208,14 +425,16 @@ def test_replay_user_parameters_win(tmp_path, capsys):
     """--param replay.topics=... and pose parameters override the plan."""
     bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE])
     code, lines, _, _ = _printed(capsys, bag, '--param', 'replay.topics=/scan',
-                                 '--param', 'pose.use_initial_pose=false')
+                                 '--param', 'pose.use_initial_pose=false', *CAR_MAPS)
     assert code == 0 and 'topics:=/scan ' in lines['replay'] + ' '
     assert 'use_initial_pose:=false' in lines['pose'] and 'initial_x' not in lines['pose']
 
 
 def _up(capsys, mode, *argv):
+    """`up MODE ARGV --print`: (exit code, {node: line}, stderr); sim's map files go away."""
     from monet_ros import cli
-    code = cli.main(['up', mode, *map(str, argv), '--print'])
+    with tempfile.TemporaryDirectory() as scratch:
+        code = cli.main(['up', mode, *map(str, argv), '--print', '--map-dir', scratch])
     out = capsys.readouterr()
     lines = {ln.split(':', 1)[0]: ln for ln in out.out.splitlines() if ': ' in ln}
     return code, lines, out.err
@@ -284,7 +503,7 @@ def test_misspelt_parameters_and_bad_overlays_are_one_line(capsys, tmp_path):
     assert code == 0 and f'--params-file {good}' in lines['sim'], err
     cases = []
     misspelt = tmp_path / 'misspelt.yaml'
-    misspelt.write_text('pose:\n  ros__parameters:\n    obstacle_cuont: 0\n')
+    misspelt.write_text('sim:\n  ros__parameters:\n    obstacle_cuont: 0\n')
     cases.append((['--overlay', misspelt], "unknown parameter 'obstacle_cuont' (did you mean "
                                            "'obstacle_count'?)"))
     wildcard = tmp_path / 'wildcard.yaml'

@@ -162,8 +162,9 @@ def test_a_misspelt_parameter_fails_start_up_naming_it(tmp_path, case):
         # declare_params on, a misspelling of it is not.
         last = _classes(MODULES['topology_map'])[-1]
         field = dataclasses.fields(last)[0]
-        name, params = 'topology_map', {field.name: _defaults(last)[field.name], 'wrold': 'x'}
-        expect = "topology_map: unknown parameter 'wrold' (did you mean 'world'?)"
+        name, params = 'topology_map', {field.name: _defaults(last)[field.name],
+                                        'grahp_file': 'x'}
+        expect = "topology_map: unknown parameter 'grahp_file' (did you mean 'graph_file'?)"
     with NodeProcess(name, params=params, params_file=params_file) as node:
         assert node.wait(timeout=60.0) == 1
     _fatal_one_line(node, expect)

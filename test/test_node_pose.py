@@ -1,12 +1,17 @@
-"""Pose node contract: simulated scans at known poses -> /localization/pose within 0.1 m."""
+"""Pose node contract: simulated scans at known poses -> /localization/pose within 0.1 m.
+
+The node reads only map files: the simulator world is given as `monet-ros export-map` writes
+it (a nav2 map_server YAML + PGM), the initial pose as parameters or /initialpose.
+"""
 import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+import pytest
 from sensor_msgs.msg import LaserScan
 
-from monet_ros.navigation.map_files import save_occupancy_map
+from monet_ros.navigation.map_files import save_map_server_map, save_occupancy_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.lidar import Lidar
@@ -63,7 +68,22 @@ def _wait_subscribed(probe, pub, timeout=20.0):
     return probe.wait_for(lambda: pub.get_subscription_count() > 0, timeout)
 
 
-def test_world_spawn_track_within_10cm():
+@pytest.fixture(scope='module')
+def env1_map(tmp_path_factory):
+    """env1 with the boxes of seed 0 as `monet-ros export-map env1` writes it (map_server)."""
+    grid = load_world('env1', seed=0).occupancy_grid(0.05)
+    return save_map_server_map(tmp_path_factory.mktemp('maps') / 'env1.yaml', grid.data,
+                               resolution=grid.resolution, origin=(grid.origin_x, grid.origin_y))
+
+
+def start_params(map_file, pose):
+    """The pose node's parameters for ``map_file``, starting at ``pose`` (x, y, yaw)."""
+    x, y, yaw = (float(v) for v in pose)
+    return {'map_file': str(map_file), 'use_initial_pose': True, 'initial_x': x,
+            'initial_y': y, 'initial_yaw': yaw}
+
+
+def test_spawn_track_within_10cm(env1_map):
     """From the world's spawn, scans along a path give poses within 0.1 m, stamped as the scans."""
     world = load_world('env1', seed=0)
     lidar = Lidar(world)
@@ -73,7 +93,8 @@ def test_world_spawn_track_within_10cm():
         probe.subscribe(PoseStamped, POSE, qos.SENSOR)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         pub = probe.publisher(LaserScan, '/scan', qos.SENSOR)
-        with NodeProcess('pose', params={'world': 'env1', 'seed': 0}) as node:
+        params = start_params(env1_map, world.spawn_pose('start'))
+        with NodeProcess('pose', params=params) as node:
             assert _wait_subscribed(probe, pub), node.output
             truth = _drive(probe, pub, lidar, poses)
             probe.wait_for(lambda: len(probe.messages(POSE)) >= 20, 20.0)
@@ -150,8 +171,11 @@ def test_missing_map_file_is_one_line(tmp_path):
     assert len(lines) == 1 and str(missing) in lines[0]
 
 
-def test_unknown_spawn_is_one_line():
-    """A spawn the world does not have is a start-up error naming it."""
-    with NodeProcess('pose', params={'spawn': 'nowhere'}) as node:
+def test_empty_map_file_is_one_line():
+    """Without a map file the node does not start: one line says what to give and how."""
+    with NodeProcess('pose') as node:
         assert node.wait(20.0) == 1
-    assert 'nowhere' in node.output and 'Traceback' not in node.output
+    lines = [ln for ln in node.output.splitlines() if ln.strip()]
+    assert len(lines) == 1, node.output
+    assert 'pose: map_file is empty' in lines[0]
+    assert 'monet-ros export-map WORLD --out DIR' in lines[0] and 'both files' in lines[0]

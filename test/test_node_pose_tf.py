@@ -6,10 +6,12 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+import pytest
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
+from monet_ros.navigation.map_files import save_map_server_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.camera import CameraParams
@@ -73,6 +75,21 @@ def _planar(m):
     return m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])
 
 
+@pytest.fixture(scope='module')
+def env1_map(tmp_path_factory):
+    """env1 with the boxes of seed 0 as `monet-ros export-map env1` writes it (map_server)."""
+    grid = load_world('env1', seed=0).occupancy_grid(0.05)
+    return save_map_server_map(tmp_path_factory.mktemp('maps') / 'env1.yaml', grid.data,
+                               resolution=grid.resolution, origin=(grid.origin_x, grid.origin_y))
+
+
+def _start_params(map_file, pose):
+    """The pose node on ``map_file``, starting at ``pose`` (x, y, yaw)."""
+    x, y, yaw = (float(v) for v in pose)
+    return {'map_file': str(map_file), 'use_initial_pose': True, 'initial_x': x,
+            'initial_y': y, 'initial_yaw': yaw}
+
+
 def _probe_with_inputs(probe):
     probe.subscribe(PoseStamped, POSE, qos.SENSOR)
     probe.subscribe(Odometry, ODOM, qos.SENSOR)
@@ -80,15 +97,16 @@ def _probe_with_inputs(probe):
     return probe.publisher(LaserScan, '/scan', qos.SENSOR)
 
 
-def test_odometry_and_tf_chain_compose_to_the_pose():
+def test_odometry_and_tf_chain_compose_to_the_pose(env1_map):
     """Each pose has an Odometry (map -> base_link) and a /tf chain composing to it (1e-6)."""
     world = load_world('env1', seed=0)
     lidar = Lidar(world)
     x0, y0, _ = world.spawn_pose('start')
+    params = _start_params(env1_map, world.spawn_pose('start'))
     poses = [(x0 + 0.04 * k, y0 + 0.005 * k, 0.01 * k) for k in range(15)]
     with Probe('pose_tf_probe') as probe:
         pub = _probe_with_inputs(probe)
-        with NodeProcess('pose', params={'world': 'env1', 'seed': 0}) as node:
+        with NodeProcess('pose', params=params) as node:
             assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output
             _drive(probe, pub, lidar, poses)
             probe.wait_for(lambda: len(probe.messages(POSE)) >= 10
@@ -124,18 +142,19 @@ def test_odometry_and_tf_chain_compose_to_the_pose():
     assert math.hypot(x, y) > 0.3
 
 
-def test_initialpose_jump_goes_to_map_odom():
+def test_initialpose_jump_goes_to_map_odom(env1_map):
     """A relocalisation moves map -> odom; odom -> base_link stays continuous across it."""
     world = load_world('env1', seed=0)
     lidar = Lidar(world)
     x0, y0, _ = world.spawn_pose('start')
+    params = _start_params(env1_map, world.spawn_pose('start'))
     start = [(x0 + 0.04 * k, y0, 0.0) for k in range(6)]
     far = (35.0, 8.0, 0.0)
     after = [(far[0] + 0.04 * k, far[1], 0.0) for k in range(6)]
     with Probe('pose_tf_probe') as probe:
         pub = _probe_with_inputs(probe)
         init = probe.publisher(PoseWithCovarianceStamped, '/initialpose', qos.COMMAND)
-        with NodeProcess('pose', params={'world': 'env1', 'seed': 0}) as node:
+        with NodeProcess('pose', params=params) as node:
             assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output
             assert probe.wait_for(lambda: init.get_subscription_count() > 0, 20.0)
             _drive(probe, pub, lidar, start)
@@ -163,12 +182,13 @@ def test_initialpose_jump_goes_to_map_odom():
     assert math.hypot(last_pose.x - after[-1][0], last_pose.y - after[-1][1]) < 0.1
 
 
-def test_tf_static_latched_mounts_as_configured():
+def test_tf_static_latched_mounts_as_configured(env1_map):
     """A late subscriber gets base_link -> laser and -> camera as the parameters say."""
     params = {'lidar_x_m': 0.12, 'lidar_y_m': -0.03, 'lidar_yaw_rad': 0.05, 'laser_z_m': 0.18,
               'laser_roll_rad': 0.01, 'laser_pitch_rad': -0.02,
               'camera_x_m': 0.3, 'camera_y_m': 0.02, 'camera_z_m': 0.21,
-              'camera_roll_rad': 0.0, 'camera_pitch_rad': 0.15, 'camera_yaw_rad': -0.1}
+              'camera_roll_rad': 0.0, 'camera_pitch_rad': 0.15, 'camera_yaw_rad': -0.1,
+              'map_file': str(env1_map)}
     # The frames must be those the scans and the images carry.
     assert SimParams().laser_frame_id == 'laser' and SimParams().camera_frame_id == 'camera'
     assert CameraParams().frame_id == 'camera'

@@ -1,13 +1,18 @@
-"""Topology-map node contract: pose + goal -> the renderer's exact image, replans, bad goals."""
+"""Topology-map node contract: pose + goal -> the renderer's exact image, replans, bad goals.
+
+The node reads only graph files: env1's road graph is given as `monet-ros export-map` writes it
+(a nav2_route GeoJSON), or as the project's graph YAML.
+"""
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+import pytest
 from sensor_msgs.msg import Image
 
-from monet_ros.navigation.map_files import save_road_graph
+from monet_ros.navigation.map_files import load_road_graph, save_nav2_route_graph, save_road_graph
 from monet_ros.navigation.topology_map import ego_pixel, render_topology_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -16,6 +21,14 @@ from ros_harness import NodeProcess, Probe
 
 MAP = '/topology_map'
 POSE = (3.0, 1.0, 0.0)          # env1 spawn 'start', heading east along the south corridor
+
+
+@pytest.fixture(scope='module')
+def env1_graph(tmp_path_factory):
+    """env1's road graph as `monet-ros export-map env1` writes it: (GeoJSON path, its graph)."""
+    path = save_nav2_route_graph(tmp_path_factory.mktemp('maps') / 'env1_graph.geojson',
+                                 load_world('env1').road_graph(), name='env1_graph')
+    return path, load_road_graph(path)
 
 
 def _status(probe):
@@ -95,14 +108,14 @@ def test_pose_and_goal_render_replan_and_reject(tmp_path):
     assert 'nearest road-graph node' in node.output   # logged as a warning too
 
 
-def test_no_goal_bad_and_stale_poses():
+def test_no_goal_bad_and_stale_poses(env1_graph):
     """Without a goal the map has roads and ego only; non-finite and stale poses give no map."""
-    graph = load_world('env1').road_graph()
+    graph_file, graph = env1_graph
     with Probe('topomap_probe') as probe:
         probe.subscribe(Image, MAP, qos.SENSOR)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         poses = probe.publisher(PoseStamped, '/localization/pose', qos.SENSOR)
-        with NodeProcess('topology_map', params={'world': 'env1'}) as node:
+        with NodeProcess('topology_map', params={'graph_file': str(graph_file)}) as node:
             assert probe.wait_for(lambda: poses.get_subscription_count() > 0, 20.0), node.output
             plain, _ = _map_for(probe, poses, POSE)
             np.testing.assert_array_equal(plain, render_topology_map(POSE, graph, None))
@@ -127,6 +140,16 @@ def test_missing_graph_file_is_one_line(tmp_path):
     assert len(lines) == 1 and str(missing) in lines[0]
 
 
+def test_empty_graph_file_is_one_line():
+    """Without a graph file the node does not start: one line says what to give and how."""
+    with NodeProcess('topology_map') as node:
+        assert node.wait(20.0) == 1
+    lines = [ln for ln in node.output.splitlines() if ln.strip()]
+    assert len(lines) == 1, node.output
+    assert 'topology_map: graph_file is empty' in lines[0]
+    assert 'monet-ros export-map WORLD --out DIR' in lines[0] and 'both files' in lines[0]
+
+
 def _covariance_pose_msg(probe, xy_yaw, stamp_ns=None):
     """An AMCL-like /amcl_pose message (PoseWithCovarianceStamped, frame map)."""
     plain = conv.pose_to_msg(*xy_yaw, stamp_ns=probe.node.get_clock().now().nanoseconds
@@ -138,9 +161,9 @@ def _covariance_pose_msg(probe, xy_yaw, stamp_ns=None):
     return msg
 
 
-def test_external_localiser_pose_with_covariance():
+def test_external_localiser_pose_with_covariance(env1_graph):
     """On AMCL's /amcl_pose (PoseWithCovarianceStamped, latched) the node renders maps too."""
-    graph = load_world('env1').road_graph()
+    graph_file, graph = env1_graph
     ahead = (POSE[0] + 4.0, POSE[1], 0.0)
     with Probe('topomap_probe') as probe:
         probe.subscribe(Image, MAP, qos.SENSOR)
@@ -148,7 +171,7 @@ def test_external_localiser_pose_with_covariance():
         # AMCL's last pose, published before the node starts: the latched QoS delivers it.
         latched = _covariance_pose_msg(probe, POSE)
         amcl.publish(latched)
-        params = {'world': 'env1', 'pose_topic': '/amcl_pose', 'pose_qos': 'latched',
+        params = {'graph_file': str(graph_file), 'pose_topic': '/amcl_pose', 'pose_qos': 'latched',
                   'pose_type': 'geometry_msgs/msg/PoseWithCovarianceStamped',
                   'max_pose_age_s': 0.0}
         with NodeProcess('topology_map', params=params) as node:
@@ -173,13 +196,13 @@ def test_external_localiser_pose_with_covariance():
     assert '/amcl_pose' in node.output
 
 
-def test_odometry_pose_type():
+def test_odometry_pose_type(env1_graph):
     """nav_msgs/Odometry in the map frame (e.g. the pose node's /localization/odometry) works."""
-    graph = load_world('env1').road_graph()
+    graph_file, graph = env1_graph
     with Probe('topomap_probe') as probe:
         probe.subscribe(Image, MAP, qos.SENSOR)
         pub = probe.publisher(Odometry, '/localization/odometry', qos.SENSOR)
-        params = {'world': 'env1', 'pose_topic': '/localization/odometry',
+        params = {'graph_file': str(graph_file), 'pose_topic': '/localization/odometry',
                   'pose_type': 'nav_msgs/Odometry'}
         with NodeProcess('topology_map', params=params) as node:
             assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output

@@ -4,7 +4,8 @@ the sim's scans. One short straight held-out scenario must end in success.
 
 The nodes are those of `monet-ros up sim` with its own wiring (bringup.MODE_PARAMS): the bridge
 takes the virtual Arduino's pty from the latched /sim/serial_port, opens only pseudo-terminals,
-and is armed from the start. Nothing here touches the port.
+and is armed from the start. Nothing here touches the port. pose and topology_map get the sim's
+world as map files, as `up sim` exports them (no random boxes: the scenarios place their own).
 
 Two drivers: the shipped reference checkpoint (monet + interpreter; skipped until
 monet_ros/reference/monet_ref.pt exists), and a scripted probe that steers along the corridor
@@ -49,9 +50,6 @@ def _params(scenarios, name, extra):
     params = {
         'sim': {'world': 'heldout', 'scenarios': scenarios, 'scenario_names': name,
                 'settle_s': 1.5, 'exit_when_done': True},
-        # The held-out scenarios remove the world's random boxes: so does the pose node's map.
-        'pose': {'world': 'heldout', 'obstacle_count': 0},
-        'topology_map': {'world': 'heldout'},
     }
     for node, values in (extra or {}).items():
         params.setdefault(node, {}).update(values)
@@ -71,7 +69,8 @@ def run_closed_loop(tmp_path, *, nodes, scenarios='heldout', name=SCENARIO, driv
     its command there). Everything started is stopped on the way out, also on failure.
     """
     params = _params(scenarios, name, extra)
-    specs = [s for s in bringup.node_specs('sim', params=params) if s.name in nodes]
+    specs = [s for s in bringup.node_specs('sim', params=params, map_dir=tmp_path / 'maps')
+             if s.name in nodes]
     assert [s.name for s in specs] == [n for n in bringup.MODES['sim'] if n in nodes]
     bridge = next(s.cmd for s in specs if s.name == 'serial_bridge')
     assert 'port_topic:=/sim/serial_port' in bridge and 'require_pty:=true' in bridge

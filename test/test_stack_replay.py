@@ -10,10 +10,15 @@ decision for at least 95% of its camera frames:
 - a bag of camera + scan laid out as ROS's C++ recorder writes MCAP (test/rosbag2_files.py:
   zstd chunks, channels written before their first message, a summary-only topic, /rosout and a
   service-event topic beside the sensors), stamped three hours ago.
-The drives start in world env1 with its boxes of seed 0, as the pose node assumes by default.
+The drives are in world env1 with its boxes of seed 0. The collect bag names that world in its
+collect.yaml, so `up replay` exports it for pose and topology_map by itself; the car's bags name
+none, so they are given env1's map files as a user gives the car's: written by `monet-ros
+export-map env1`, passed as --param pose.map_file and topology_map.graph_file (and, for the bag
+without a recorded pose, the start pose).
 """
 import math
 import pathlib
+import subprocess
 import sys
 import time
 
@@ -46,7 +51,7 @@ DEEP_BEST_EFFORT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFF
 
 
 def _collect(path, seed):
-    """20 s of expert driving in env1 (boxes of seed 0, as pose assumes by default)."""
+    """20 s of expert driving in env1 (boxes of seed 0; collect.yaml names them)."""
     cfg = col.load_collect_config(overrides={'minutes': SECONDS / 60.0, 'fsync': False,
                                              'seed': seed, 'world_seed': 0})
     col.collect(cfg, path)
@@ -149,6 +154,23 @@ def drives(tmp_path_factory):
     return _Drives(tmp_path_factory.mktemp('stack_replay'))
 
 
+@pytest.fixture(scope='module')
+def car_maps(tmp_path_factory):
+    """--param arguments for env1's map files (boxes of seed 0), from `monet-ros export-map`."""
+    out = tmp_path_factory.mktemp('maps')
+    subprocess.run([*_monet_ros(), 'export-map', 'env1', '--out', str(out)], check=True)
+    return ['--param', f'pose.map_file={out / "env1.yaml"}',
+            '--param', f'topology_map.graph_file={out / "env1_graph.geojson"}']
+
+
+def _start_params():
+    """The cpp bag holds no pose: pose starts at env1's 'start' spawn, where its drive starts."""
+    from monet_ros.sim.world import load_world
+    x, y, yaw = (float(v) for v in load_world('env1').spawn_pose('start'))
+    return ['--param', 'pose.use_initial_pose=true', '--param', f'pose.initial_x={x}',
+            '--param', f'pose.initial_y={y}', '--param', f'pose.initial_yaw={yaw}']
+
+
 def _monet_ros():
     """The installed ``monet-ros`` command beside this interpreter (as the README runs it)."""
     exe = pathlib.Path(sys.executable).parent / 'monet-ros'
@@ -158,16 +180,18 @@ def _monet_ros():
 
 
 @pytest.mark.parametrize('kind', ['collect', 'car', 'cpp'])
-def test_up_replay_decides_nearly_every_frame(drives, kind):
+def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
     """``monet-ros up replay BAG``: >= 95% of frames get probabilities, entropy, label, command."""
     d = drives[kind]
+    extra = {'collect': [], 'car': car_maps, 'cpp': car_maps + _start_params()}[kind]
     with Probe(f'replay_probe_{kind}') as probe:
         for msg_type, topic in ((Float32MultiArray, PROB), (Float32, ENT), (String, LABEL),
                                 (TwistStamped, CMD)):
             probe.subscribe(msg_type, topic, DEEP_RELIABLE)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         probe.subscribe(PoseStamped, POSE, DEEP_BEST_EFFORT)
-        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag'])]) as up:
+        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
+                                    *extra]) as up:
             code = up.wait(SECONDS + 180.0)
         text = up.output
         # The stack's last outputs were sent before the supervisor stopped it; let them land.
@@ -196,6 +220,7 @@ def test_up_replay_decides_nearly_every_frame(drives, kind):
     assert all(0.0 <= m.data <= math.log(len(CLASSES)) + 1e-6 for m in ents)
     assert {m.data for m in labels} <= set(CLASSES)
     if kind == 'collect':
+        assert 'on the recorded world env1 seed 0' in text, text[-4000:]
         # The stack localised itself from the scans: its poses match the recorded ones.
         truth = d['poses']
         errors = [math.hypot(x - truth[s][0], y - truth[s][1]) for x, y, _, s in

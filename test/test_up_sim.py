@@ -4,10 +4,13 @@ The bridge finds the virtual Arduino by itself (the latched /sim/serial_port) an
 shipped monet_ref.onnx and decoder.json (fitted on monet_ref.pt) publish decisions with the
 default binding check on; Ctrl-C (SIGINT to `monet-ros up` alone, as a terminal sends it: the
 nodes run in their own sessions) ends it with status 0 and no traceback, whether the nodes are
-running or still starting.
+running or still starting. The sim world's map files, in a temporary folder while it runs, are
+gone after it.
 """
 import json
 import os
+import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -74,6 +77,9 @@ def _assert_clean_stop(up, status):
     assert 'Ctrl-C, stopping all nodes' in text, text[-4000:]
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text[-6000:]
     assert '[FATAL]' not in text and 'ignored SIGTERM' not in text, text[-4000:]
+    # The map files up sim wrote for pose and topology_map went with the run.
+    for folder in re.findall(r'localising on map file (\S+)/[^/\s]+\.yaml', text):
+        assert not pathlib.Path(folder).exists(), folder
 
 
 def test_up_sim_drives_the_virtual_board_decides_and_stops_cleanly():
@@ -92,6 +98,9 @@ def test_up_sim_drives_the_virtual_board_decides_and_stops_cleanly():
             assert 'pseudo-terminals only' in up.output
             assert probe.wait_for(lambda: len(probe.messages('/monet/decision/stamped')) >= 3,
                                   120.0), up.output[-4000:]
+            # pose localises on the sim world's exported map, from the sim's spawn.
+            assert re.search(r'localising on map file \S+/env1\.yaml, at the initial pose',
+                             up.output), up.output[-4000:]
             record = json.loads(probe.messages('/monet/decision/stamped')[-1].data)
             assert record['label'] in ('ST', 'LT', 'RT', 'CA') and record['stamp_ns'] > 0
             status = up.ctrl_c()

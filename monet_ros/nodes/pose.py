@@ -1,9 +1,11 @@
 """Pose node: /scan matched against a known occupancy map -> the car's pose, odometry and TF.
 
-The map is a simulator world's occupancy grid (world + seed) or a map file
-(monet_ros/navigation/map_files.py); the matcher is navigation.localisation.ScanLocaliser, run
-in one worker thread on the newest scan. The initial pose comes from parameters, the world's
-spawn, or /initialpose.
+The map is a map file, ``map_file``: a nav2 map_server YAML or the project's grid YAML
+(monet_ros/navigation/map_files.py). The node knows no simulator: ``monet-ros export-map WORLD
+--out DIR`` writes a simulator world as such a file, and ``monet-ros up sim`` does so for the
+world the sim node runs. The matcher is navigation.localisation.ScanLocaliser, run in one worker
+thread on the newest scan. The initial pose comes from parameters (use_initial_pose, initial_x,
+initial_y, initial_yaw) or /initialpose.
 
 Each localised scan gives, all with the scan's stamp:
 
@@ -39,7 +41,7 @@ from tf2_msgs.msg import TFMessage
 
 from monet_ros.handoff import LatestWorker
 from monet_ros.navigation.localisation import (between, compose, LocalisationConfig,
-                                               OccupancyMap, ScanLocaliser)
+                                               ScanLocaliser)
 from monet_ros.navigation.map_files import load_occupancy_map, MapFileError
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -63,22 +65,11 @@ OPTICAL_RPY = (-math.pi / 2.0, 0.0, -math.pi / 2.0)
 class PoseParams:
     """Where the map and the initial pose come from (LocalisationConfig tunes the matcher)."""
 
-    world: str = field(default='env1', metadata=param(
-        'Simulator world whose occupancy grid is the map (unused with map_file)'))
-    seed: int = field(default=0, metadata=param(
-        "World seed (box obstacles); must equal the sim node's", range=(0, 2**31 - 1)))
-    obstacle_count: int = field(default=-1, metadata=param(
-        "Boxes in the world (-1: as the world file says); must equal the sim node's",
-        range=(-1, 1000)))
-    map_resolution: float = field(default=0.05, metadata=param(
-        'Cell size of the grid rasterised from the world, metres', range=(0.005, 1.0)))
     map_file: str = field(default='', metadata=param(
-        'Map YAML: nav2 map_server (image, e.g. from slam_toolbox or map_saver_cli) or the '
-        "project's (grid .npy); when set the world is not used"))
-    spawn: str = field(default='start', metadata=param(
-        'World spawn used as the initial pose (empty: none; ignored with map_file)'))
+        'Map YAML, required: nav2 map_server (image, e.g. from slam_toolbox or map_saver_cli) '
+        "or the project's (grid .npy); monet-ros export-map writes a simulator world's"))
     use_initial_pose: bool = field(default=False, metadata=param(
-        'Start at initial_x, initial_y, initial_yaw instead of a spawn'))
+        'Start at initial_x, initial_y, initial_yaw (else wait for /initialpose)'))
     initial_x: float = field(default=0.0, metadata=param('Initial x in the map frame, m'))
     initial_y: float = field(default=0.0, metadata=param('Initial y in the map frame, m'))
     initial_yaw: float = field(default=0.0, metadata=param('Initial yaw, rad (CCW from x)'))
@@ -237,30 +228,20 @@ class PoseNode(Node):
         state = 'at the initial pose' if initial is not None else 'waiting for /initialpose'
         self.get_logger().info(f'localising on {source}, {state}')
 
-    def _load_map(self, p):
-        if p.map_file:
-            try:
-                occupancy = load_occupancy_map(p.map_file)
-            except MapFileError as exc:
-                raise StartupError(f'pose: {exc}') from None
-            initial = (p.initial_x, p.initial_y, p.initial_yaw) if p.use_initial_pose else None
-            return occupancy, initial, f'map file {p.map_file}'
-        from monet_ros.sim.world import load_world
-        overrides = {'obstacles': {'total': p.obstacle_count}} if p.obstacle_count >= 0 else None
+    @staticmethod
+    def _load_map(p):
+        if not p.map_file.strip():
+            raise StartupError(
+                'pose: map_file is empty: give the map YAML (nav2 map_server or the '
+                "project's), e.g. -p map_file:=$HOME/maps/track.yaml; `monet-ros export-map "
+                'WORLD --out DIR` writes a simulator world as both files (DIR/WORLD.yaml for '
+                'map_file, DIR/WORLD_graph.geojson for graph_file)')
         try:
-            world = load_world(p.world, seed=p.seed, overrides=overrides)
-        except (OSError, ValueError) as exc:
-            raise StartupError(f'pose: world {p.world!r}: {exc}') from None
-        occupancy = OccupancyMap.from_occupancy_grid(world.occupancy_grid(p.map_resolution))
-        initial = None
-        if p.use_initial_pose:
-            initial = (p.initial_x, p.initial_y, p.initial_yaw)
-        elif p.spawn:
-            try:
-                initial = tuple(world.spawn_pose(p.spawn))
-            except KeyError as exc:
-                raise StartupError(f'pose: {exc.args[0]}') from None
-        return occupancy, initial, f'world {world.name} seed {p.seed}'
+            occupancy = load_occupancy_map(p.map_file)
+        except MapFileError as exc:
+            raise StartupError(f'pose: {exc}') from None
+        initial = (p.initial_x, p.initial_y, p.initial_yaw) if p.use_initial_pose else None
+        return occupancy, initial, f'map file {p.map_file}'
 
     def _static_transforms(self, loc_cfg):
         """Return base_link -> laser and -> camera in one message, as tf2's static broadcaster."""

@@ -197,8 +197,8 @@ class SimNode(Node):
             if written_for != world.name:
                 raise StartupError(
                     f'sim: scenarios {p.scenarios!r} are written for world {written_for!r}, '
-                    f'not {world.name!r}: set world:={written_for} (on the pose and '
-                    'topology_map nodes too)')
+                    f'not {world.name!r}: set world:={written_for} (up sim gives pose and '
+                    'topology_map that world as map files)')
             scenarios = load_scenarios(p.scenarios, world, p.seed, tasks=tasks)
         except (OSError, ValueError) as exc:
             raise StartupError(f'sim: scenarios {p.scenarios!r}: {exc}') from None

@@ -1,5 +1,10 @@
 """Topology-map node: pose + road graph + /route/goal -> /topology_map (rgb8 64x64, ego-centric).
 
+The road graph is a graph file, ``graph_file``: a nav2_route GeoJSON or the project's YAML
+(monet_ros/navigation/map_files.py). The node knows no simulator: ``monet-ros export-map WORLD
+--out DIR`` writes a simulator world's graph, and ``monet-ros up sim`` does so for the world
+the sim node runs.
+
 The goal snaps to the nearest graph node and the route is planned and tracked by
 navigation.route_tracker; navigation.topology_map renders one map per pose, stamped with the
 pose's stamp so the inference node can pair it with the camera frame.
@@ -46,11 +51,9 @@ POSE_QOS = ('sensor', 'latched')
 class TopologyMapParams:
     """Where the road graph comes from and which frames and stamps are accepted."""
 
-    world: str = field(default='env1', metadata=param(
-        'Simulator world whose road graph is used (unused with graph_file)'))
     graph_file: str = field(default='', metadata=param(
-        "Road graph: a nav2_route GeoJSON or the project's YAML (nodes, edges); when set the "
-        'world is not used'))
+        "Road graph, required: a nav2_route GeoJSON or the project's YAML (nodes, edges); "
+        "monet-ros export-map writes a simulator world's"))
     pose_topic: str = field(default=POSE_TOPIC, metadata=param(
         'Pose source: /localization/pose (pose node) or an external localiser, e.g. /amcl_pose'))
     pose_type: str = field(default='geometry_msgs/PoseStamped', metadata=param(
@@ -123,18 +126,18 @@ class TopologyMapNode(Node):
             raise StartupError('topology_map: pose_topic is empty')
         return POSE_TYPES[name]
 
-    def _load_graph(self, p):
-        if p.graph_file:
-            try:
-                return load_road_graph(p.graph_file), f'graph file {p.graph_file}'
-            except MapFileError as exc:
-                raise StartupError(f'topology_map: {exc}') from None
-        from monet_ros.sim.world import load_world
+    @staticmethod
+    def _load_graph(p):
+        if not p.graph_file.strip():
+            raise StartupError(
+                'topology_map: graph_file is empty: give the road graph (a nav2_route GeoJSON '
+                "or the project's YAML), e.g. -p graph_file:=$HOME/maps/track_graph.geojson; "
+                '`monet-ros export-map WORLD --out DIR` writes a simulator world as both files '
+                '(DIR/WORLD_graph.geojson for graph_file, DIR/WORLD.yaml for map_file)')
         try:
-            world = load_world(p.world)
-        except (OSError, ValueError) as exc:
-            raise StartupError(f'topology_map: world {p.world!r}: {exc}') from None
-        return world.road_graph(), f'world {world.name}'
+            return load_road_graph(p.graph_file), f'graph file {p.graph_file}'
+        except MapFileError as exc:
+            raise StartupError(f'topology_map: {exc}') from None
 
     def _frame_ok(self, msg, what):
         frame = msg.header.frame_id

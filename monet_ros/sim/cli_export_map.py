@@ -18,7 +18,7 @@ def add_arguments(parser):
     parser.add_argument('--obstacle-count', type=int, default=-1,
                         help='boxes in the world (-1: as the world file says)')
     parser.add_argument('--resolution', type=float, default=0.05,
-                        help="metres per pixel (0.05, as the pose node's map_resolution)")
+                        help='metres per pixel (0.05, as up sim writes its maps)')
 
 
 def run(args):
