@@ -17,7 +17,6 @@ import pathlib
 import time
 
 import numpy as np
-import pytest
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
@@ -156,51 +155,22 @@ def test_scripted_driver_reaches_the_goal_through_the_bridge(tmp_path):
           f'deviation {row["max_deviation_m"]:.3f} m')
 
 
-@pytest.mark.skipif(not REFERENCE.is_file(),
-                    reason=f'no reference checkpoint yet ({REFERENCE.relative_to(ROOT)} is '
-                           'being trained by the lead)')
 def test_reference_model_reaches_the_goal(tmp_path):
     """The whole sim stack with the shipped reference MoNet driving: success, labels published.
 
     With the shipped decoder this is the default `up sim` (no model or decoder parameter).
     """
     from monet_ros.hashing import file_sha256
-    from monet_ros.interpret.decoder import fit_decoder
-    from monet_ros.training.checkpoint import load_checkpoint, model_config_of
-    if reference.SUMS.is_file() and REFERENCE.name in reference.recorded_sums():
-        reference.verify([REFERENCE.name])       # a corrupted or swapped file fails here
-    sha = file_sha256(REFERENCE)
-    decoder = _reference_decoder(sha)
-    if decoder is None:
-        # No shipped decoder for this checkpoint: one on synthetic latents of its size (the
-        # labels are then meaningless, the interpreter still runs in the loop).
-        dim = model_config_of(load_checkpoint(REFERENCE, sha), REFERENCE).latent_dim
-        rng = np.random.default_rng(0)
-        classes = ('ST', 'LT', 'RT', 'CA')
-        x = np.concatenate([rng.normal(3.0 * k, 1.0, (20, dim)) for k in range(4)])
-        decoder = tmp_path / 'decoder.json'
-        fit_decoder(x, np.repeat(classes, 20), checkpoint_sha256=sha, classes=classes,
-                    c_grid=(1.0,), n_folds=2).save(decoder)
-    if decoder == reference.DECODER and reference.ONNX.is_file():
-        # The shipped pair as `up sim` runs it by default: monet on monet_ref.onnx, the decoder
-        # fitted on monet_ref.pt. The monet node announces the checkpoint SHA-256 its export
-        # records, so the interpreter's default binding check passes and labels come out.
-        extra = {}
-    else:
-        extra = {'monet': {'model_path': str(REFERENCE), 'model_sha256': sha},
-                 'interpreter': {'decoder_path': str(decoder), 'checkpoint_sha256': sha}}
-    run = run_closed_loop(tmp_path, nodes=bringup.MODES['sim'], extra=extra, timeout_s=85.0)
+    from monet_ros.interpret.decoder import load_decoder
+    # A corrupted or swapped file fails here; so does a decoder fitted on another checkpoint
+    # (no stand-in decoder: the test drives exactly what `up sim` ships).
+    reference.verify([REFERENCE.name, reference.ONNX.name, reference.DECODER.name])
+    load_decoder(reference.DECODER, file_sha256(REFERENCE))
+    # The shipped pair as `up sim` runs it by default: monet on monet_ref.onnx, the decoder
+    # fitted on monet_ref.pt. The monet node announces the checkpoint SHA-256 its export
+    # records, so the interpreter's default binding check passes and labels come out.
+    run = run_closed_loop(tmp_path, nodes=bringup.MODES['sim'], extra={}, timeout_s=85.0)
     row = _check_success(run, SCENARIO, 10.0)
     assert run['labels'], run['output'][-3000:]
     print(f'reference closed loop: {row["time_s"]:.2f} s, max deviation '
           f'{row["max_deviation_m"]:.3f} m')
-
-
-def _reference_decoder(sha):
-    """The shipped decoder.json if it was fitted on this checkpoint, else None."""
-    from monet_ros.interpret.decoder import DecoderError, load_decoder
-    try:
-        load_decoder(reference.DECODER, sha)
-    except DecoderError:
-        return None
-    return reference.DECODER
