@@ -12,12 +12,16 @@ import sys
 SUBCOMMANDS = {
     'bench-model': ('monet_ros.model.profile',
                     'Benchmark the MoNet variants: parameters, FLOPs, latency'),
+    'bench': ('monet_ros.bench',
+              'Time the onboard pieces (model backends incl. int8, localisation, map, decoder, '
+              'replay) beside their baselines; table + JSON'),
     'fit-decoder': ('monet_ros.interpret.cli_fit_decoder',
                     'Fit the latent-decision -> task-probability decoder (SVM + Platt) to JSON'),
     'train': ('monet_ros.training.cli_train',
               'Train a network (MoNet or a variant) on synthetic data or dataset shards'),
     'export-onnx': ('monet_ros.training.cli_export',
-                    'Export a checkpoint to ONNX and check it against torch'),
+                    'Export a checkpoint to ONNX and check it against torch; --int8 also '
+                    'quantises it (static, calibrated on dataset frames)'),
     'collect': ('monet_ros.sim.cli_collect',
                 'Drive the expert in the simulator and record a rosbag2 (sim time)'),
     'build-dataset': ('monet_ros.training.cli_build_dataset',

@@ -1,11 +1,18 @@
-"""ROS-free inference core: Policy on checkpoints and ONNX exports, and stamp matching of maps."""
+"""ROS-free inference core: Policy on checkpoints, ONNX exports and engines; map stamp matching."""
+import ast
+import pathlib
+import shutil
+import sys
+import types
+
 import numpy as np
 import pytest
 import torch
 
 from monet_ros.interpret.saliency import saliency_maps
+from monet_ros.model import inference
 from monet_ros.model.config import ModelConfig
-from monet_ros.model.inference import MapBuffer, Policy, PolicyError
+from monet_ros.model.inference import MapBuffer, Policy, PolicyError, TENSORRT_MISSING
 from monet_ros.model.network import build_model
 from monet_ros.sensors.preprocess import preprocess_image
 from monet_ros.hashing import file_sha256
@@ -115,7 +122,10 @@ def test_load_failures_name_the_file(files, tmp_path):
         assert Policy.load(path, expected_sha256=file_sha256(path).upper()).sha256 == \
             file_sha256(path)
     with pytest.raises(PolicyError, match='backend'):
-        Policy.load(ckpt, backend='tensorrt')
+        Policy.load(ckpt, backend='tflite')
+    for path in (ckpt, onnx_path):
+        with pytest.raises(PolicyError, match='loads a serialized TensorRT engine'):
+            Policy.load(path, backend='tensorrt')
 
 
 def test_map_buffer_nearest_within_tolerance():
@@ -135,3 +145,151 @@ def test_map_buffer_nearest_within_tolerance():
     assert len(buf) == 3 and buf.nearest(300, 0) == (300, 'again')
     with pytest.raises(ValueError):
         MapBuffer(capacity=0)
+
+
+def test_tensorrt_backend_refuses_cleanly_without_tensorrt(files, tmp_path, monkeypatch):
+    """Without the tensorrt package an engine is one PolicyError line naming file and package."""
+    monkeypatch.setitem(sys.modules, 'tensorrt', None)  # import tensorrt -> ImportError
+    engine = tmp_path / 'm.engine'
+    engine.write_bytes(b'not built here')
+    for path, backend in ((engine, 'auto'), (engine, 'tensorrt'), (tmp_path / 'm.plan', 'auto'),
+                          (tmp_path / 'absent.engine', 'tensorrt')):
+        with pytest.raises(PolicyError) as info:
+            Policy.load(path, backend=backend)
+        text = str(info.value)
+        assert text == f'{path}: {TENSORRT_MISSING}' and '\n' not in text
+    assert 'tensorrt' in TENSORRT_MISSING and 'not installed here' in TENSORRT_MISSING
+
+
+def test_inference_module_never_imports_tensorrt_at_import_time():
+    """The tensorrt package is imported inside the loader only, never at module level."""
+    tree = ast.parse(pathlib.Path(inference.__file__).read_text())
+    top = [n for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))]
+    names = [a.name for n in top for a in n.names] + [n.module for n in top
+                                                      if isinstance(n, ast.ImportFrom)]
+    assert not any(name and name.split('.')[0] == 'tensorrt' for name in names)
+
+
+# ----- a stand-in TensorRT, so the runner's buffer handling runs here -------------------------
+class _FakeCuda:
+    """Host bytearrays in place of device memory, with the _CudaRuntime interface."""
+
+    def __init__(self):
+        self.memory, self.next = {}, 1
+
+    def malloc(self, nbytes):
+        self.next += 1
+        self.memory[self.next] = bytearray(nbytes)
+        return self.next
+
+    def free(self, ptr):
+        del self.memory[ptr]
+
+    def stream(self):
+        return 7
+
+    def synchronize(self, stream):
+        assert stream == 7
+
+    def to_device(self, ptr, array):
+        self.memory[ptr][:array.nbytes] = array.tobytes()
+
+    def to_host(self, array, ptr):
+        array[...] = np.frombuffer(bytes(self.memory[ptr][:array.nbytes]),
+                                   array.dtype).reshape(array.shape)
+
+
+def _fake_tensorrt(onnx_path, cuda_box):
+    """A module with the TensorRT 8.5+ names the runner uses, executing the ONNX file in ORT."""
+    import onnxruntime
+    session = onnxruntime.InferenceSession(str(onnx_path), providers=['CPUExecutionProvider'])
+    inputs = [i.name for i in session.get_inputs()]
+    outputs = [o.name for o in session.get_outputs()]
+
+    class Context:
+        def __init__(self):
+            self.shapes, self.addresses = {}, {}
+
+        def set_input_shape(self, name, shape):
+            self.shapes[name] = tuple(shape)
+            return True
+
+        def _run(self):
+            cuda = cuda_box[0]
+            feed = {}
+            for name in inputs:
+                n = int(np.prod(self.shapes[name])) * 4
+                feed[name] = np.frombuffer(bytes(cuda.memory[self.addresses[name]][:n]),
+                                           np.float32).reshape(self.shapes[name])
+            return dict(zip(outputs, session.run(None, feed)))
+
+        def get_tensor_shape(self, name):
+            zeros = {k: np.zeros(v, np.float32) for k, v in self.shapes.items()}
+            return session.run([name], zeros)[0].shape
+
+        def set_tensor_address(self, name, ptr):
+            self.addresses[name] = ptr
+
+        def execute_async_v3(self, stream):
+            for name, value in self._run().items():
+                cuda_box[0].to_device(self.addresses[name], np.ascontiguousarray(value))
+            return True
+
+    class Engine:
+        num_io_tensors = len(inputs) + len(outputs)
+
+        def get_tensor_name(self, i):
+            return (inputs + outputs)[i]
+
+        def get_tensor_mode(self, name):
+            return trt.TensorIOMode.INPUT if name in inputs else trt.TensorIOMode.OUTPUT
+
+        def get_tensor_dtype(self, name):
+            return 'float32'
+
+        def create_execution_context(self):
+            return Context()
+
+    class Runtime:
+        def __init__(self, logger):
+            self.logger = logger
+
+        def deserialize_cuda_engine(self, data):
+            return Engine() if data == b'fake engine' else None
+
+    trt = types.ModuleType('tensorrt')
+    trt.Logger = type('Logger', (), {'WARNING': 2, '__init__': lambda self, level: None})
+    trt.Runtime = Runtime
+    trt.TensorIOMode = types.SimpleNamespace(INPUT='input', OUTPUT='output')
+    trt.nptype = np.dtype
+    return trt
+
+
+def test_tensorrt_runner_matches_onnx_with_a_stand_in_engine(files, tmp_path, monkeypatch):
+    """With a stand-in tensorrt module the engine path gives the ONNX outputs and metadata."""
+    _, ckpt, onnx_path = files
+    engine = tmp_path / 'm.engine'
+    engine.write_bytes(b'fake engine')
+    cuda_box = []
+
+    def fake_cuda():
+        cuda_box.append(_FakeCuda())
+        return cuda_box[0]
+
+    monkeypatch.setitem(sys.modules, 'tensorrt', _fake_tensorrt(onnx_path, cuda_box))
+    monkeypatch.setattr(inference, '_CudaRuntime', fake_cuda)
+    with pytest.raises(PolicyError, match='needs the ONNX file it was built from beside it'):
+        Policy.load(engine)
+    shutil.copy(onnx_path, tmp_path / 'm.onnx')
+    policy = Policy.load(engine)
+    reference = Policy.load(onnx_path)
+    assert policy.backend == 'tensorrt' and policy.checkpoint_sha256 == file_sha256(ckpt)
+    assert policy.sha256 == file_sha256(engine)
+    for seed in range(2):
+        a, b = reference(*_inputs(seed)), policy(*_inputs(seed))
+        np.testing.assert_allclose(a.action, b.action, atol=1e-6)
+        np.testing.assert_allclose(a.latent_decision, b.latent_decision, atol=1e-6)
+        np.testing.assert_allclose(a.attention, b.attention, atol=1e-6)
+    engine.write_bytes(b'corrupt')
+    with pytest.raises(PolicyError, match='cannot deserialize'):
+        Policy.load(engine)

@@ -12,15 +12,12 @@ import torch
 from torch import nn
 
 import monet_ros
+# The graph's I/O contract lives with the runtime that checks it (the car needs no torch).
+from monet_ros.model.inference import INPUT_NAMES, output_names
 
-INPUT_NAMES = ('image', 'topology_map')
 DEFAULT_OPSET = 17
-
-
-def output_names(model_cfg):
-    """Return the graph's output names for a model config (z_c in place of h_d for vitnet)."""
-    second = 'latent_decision' if model_cfg.has_planning else 'z_c'
-    return ('action', second, 'attention')
+__all__ = ['DEFAULT_OPSET', 'INPUT_NAMES', 'ExportWrapper', 'compare_with_torch', 'example_inputs',
+           'export_onnx', 'output_names']
 
 
 class ExportWrapper(nn.Module):
