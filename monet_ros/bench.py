@@ -264,7 +264,7 @@ def _model_files(settings, tmp):
         recorded = Policy.load(beside, backend='onnx').checkpoint_sha256
         if recorded == file_sha256(ckpt):
             return ckpt, beside, f'{beside} (records this checkpoint)'
-    from monet_ros.training.checkpoint import load_model
+    from monet_ros.model.checkpoint import load_model
     from monet_ros.training.export_onnx import export_onnx
     model, _ = load_model(ckpt)
     out = pathlib.Path(tmp) / 'model.onnx'
@@ -304,7 +304,7 @@ def model_section(settings):
             'onnx_int8': network(int8),
             'preprocess': lambda i: fp32.prepare(*raw[i % len(raw)]),
         }, settings)
-    from monet_ros.training.checkpoint import load_model
+    from monet_ros.model.checkpoint import load_model
     flops, conv_flops = model_flops(load_model(ckpt)[0], cfg)
     rates = gemm_rates(threads)
     fp32_rate = max(rates['torch_fp32_gflops'], rates['onnxruntime_fp32_gflops'])

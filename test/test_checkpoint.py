@@ -8,9 +8,9 @@ import torch
 
 from monet_ros.hashing import file_sha256
 from monet_ros.model.config import ModelConfig
+from monet_ros.model.checkpoint import (CHECKPOINT_VERSION, CheckpointError, load_checkpoint,
+                                        load_model, make_checkpoint, save_checkpoint)
 from monet_ros.model.network import build_model
-from monet_ros.training.checkpoint import (CHECKPOINT_VERSION, CheckpointError, load_checkpoint,
-                                           load_model, make_checkpoint, save_checkpoint)
 from monet_ros.training.export_onnx import example_inputs
 
 TINY = ModelConfig(image_size=64, cnn_channels=8, planning_token_dim=8, attn_dim=8,

@@ -237,7 +237,7 @@ def tiny_model(tmp_path_factory):
     import torch
     from monet_ros.model.config import ModelConfig
     from monet_ros.model.network import build_model
-    from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint
+    from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
     torch.manual_seed(0)
     cfg = ModelConfig(cnn_channels=8, attn_dim=8, map_feature_dim=8, planning_token_dim=8,
                       latent_dim=4, control_pre_hidden=(16,))

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
-from monet_ros.interpret.saliency import saliency_maps
+from monet_ros.interpret.saliency import saliency_maps, saliency_mono8, to_mono8
 from monet_ros.model import inference
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import MapBuffer, Policy, PolicyError, TENSORRT_MISSING
 from monet_ros.model.network import build_model
 from monet_ros.sensors.preprocess import preprocess_image
 from monet_ros.hashing import file_sha256
-from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint
+from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 
 # Small widths at the paper's 224 input, so preprocessing and the 6x6 token grid are the real ones.
@@ -59,9 +59,9 @@ def test_policy_equals_the_network_on_preprocessed_inputs(files):
     assert out.attention.shape == (36, 36)
     np.testing.assert_allclose(out.attention.sum(axis=1), 1.0, atol=1e-5)
     assert (out.steering, out.throttle) == (float(out.action[0]), float(out.action[1]))
-    sal = policy.saliency_mono8(out.attention)
+    sal = saliency_mono8(out.attention, policy.image_size)
     assert sal.shape == (224, 224) and sal.dtype == np.uint8 and sal.max() == 255
-    np.testing.assert_allclose(policy.saliency(out.attention), saliency_maps(out.attention))
+    np.testing.assert_array_equal(sal, to_mono8(saliency_maps(out.attention, size=224)))
     assert policy.backend == 'torch' and policy.sha256 == file_sha256(ckpt)
     assert policy.checkpoint_sha256 == policy.sha256
 

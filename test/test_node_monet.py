@@ -10,6 +10,7 @@ from geometry_msgs.msg import TwistStamped
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 
+from monet_ros.interpret.saliency import saliency_mono8
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import Policy
 from monet_ros.model.network import build_model
@@ -17,7 +18,7 @@ from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.interpreter import stamp_of
 from monet_ros.hashing import file_sha256
-from monet_ros.training.checkpoint import make_checkpoint, save_checkpoint
+from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 from ros_harness import NodeProcess, Probe
 
@@ -149,7 +150,8 @@ def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
         assert stamp_of(probe.messages(LATENT)[-1]) == stamp
         sal = conv.image_to_numpy(rig.stamped(SAL, stamp)[0], encoding='mono8')
         assert sal.shape == (224, 224)
-        assert np.abs(sal.astype(int) - policy.saliency_mono8(expected.attention)).max() <= 1
+        want = saliency_mono8(expected.attention, policy.image_size)
+        assert np.abs(sal.astype(int) - want).max() <= 1
 
         # Nearest map in stamp: B (30 ms after the frame) beats A (100 ms before).
         stamp = rig.now()

@@ -9,7 +9,7 @@ import torch
 from monet_ros import cli, configio
 from monet_ros.configio import ConfigError
 from monet_ros.model.losses import compute_losses
-from monet_ros.training.checkpoint import load_checkpoint
+from monet_ros.model.checkpoint import load_checkpoint
 from monet_ros.training.config import load_train_config, ScheduleConfig, TrainConfig
 from monet_ros.training.data import SyntheticDataset
 from monet_ros.training.shards import ShardWriter
@@ -340,7 +340,7 @@ def test_checkpoint_from_before_a_new_switch_still_initialises_and_resumes(tmp_p
     path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
     ckpt = load_checkpoint(path)
     del ckpt['model_cfg']['planning_norm']
-    from monet_ros.training.checkpoint import save_checkpoint
+    from monet_ros.model.checkpoint import save_checkpoint
     old = tmp_path / 'old.pt'
     save_checkpoint(ckpt, old)
     Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={old}'), train_set=data,

@@ -40,7 +40,7 @@ $BIN/monet-ros train --data "$WORK/ds2" --out "$WORK/run2" --quiet \
 # 3. Ship the last checkpoint without optimizer state, and its ONNX export.
 $BIN/python - "$WORK/run2/checkpoints/last.pt" "$REF/monet_ref.pt" <<'PY'
 import sys
-from monet_ros.training.checkpoint import load_checkpoint, save_checkpoint
+from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint
 ckpt = load_checkpoint(sys.argv[1])
 for key in ('optimizer', 'scheduler', 'rng'):
     ckpt[key] = None

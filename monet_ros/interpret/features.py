@@ -62,7 +62,7 @@ def run(args):
     """Extract features, write them as .npz, print the similarity score of each feature."""
     import sys
 
-    from monet_ros.training.checkpoint import CheckpointError, load_model
+    from monet_ros.model.checkpoint import CheckpointError, load_model
     from monet_ros.training.shards import ShardDataset, ShardError
 
     try:

@@ -143,3 +143,8 @@ def overlay(image, saliency, *, alpha=0.5, colormap=cv2.COLORMAP_JET):
     heat = cv2.cvtColor(heat_bgr, cv2.COLOR_BGR2RGB)
     blended = (1.0 - alpha) * rgb.astype(np.float32) + alpha * heat.astype(np.float32)
     return np.clip(np.rint(blended), 0, 255).astype(np.uint8)
+
+
+def saliency_mono8(attention, size):
+    """Return the saliency map (Eq. 9) of one (T, T) attention at ``size`` px as (S, S) uint8."""
+    return to_mono8(saliency_maps(attention, size=size))

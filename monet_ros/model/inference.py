@@ -23,7 +23,6 @@ import numpy as np
 
 from monet_ros import configio
 from monet_ros.hashing import file_sha256
-from monet_ros.interpret.saliency import saliency_maps, to_mono8
 from monet_ros.model.config import ModelConfig
 from monet_ros.navigation.topology_map import to_model_input
 from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image
@@ -126,7 +125,7 @@ def _import_tensorrt(path):
 
 def _load_torch(path, expected_sha256, num_threads):
     import torch
-    from monet_ros.training.checkpoint import CheckpointError, load_model
+    from monet_ros.model.checkpoint import CheckpointError, load_model
     if num_threads > 0:
         torch.set_num_threads(num_threads)
     try:
@@ -452,14 +451,6 @@ class Policy:
     def __call__(self, frame, topology_map):
         """Preprocess and run on one raw frame and one topology map; return a PolicyOutput."""
         return self.run_prepared(*self.prepare(frame, topology_map))
-
-    def saliency(self, attention):
-        """Saliency map (Eq. 9) at the input size, (S, S) float32 in [0, 1] (min-max scaled)."""
-        return saliency_maps(attention, size=self.image_size)
-
-    def saliency_mono8(self, attention):
-        """Return the saliency map as (S, S) uint8, ready for a mono8 image."""
-        return to_mono8(self.saliency(attention))
 
 
 class MapBuffer:

@@ -24,6 +24,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 
 from monet_ros.handoff import LatestWorker
+from monet_ros.interpret.saliency import saliency_mono8
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
 from monet_ros import reference
 from monet_ros.nodes import conversions as conv
@@ -204,7 +205,7 @@ class MonetNode(Node):
             self.latent_pub.publish(latent)
         if self.params.publish_saliency:
             self.saliency_pub.publish(conv.numpy_to_image(
-                self.policy.saliency_mono8(out.attention), stamp_ns=stamp_ns,
+                saliency_mono8(out.attention, self.policy.image_size), stamp_ns=stamp_ns,
                 frame_id=msg.header.frame_id))
         latency_ms = (self.get_clock().now().nanoseconds - stamp_ns) / 1e6
         self._latency_max_ms = max(self._latency_max_ms, latency_ms)

@@ -62,7 +62,7 @@ def _versions():
     import onnxruntime
     import sklearn
     import torch
-    from monet_ros.training.checkpoint import software_versions
+    from monet_ros.model.checkpoint import software_versions
     versions = dict(software_versions())
     versions.update({'torch': torch.__version__, 'onnxruntime': onnxruntime.__version__,
                      'scikit-learn': sklearn.__version__, 'numpy': np.__version__,
@@ -90,7 +90,7 @@ def train(study, model, seed, run_dir):
     Returns ``(trainer, seconds spent here)``; the seconds of every session add up in
     ``run_dir/timing.json``.
     """
-    from monet_ros.training.checkpoint import load_checkpoint
+    from monet_ros.model.checkpoint import load_checkpoint
     from monet_ros.training.data import build_datasets
     from monet_ros.training.trainer import Trainer
 

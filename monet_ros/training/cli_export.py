@@ -185,7 +185,7 @@ def _export(args, src):
     import os
     import pathlib
 
-    from monet_ros.training.checkpoint import CheckpointError, file_sha256, load_model
+    from monet_ros.model.checkpoint import CheckpointError, file_sha256, load_model
     from monet_ros.training.export_onnx import compare_with_torch, export_onnx
 
     try:

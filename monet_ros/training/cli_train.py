@@ -33,7 +33,7 @@ def run(args):
     import torch.distributed as dist
 
     from monet_ros.configio import ConfigError
-    from monet_ros.training.checkpoint import CheckpointError, load_checkpoint
+    from monet_ros.model.checkpoint import CheckpointError, load_checkpoint
     from monet_ros.training.config import load_train_config, TrainConfig
     from monet_ros.training.data import build_datasets
     from monet_ros.training.shards import ShardError

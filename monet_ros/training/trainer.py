@@ -17,7 +17,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, DistributedSampler
 
 from monet_ros import configio
-from monet_ros.training.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
+from monet_ros.model.checkpoint import load_checkpoint, make_checkpoint, save_checkpoint
 from monet_ros.training.data import TASK_NAMES as DEFAULT_TASK_NAMES
 from monet_ros.training.seed import get_rng_state, seed_everything, set_rng_state
 
