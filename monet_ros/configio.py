@@ -74,18 +74,19 @@ def to_dict(obj):
     return plain(dataclasses.asdict(obj))
 
 
+def deep_update(dst, src):
+    """Update mapping ``dst`` in place from ``src``, merging nested mappings key by key."""
+    for k, v in src.items():
+        if isinstance(v, dict) and isinstance(dst.get(k), dict):
+            deep_update(dst[k], v)
+        else:
+            dst[k] = v
+    return dst
+
+
 def merge(cls, base, overrides):
     """Return ``base`` (a ``cls`` instance) with the nested ``overrides`` mapping applied."""
-    merged = to_dict(base)
-
-    def deep_update(dst, src):
-        for k, v in src.items():
-            if isinstance(v, dict) and isinstance(dst.get(k), dict):
-                deep_update(dst[k], v)
-            else:
-                dst[k] = v
-    deep_update(merged, overrides or {})
-    return from_dict(cls, merged)
+    return from_dict(cls, deep_update(to_dict(base), overrides or {}))
 
 
 def load_yaml(path):

@@ -137,15 +137,8 @@ class TrainConfig:
 def parse_overrides(texts):
     """Merge several ``key.sub=value`` strings into one nested override mapping."""
     merged = {}
-
-    def deep_update(dst, src):
-        for k, v in src.items():
-            if isinstance(v, dict) and isinstance(dst.get(k), dict):
-                deep_update(dst[k], v)
-            else:
-                dst[k] = v
     for text in texts or ():
-        deep_update(merged, configio.parse_override(text))
+        configio.deep_update(merged, configio.parse_override(text))
     return merged
 
 
