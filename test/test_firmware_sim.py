@@ -158,7 +158,12 @@ def test_bridge_drives_the_emulated_nano(sim_build, tmp_path):
             assert hello.reset_cause is p.ResetCause.EXTERNAL
             assert rx and rx[0][0] > hello_t
             arm_i = next(i for i, (_, f) in enumerate(rx) if f.type is p.FrameType.ARM)
-            assert rx[arm_i][1].message.session == hello.session
+            # The first ARM echoes the session of the newest HELLO before it: on a loaded host
+            # the board may start another session (a gap while it waited) before the bridge
+            # answers, and an ARM of the older session would be refused.
+            latest = [f.message for t, f in tx
+                      if f.type is p.FrameType.HELLO and t < rx[arm_i][0]][-1]
+            assert rx[arm_i][1].message.session == latest.session
             assert len(rx) - arm_i > hello.arm_frames
             t0 = seq[kinds.index('OPEN')][1]
             trail = [f'{(t - t0) / 1000:.1f} ms {f.type.name}' for t, f in
