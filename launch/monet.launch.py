@@ -18,8 +18,7 @@ from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import (check_robot_maps, MODE_PARAMS, MODES, replay_setup,
-                               sim_map_params)
+from monet_ros.bringup import check_robot_maps, MODE_PARAMS, MODES, replay_setup, sim_map_params
 
 
 def _nodes(context):

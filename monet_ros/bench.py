@@ -188,9 +188,9 @@ def gemm_rates(threads, *, size=1024, runs=8):
     int32), the kernel family its int8 convolutions use. One multiply-add counts 2.
     """
     import onnx
+    from onnx import helper, TensorProto
     import onnxruntime
     import torch
-    from onnx import helper, TensorProto
     torch.set_num_threads(threads)
     ops = 2.0 * size ** 3
     rng = np.random.default_rng(0)
@@ -347,9 +347,9 @@ def model_section(settings):
 # ----- CPU pieces ------------------------------------------------------------------------------
 def localisation_section(settings):
     """Time ScanLocaliser.update per 1081-beam scan along the L corridor, two beam budgets."""
-    from monet_ros.navigation.localisation import (
-        between, box_world_grid, box_world_scan, l_corridor_path, l_corridor_world,
-        LocalisationConfig, OccupancyMap, ScanLocaliser)
+    from monet_ros.navigation.localisation import (between, box_world_grid, box_world_scan,
+                                                   l_corridor_path, l_corridor_world,
+                                                   LocalisationConfig, OccupancyMap, ScanLocaliser)
     rng = np.random.default_rng(settings.seed)
     boxes, bounds = l_corridor_world()
     grid, origin = box_world_grid(boxes, bounds, 0.05)

@@ -397,6 +397,7 @@ def recorded_world(bag_path):
     A collect.yaml that does not name a world and a seed is a ValueError in one line.
     """
     import yaml
+
     from monet_ros.hashing import file_sha256
     from monet_ros.sim.collect import RECORDING_FILE
     bag = pathlib.Path(bag_path)

@@ -82,7 +82,7 @@ def step_evaluate(out, model_path, per_task):
 
 def step_stack(out, refs, scenario_names, timeout_s):
     """Run the ROS stack closed loop on the held-out world and record it; return the bag path."""
-    from monet_ros.bringup import NodeSpec, node_specs, Supervisor
+    from monet_ros.bringup import node_specs, NodeSpec, Supervisor
 
     port_file = out / 'arduino_port'
     bag = out / 'stack_bag'

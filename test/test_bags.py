@@ -10,15 +10,15 @@ import threading
 
 import numpy as np
 import pytest
-import yaml
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as RosbagsWriter
+import yaml
 
 from monet_ros.bags import messages as m
 from monet_ros.bags.reader import BagError, open_bag, recover_bag
-from monet_ros.bags.writer import QOS_PROFILES, BagWriter, WriterConfig
+from monet_ros.bags.writer import BagWriter, QOS_PROFILES, WriterConfig
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CAMERA, COMMAND, LABEL = '/camera/image_raw', '/monet/command', '/task/label'
@@ -137,8 +137,8 @@ def test_message_errors_are_clear():
 
 def test_cdr_matches_rclpy():
     """Our CDR bytes decode with rclpy's type support and rclpy's bytes decode with ours."""
-    from rclpy import serialization as ser
     from geometry_msgs.msg import TwistStamped
+    from rclpy import serialization as ser
     from sensor_msgs.msg import Image
     from std_msgs.msg import Float32MultiArray
 

@@ -11,14 +11,14 @@ import time
 
 import numpy as np
 import pytest
+from ros_harness import NodeProcess, Probe
+import rosbag2_files as r2
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from monet_ros.bags import messages as m
 from monet_ros.bags.reader import BagError, open_bag, recover_bag
-from monet_ros.bags.replay import ReplayConfig, replay_bag, replay_topics
-from ros_harness import NodeProcess, Probe
-import rosbag2_files as r2
+from monet_ros.bags.replay import replay_bag, replay_topics, ReplayConfig
 
 T0 = 1_765_000_000_000_000_000
 CAMERA, LABEL, GOAL = '/camera/image_raw', '/monet/decision/label', '/route/goal'

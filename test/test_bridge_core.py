@@ -9,8 +9,7 @@ import pytest
 
 from monet_ros.vehicle import protocol as p
 from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore, classify_values
-from monet_ros.vehicle.link import (LinkConfig, LinkState, PortBusyError, PortOpenError,
-                                    SerialLink)
+from monet_ros.vehicle.link import LinkConfig, LinkState, PortBusyError, PortOpenError, SerialLink
 from monet_ros.vehicle.protocol import Mode, ResetCause
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
 

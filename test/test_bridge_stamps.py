@@ -2,13 +2,13 @@
 import os
 
 import pytest
+from test_bridge_core import armed_core
 
 from monet_ros.vehicle.bridge_core import BridgeConfig, stamp_verdict
 from monet_ros.vehicle.link import (check_port_allowed, is_pty, LinkConfig, PortRefusedError,
                                     SerialLink)
 from monet_ros.vehicle.protocol import Mode
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
-from test_bridge_core import armed_core
 
 
 def test_default_limit_is_well_under_a_second():

@@ -13,7 +13,7 @@ from monet_ros.bags.reader import BagError
 from monet_ros.bags.writer import BagWriter, WriterConfig
 from monet_ros.navigation.road_graph import Route
 from monet_ros.navigation.topology_map import render_topology_map
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_uint8
 from monet_ros.sim.world import load_world
 from monet_ros.training import build_dataset as bd
 from monet_ros.training.data import TASK_NAMES

@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from monet_ros.hashing import file_sha256
-from monet_ros.model.config import ModelConfig
 from monet_ros.model.checkpoint import (CHECKPOINT_VERSION, CheckpointError, load_checkpoint,
                                         load_model, make_checkpoint, save_checkpoint)
+from monet_ros.model.config import ModelConfig
 from monet_ros.model.network import build_model
 from monet_ros.training.export_onnx import example_inputs
 

@@ -19,3 +19,13 @@ def test_pep257():
     proc = subprocess.run([sys.executable, '-m', 'pydocstyle', 'monet_ros', 'setup.py'],
                           cwd=ROOT, capture_output=True, text=True)
     assert proc.returncode == 0, 'pydocstyle found problems:\n' + proc.stdout + proc.stderr
+
+
+def test_lint_checks_what_ament_flake8_checks(tmp_path):
+    """The quote and google import-order plugins are active: a file breaking both is caught."""
+    bad = tmp_path / 'bad.py'
+    bad.write_text('import sys\nimport os\n\nprint(sys, os, "x")\n')
+    proc = subprocess.run([sys.executable, '-m', 'flake8', '--config', str(ROOT / 'setup.cfg'),
+                           str(bad)], cwd=ROOT, capture_output=True, text=True)
+    codes = {line.split()[1] for line in proc.stdout.splitlines() if line.strip()}
+    assert {'I100', 'Q000'} <= codes, proc.stdout + proc.stderr

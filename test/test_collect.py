@@ -4,8 +4,8 @@ import pathlib
 
 import numpy as np
 import pytest
-import yaml
 from rosbags.interfaces import QosReliability
+import yaml
 
 from monet_ros import cli, configio
 from monet_ros.bags import messages as m

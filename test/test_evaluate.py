@@ -7,11 +7,11 @@ import pytest
 
 from monet_ros import cli
 from monet_ros.sim.episode import EpisodeConfig, SimCar
-from monet_ros.sim.evaluate import (EvaluationResults, evaluate, load_policy, NetworkDriver,
+from monet_ros.sim.evaluate import (evaluate, EvaluationResults, load_policy, NetworkDriver,
                                     run_scenario)
-from monet_ros.sim.expert import ExpertConfig, expert_factory
-from monet_ros.sim.scenarios import (ObstacleSpec, ScenarioError, ScenarioSpec, build_scenario,
-                                     load_scenario_file, load_scenarios)
+from monet_ros.sim.expert import expert_factory, ExpertConfig
+from monet_ros.sim.scenarios import (build_scenario, load_scenario_file, load_scenarios,
+                                     ObstacleSpec, ScenarioError, ScenarioSpec)
 from monet_ros.sim.tasks import TASKS
 from monet_ros.sim.world import load_world
 
@@ -235,9 +235,10 @@ def test_cli_evaluate_writes_results(tmp_path, capsys):
 @pytest.fixture(scope='module')
 def tiny_model(tmp_path_factory):
     import torch
+
+    from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
     from monet_ros.model.config import ModelConfig
     from monet_ros.model.network import build_model
-    from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
     torch.manual_seed(0)
     cfg = ModelConfig(cnn_channels=8, attn_dim=8, map_feature_dim=8, planning_token_dim=8,
                       latent_dim=4, control_pre_hidden=(16,))
@@ -249,6 +250,7 @@ def tiny_model(tmp_path_factory):
 
 def test_model_and_onnx_policies_match_the_network(tiny_model, heldout):
     import torch
+
     from monet_ros.training.export_onnx import export_onnx
     model, path = tiny_model
     sc = heldout['si_t_east']

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from monet_ros.navigation.road_graph import Route
-from monet_ros.sim.episode import SimCar
 from monet_ros.sim import expert as expert_module
+from monet_ros.sim.episode import SimCar
 from monet_ros.sim.evaluate import run_scenario
-from monet_ros.sim.expert import Expert, ExpertConfig, expert_factory
+from monet_ros.sim.expert import Expert, expert_factory, ExpertConfig
 from monet_ros.sim.scenarios import load_scenarios, with_boxes
 from monet_ros.sim.world import Box, load_world
 

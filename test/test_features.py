@@ -5,9 +5,9 @@ import torch
 
 from monet_ros import cli
 from monet_ros.interpret.features import extract_features, similarity_table
+from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.network import build_model
-from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.shards import ShardDataset, ShardWriter
 
 TASKS = ('ST', 'SI', 'LT', 'RT', 'CA')

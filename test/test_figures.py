@@ -1,8 +1,8 @@
 """The interpretation figures draw what they are given, and refuse inconsistent inputs."""
+from figure_checks import assert_not_blank, line_count, saved_figures
 import numpy as np
 import pytest
 
-from figure_checks import assert_not_blank, line_count, saved_figures
 from monet_ros.interpret.figures import decision_timeline, learning_curves
 
 

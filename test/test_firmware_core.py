@@ -6,16 +6,16 @@ virtual Arduino (monet_ros/vehicle/virtual_arduino.py): the same scenarios, driv
 the same millisecond clock, give the same outputs and the same transmitted bytes.
 """
 import ctypes
+from fractions import Fraction
 import json
 import pathlib
 import random
 import re
 import struct
-from fractions import Fraction
-
-import pytest
 
 import firmware_harness as fh
+import pytest
+
 from monet_ros.vehicle import protocol as p
 from monet_ros.vehicle.protocol import Mode, ResetCause
 from monet_ros.vehicle.virtual_arduino import FirmwareModel, VirtualArduinoConfig

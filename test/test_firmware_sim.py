@@ -8,15 +8,15 @@ import os
 import signal
 import threading
 
-import pytest
+import firmware_harness as fh
 from geometry_msgs.msg import TwistStamped
+import pytest
+from ros_harness import NodeProcess, Probe
 from std_msgs.msg import Bool
 
-import firmware_harness as fh
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.vehicle import protocol as p
-from ros_harness import NodeProcess, Probe
 
 NEUTRAL = (1500, 1500)
 FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,

@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 import torch
 
+from monet_ros.hashing import file_sha256
 from monet_ros.interpret.saliency import saliency_maps, saliency_mono8, to_mono8
 from monet_ros.model import inference
+from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import MapBuffer, Policy, PolicyError, TENSORRT_MISSING
 from monet_ros.model.network import build_model
 from monet_ros.sensors.preprocess import preprocess_image
-from monet_ros.hashing import file_sha256
-from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
 
 # Small widths at the paper's 224 input, so preprocessing and the 6x6 token grid are the real ones.

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from monet_ros import configio
-from monet_ros.navigation.localisation import (LocalisationConfig, OccupancyMap, ScanLocaliser,
-                                               benchmark, between, box_world_grid,
-                                               box_world_scan, compose, l_corridor_path,
-                                               l_corridor_world, wrap_angle)
+from monet_ros.navigation.localisation import (benchmark, between, box_world_grid, box_world_scan,
+                                               compose, l_corridor_path, l_corridor_world,
+                                               LocalisationConfig, OccupancyMap, ScanLocaliser,
+                                               wrap_angle)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 ANGLES = np.deg2rad(-135.0) + np.arange(1081) * np.deg2rad(0.25)  # Hokuyo UST-20LX layout

@@ -5,9 +5,8 @@ import pytest
 import torch
 
 from monet_ros.model.config import ModelConfig
-from monet_ros.model.losses import (LossConfig, compute_losses, imitation_loss, lgc_loss,
-                                    lgc_terms)
-from monet_ros.model.network import MoNetOutput, build_model
+from monet_ros.model.losses import compute_losses, imitation_loss, lgc_loss, lgc_terms, LossConfig
+from monet_ros.model.network import build_model, MoNetOutput
 
 T = torch.tensor
 

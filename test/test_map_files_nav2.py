@@ -438,11 +438,11 @@ def test_pose_and_topology_map_nodes_load_ros_files(exported):
 
     from diagnostic_msgs.msg import DiagnosticArray
     from geometry_msgs.msg import PoseStamped
+    from ros_harness import NodeProcess, Probe
     from sensor_msgs.msg import Image, LaserScan
 
     from monet_ros.nodes import conversions as conv
     from monet_ros.nodes import qos
-    from ros_harness import NodeProcess, Probe
 
     world = load_world('env1', seed=0)
     lidar = Lidar(world)

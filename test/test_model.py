@@ -7,8 +7,8 @@ import torch
 
 from monet_ros import configio
 from monet_ros.cli import main as cli_main
-from monet_ros.model.config import VARIANTS, ModelConfig, cnn_output_side
-from monet_ros.model.network import MoNetOutput, build_model
+from monet_ros.model.config import cnn_output_side, ModelConfig, VARIANTS
+from monet_ros.model.network import build_model, MoNetOutput
 from monet_ros.model.profile import benchmark, flops_per_frame, format_table
 
 # Tiny but complete: 96 -> 2x2 tokens, narrow layers; every test not about the paper size uses it.

@@ -3,11 +3,11 @@ import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from ros_harness import NodeProcess, Probe
 
 TOPIC = '/camera/image_raw'
 # Best effort as the node offers, but deep: a probe slowed by a busy machine must not drop.

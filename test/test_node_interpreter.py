@@ -2,16 +2,16 @@
 import json
 import math
 
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from ros_harness import NodeProcess, Probe
 from std_msgs.msg import Float32, Float32MultiArray, String
 
 from monet_ros.interpret.decoder import fit_decoder
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.interpreter import stamp_dimension, stamp_of
-from ros_harness import NodeProcess, Probe
 
 SHA = 'c0ffee' * 10 + 'beef'
 CLASSES = ('ST', 'LT', 'RT', 'CA')

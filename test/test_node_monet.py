@@ -2,25 +2,25 @@
 import math
 import time
 
-import numpy as np
-import pytest
-import torch
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
+import numpy as np
+import pytest
+from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
+import torch
 
+from monet_ros.hashing import file_sha256
 from monet_ros.interpret.saliency import saliency_mono8
+from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import Policy
 from monet_ros.model.network import build_model
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.interpreter import stamp_of
-from monet_ros.hashing import file_sha256
-from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
 from monet_ros.training.export_onnx import export_onnx
-from ros_harness import NodeProcess, Probe
 
 TINY = dict(cnn_channels=8, planning_token_dim=8, attn_dim=8, control_pre_hidden=(32, 32))
 CMD, LATENT, SAL, DIAG = ('/monet/command', '/monet/latent_decision', '/monet/saliency',

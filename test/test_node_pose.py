@@ -9,6 +9,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 import pytest
+from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 
 from monet_ros.navigation.map_files import save_map_server_map, save_occupancy_map
@@ -16,7 +17,6 @@ from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
-from ros_harness import NodeProcess, Probe
 
 POSE = '/localization/pose'
 

@@ -5,8 +5,9 @@ import time
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 import pytest
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
 from scipy.spatial.transform import Rotation
 from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
@@ -18,7 +19,6 @@ from monet_ros.nodes.camera import CameraParams
 from monet_ros.nodes.sim import SimParams
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
-from ros_harness import NodeProcess, Probe
 
 POSE = '/localization/pose'
 ODOM = '/localization/odometry'

@@ -6,6 +6,7 @@ import time
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
+from ros_harness import NodeProcess, Probe
 from rosbags.interfaces import QosDurability, QosReliability
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -14,7 +15,6 @@ from monet_ros.bags import messages as m
 from monet_ros.bags.reader import BagError, open_bag
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from ros_harness import NodeProcess, Probe
 
 CMD, IMG, LABEL = '/rec/command', '/rec/image', '/rec/label'
 

@@ -5,6 +5,7 @@ import time
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -15,7 +16,6 @@ from monet_ros.bags.writer import BagWriter
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.replay import profile_from_recorded
-from ros_harness import NodeProcess, Probe
 
 T0 = 1_700_000_000_000_000_000
 CAMERA, COMMAND, LABEL = '/camera/image_raw', '/monet/command', '/monet/decision/label'

@@ -3,16 +3,16 @@ import math
 import threading
 import time
 
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
+import pytest
+from ros_harness import NodeProcess, Probe
 from std_msgs.msg import Bool, String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.vehicle.protocol import Command, command_to_us, Mode
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
-from ros_harness import NodeProcess, Probe
 
 NEUTRAL = (1500, 1500)
 # Short link timeouts so that unplug and reconnect take a fraction of a second.

@@ -6,6 +6,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Bool
 
@@ -13,7 +14,6 @@ from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
-from ros_harness import NodeProcess, Probe
 
 TRUTH, LOC, SCAN, IMAGE = '/sim/ground_truth_pose', '/localization/pose', '/scan', \
     '/camera/image_raw'

@@ -6,13 +6,13 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
 from std_msgs.msg import String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.evaluate import run_scenario
 from monet_ros.sim.scenarios import load_scenarios
-from ros_harness import NodeProcess, Probe
 
 # heldout's south corridor (2.4 m wide, centre y = 1.2) from the 'start' spawn (3.5, 1.2, 0),
 # one scripted command per scenario (see COMMANDS).

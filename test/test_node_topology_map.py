@@ -10,6 +10,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
+from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image
 
 from monet_ros.navigation.map_files import load_road_graph, save_nav2_route_graph, save_road_graph
@@ -17,7 +18,6 @@ from monet_ros.navigation.topology_map import ego_pixel, render_topology_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.world import load_world
-from ros_harness import NodeProcess, Probe
 
 MAP = '/topology_map'
 POSE = (3.0, 1.0, 0.0)          # env1 spawn 'start', heading east along the south corridor

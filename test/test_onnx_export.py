@@ -8,10 +8,10 @@ import pytest
 import torch
 
 from monet_ros import cli
-from monet_ros.model.config import ModelConfig
-from monet_ros.model.network import build_model
 from monet_ros.hashing import file_sha256
 from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
+from monet_ros.model.config import ModelConfig
+from monet_ros.model.network import build_model
 from monet_ros.training.export_onnx import (compare_with_torch, example_inputs, export_onnx,
                                             ExportWrapper)
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_uint8
 
 
 def test_crop_window_and_scaling():

@@ -8,13 +8,13 @@ import pytest
 import torch
 
 from monet_ros import cli
+from monet_ros.model.checkpoint import file_sha256, make_checkpoint, save_checkpoint
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.inference import Policy
 from monet_ros.model.network import build_model
 from monet_ros.model.quantize import (calibration_feed, check_feeds, compare_policies,
                                       quantize_onnx, QuantizeError, space_to_depth_convs)
 from monet_ros.sensors.preprocess import to_uint8
-from monet_ros.model.checkpoint import file_sha256, make_checkpoint, save_checkpoint
 from monet_ros.training.cli_export import calibration_sets, shard_feeds
 from monet_ros.training.data import SyntheticDataset
 from monet_ros.training.export_onnx import export_onnx

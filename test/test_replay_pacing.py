@@ -7,9 +7,9 @@ import pytest
 
 from monet_ros.bags import messages as m
 from monet_ros.bags.reader import BagError, open_bag
-from monet_ros.bags.replay import (Pacer, Recorder, ReplayConfig, parse_rate, parse_remaps,
-                                   replay_bag, replay_topics)
-from monet_ros.bags.writer import QOS_PROFILES, BagWriter, WriterConfig
+from monet_ros.bags.replay import (Pacer, parse_rate, parse_remaps, Recorder, replay_bag,
+                                   replay_topics, ReplayConfig)
+from monet_ros.bags.writer import BagWriter, QOS_PROFILES, WriterConfig
 
 CAMERA, SCAN, COMMAND = '/camera/image_raw', '/scan', '/monet/command'
 MS = 1_000_000

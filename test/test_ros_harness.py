@@ -2,10 +2,10 @@
 import sys
 
 import pytest
+from ros_harness import NodeProcess, Probe
 from std_msgs.msg import String
 
 from monet_ros.nodes import qos
-from ros_harness import NodeProcess, Probe
 
 
 def test_probe_round_trip_over_dds():

@@ -9,18 +9,17 @@ import sqlite3
 import struct
 import zlib
 
-import numpy as np
-import pytest
-import yaml
-import zstandard
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, DataEnd, Message, MessageIndex, Metadata, Schema
-from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
+from mcap.stream_reader import breakup_chunk, CRCValidationError, StreamReader
+import numpy as np
+import pytest
+import rosbag2_files as rf
 from rosbags.interfaces import QosDurability, QosHistory, QosReliability
 from rosbags.rosbag2 import Reader
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-import rosbag2_files as rf
+from rosbags.typesys import get_types_from_msg, get_typestore, Stores
+import yaml
+import zstandard
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 # example_interfaces is not in the Jazzy typestore; rosbags names .srv parts pkg/srv/msg/X, so

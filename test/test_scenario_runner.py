@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from monet_ros.sim.evaluate import run_scenario, scenario_seed
-from monet_ros.sim.expert import ExpertConfig, expert_factory
+from monet_ros.sim.expert import expert_factory, ExpertConfig
 from monet_ros.sim.judge import OUTCOMES, ScenarioJudge
 from monet_ros.sim.realtime import RealtimeCar
 from monet_ros.sim.scenario_runner import route_goal, ScenarioRunner

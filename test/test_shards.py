@@ -8,8 +8,7 @@ import pytest
 import torch
 
 from monet_ros.sensors.preprocess import preprocess_image, to_uint8
-from monet_ros.training.augment import (AugmentConfig, corrected_steering, shift_image,
-                                        ShiftAugment)
+from monet_ros.training.augment import AugmentConfig, corrected_steering, shift_image, ShiftAugment
 from monet_ros.training.data import SyntheticDataset
 from monet_ros.training.shards import ShardDataset, ShardError, ShardWriter
 

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig
 from monet_ros.sim.camera import Camera, CameraConfig
 from monet_ros.sim.world import World
 

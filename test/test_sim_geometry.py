@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from monet_ros.sim import geometry
-from monet_ros.sim.geometry import BOX, WALL, Footprint, OccupancyGrid, RayCaster
+from monet_ros.sim.geometry import BOX, Footprint, OccupancyGrid, RayCaster, WALL
 
 
 def _perimeter(starts, ends):

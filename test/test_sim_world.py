@@ -6,8 +6,8 @@ import pytest
 from scipy import ndimage
 
 from monet_ros.sim import world as world_mod
-from monet_ros.sim.geometry import BOX, WALL, Footprint
-from monet_ros.sim.world import World, WorldError, load_world
+from monet_ros.sim.geometry import BOX, Footprint, WALL
+from monet_ros.sim.world import load_world, World, WorldError
 
 SHIPPED = ['env1', 'env2', 'heldout']
 

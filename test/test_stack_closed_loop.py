@@ -16,16 +16,16 @@ import json
 import pathlib
 import time
 
-import numpy as np
 from geometry_msgs.msg import PoseStamped, TwistStamped
+import numpy as np
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import Probe
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
 
 from monet_ros import bringup, reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from ros_harness import Probe
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 REFERENCE = reference.CHECKPOINT       # monet_ros/reference/monet_ref.pt
@@ -162,6 +162,7 @@ def test_reference_model_reaches_the_goal(tmp_path):
     """
     from monet_ros.hashing import file_sha256
     from monet_ros.interpret.decoder import load_decoder
+
     # A corrupted or swapped file fails here; so does a decoder fitted on another checkpoint
     # (no stand-in decoder: the test drives exactly what `up sim` ships).
     reference.verify([REFERENCE.name, reference.ONNX.name, reference.DECODER.name])

@@ -22,11 +22,13 @@ import subprocess
 import sys
 import time
 
-import numpy as np
-import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
+import numpy as np
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from ros_harness import NodeProcess, Probe
+import rosbag2_files as r2
 from std_msgs.msg import Float32, Float32MultiArray, String
 
 from monet_ros.bags import messages as bagmsg
@@ -35,8 +37,6 @@ from monet_ros.bags.writer import BagWriter
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim import collect as col
-from ros_harness import NodeProcess, Probe
-import rosbag2_files as r2
 
 SECONDS = 20.0
 CAMERA, SCAN, POSE = '/camera/image_raw', '/scan', '/localization/pose'

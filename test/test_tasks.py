@@ -4,7 +4,7 @@ import pytest
 
 from monet_ros.navigation.road_graph import RoadGraph, Route
 from monet_ros.sim.scenarios import load_scenarios
-from monet_ros.sim.tasks import TASKS, TaskLabelConfig, TaskLabeler, box_extents, vertex_turns
+from monet_ros.sim.tasks import box_extents, TaskLabelConfig, TaskLabeler, TASKS, vertex_turns
 from monet_ros.sim.world import Box
 
 # A plus-shaped network: centre (10, 0), arms west, east, north and south, plus a corner that

@@ -6,9 +6,8 @@ import pytest
 
 from monet_ros import configio
 from monet_ros.navigation.road_graph import RoadGraph
-from monet_ros.navigation.topology_map import (TopologyMapConfig, ego_pixel,
-                                               render_topology_map, to_model_input,
-                                               world_to_canvas)
+from monet_ros.navigation.topology_map import (ego_pixel, render_topology_map, to_model_input,
+                                               TopologyMapConfig, world_to_canvas)
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 CFG = TopologyMapConfig()

@@ -9,7 +9,7 @@ import yaml
 from monet_ros import cli
 from monet_ros.bags import messages as m
 from monet_ros.bags.reader import open_bag
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_uint8
 from monet_ros.training.data import TASK_NAMES
 from monet_ros.training.shards import ShardDataset
 

@@ -8,8 +8,8 @@ import torch
 
 from monet_ros import cli, configio
 from monet_ros.configio import ConfigError
-from monet_ros.model.losses import compute_losses
 from monet_ros.model.checkpoint import load_checkpoint
+from monet_ros.model.losses import compute_losses
 from monet_ros.training.config import load_train_config, ScheduleConfig, TrainConfig
 from monet_ros.training.data import SyntheticDataset
 from monet_ros.training.shards import ShardWriter

@@ -17,10 +17,10 @@ import sys
 import threading
 import time
 
+from ros_harness import Probe
 from std_msgs.msg import String
 
 from monet_ros.nodes import qos
-from ros_harness import Probe
 
 
 class Up:

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import get_typestore, Stores
 
 IMAGE = 'sensor_msgs/msg/Image'
 LASER_SCAN = 'sensor_msgs/msg/LaserScan'

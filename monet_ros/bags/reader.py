@@ -12,12 +12,12 @@ import shutil
 import sqlite3
 import struct
 import tempfile
-import zlib
 from typing import NamedTuple
+import zlib
 
-import yaml
 from rosbags.rosbag2.metadata import parse_qos
 from rosbags.rosbag2.storage_mcap import DECOMPRESSORS
+import yaml
 
 from monet_ros.bags.messages import BagError, deserialize
 from monet_ros.bags.writer import BagWriter, WriterConfig

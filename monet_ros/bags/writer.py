@@ -7,22 +7,21 @@ push it to the OS, or commit the transaction), so a killed bag holds every flush
 reader's recover mode reads such a bag and recover_bag() turns it into a closed one. metadata.yaml
 is written only by close(), atomically, so an unclosed bag never looks complete.
 """
+from collections import defaultdict
 import dataclasses
+from io import BytesIO
 import os
 import pathlib
 import sqlite3
 import time
 import zlib
-from collections import defaultdict
-from io import BytesIO
 
 from rosbags.interfaces import (MessageDefinitionFormat, Qos, QosDurability, QosHistory,
                                 QosLiveliness, QosReliability, QosTime)
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, PendingChunk, Schema,
-                                          write_channel, write_record, write_schema,
-                                          write_string, write_uint16, write_uint32,
-                                          write_uint64)
+from rosbags.rosbag2.storage_mcap import (Channel, McapWriter, PendingChunk, Schema, write_channel,
+                                          write_record, write_schema, write_string, write_uint16,
+                                          write_uint32, write_uint64)
 from rosbags.rosbag2.storage_sqlite3 import Sqlite3Writer
 
 from monet_ros.bags.messages import BagError, msgtype_of, serialize, typestore

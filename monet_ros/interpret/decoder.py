@@ -11,7 +11,7 @@ import re
 import numpy as np
 
 from monet_ros.model.arrays import as_numpy, feature_matrix
-from monet_ros.model.rsm import TASK_CLASSES, TASK_MERGE, merge_labels
+from monet_ros.model.rsm import merge_labels, TASK_CLASSES, TASK_MERGE
 
 FORMAT_NAME = 'monet_ros.decoder'
 FORMAT_VERSION = 1
@@ -497,7 +497,7 @@ def fit_decoder(features, labels, *, checkpoint_sha256, checkpoint_name='',
     refit on all samples.
     """
     # sklearn only here: loading a decoder must not need it.
-    from sklearn.model_selection import StratifiedKFold, cross_val_predict
+    from sklearn.model_selection import cross_val_predict, StratifiedKFold
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import LinearSVC

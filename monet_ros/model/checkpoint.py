@@ -12,9 +12,9 @@ import tempfile
 
 import torch
 
-from monet_ros.hashing import file_sha256
 import monet_ros
 from monet_ros import configio
+from monet_ros.hashing import file_sha256
 
 CHECKPOINT_VERSION = 1
 REQUIRED_KEYS = ('version', 'model', 'model_cfg', 'step')

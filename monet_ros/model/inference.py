@@ -12,11 +12,11 @@ is imported only when that backend is asked for, so it is never a dependency her
 import bisect
 import ctypes
 import ctypes.util
+from dataclasses import dataclass
 import importlib
 import json
 import pathlib
 import threading
-from dataclasses import dataclass
 from typing import Optional
 
 import numpy as np
@@ -25,7 +25,7 @@ from monet_ros import configio
 from monet_ros.hashing import file_sha256
 from monet_ros.model.config import ModelConfig
 from monet_ros.navigation.topology_map import to_model_input
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig
 
 BACKENDS = ('auto', 'torch', 'onnx', 'tensorrt')
 # Suffixes of a serialized TensorRT engine (trtexec --saveEngine writes either).
@@ -125,6 +125,7 @@ def _import_tensorrt(path):
 
 def _load_torch(path, expected_sha256, num_threads):
     import torch
+
     from monet_ros.model.checkpoint import CheckpointError, load_model
     if num_threads > 0:
         torch.set_num_threads(num_threads)

@@ -8,7 +8,7 @@ import os
 import platform
 
 from monet_ros import configio
-from monet_ros.model.config import VARIANTS, ModelConfig
+from monet_ros.model.config import ModelConfig, VARIANTS
 
 TABLE_COLUMNS = (
     ('variant', 'variant', '{}'),

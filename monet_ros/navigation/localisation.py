@@ -25,7 +25,6 @@ import time
 import numpy as np
 from scipy import ndimage
 
-
 # Cosine between the distance gradient and the beam above which an endpoint is on a wall's far
 # side. Slightly positive so beams grazing a wall still count.
 _BACK_FACE_COS = 0.3

@@ -11,9 +11,10 @@ import importlib
 import math
 
 from monet_ros.bags import messages as bagmsg
-from monet_ros.bags.messages import (  # noqa: F401 - re-exported readers
-    float_array_values, image_to_numpy, msg_to_command, msg_to_pose, msg_to_scan,
-    time_to_ns as stamp_to_ns)
+# Re-exported readers: the nodes read messages with the bags' validated code.
+from monet_ros.bags.messages import (  # noqa: F401
+    float_array_values, image_to_numpy, msg_to_command, msg_to_pose, msg_to_scan)
+from monet_ros.bags.messages import time_to_ns as stamp_to_ns  # noqa: F401
 
 
 @functools.lru_cache(maxsize=None)

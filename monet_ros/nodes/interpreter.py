@@ -18,9 +18,9 @@ entropy and probabilities of each decision together, for subscribers that need F
 and String label matched to a frame. /monet/decision/entropy and /monet/decision/label are
 unchanged (no header).
 """
+from dataclasses import dataclass, field
 import json
 import sys
-from dataclasses import dataclass, field
 
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node

@@ -13,9 +13,9 @@ publishes decisions only for a decoder fitted on that checkpoint.
 ``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``interpreter.stamp_dimension``); dim[0] and the
 data are as before.
 """
+from dataclasses import dataclass, field
 import sys
 import time
-from dataclasses import dataclass, field
 
 from geometry_msgs.msg import TwistStamped
 from rclpy.exceptions import ParameterException
@@ -23,10 +23,10 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 
+from monet_ros import reference
 from monet_ros.handoff import LatestWorker
 from monet_ros.interpret.saliency import saliency_mono8
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
-from monet_ros import reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR

@@ -18,8 +18,7 @@ import difflib
 import sys
 import typing
 
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 
 from monet_ros.nodes.runner import StartupError
 

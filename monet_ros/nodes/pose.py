@@ -40,8 +40,7 @@ from sensor_msgs.msg import LaserScan
 from tf2_msgs.msg import TFMessage
 
 from monet_ros.handoff import LatestWorker
-from monet_ros.navigation.localisation import (between, compose, LocalisationConfig,
-                                               ScanLocaliser)
+from monet_ros.navigation.localisation import between, compose, LocalisationConfig, ScanLocaliser
 from monet_ros.navigation.map_files import load_occupancy_map, MapFileError
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos

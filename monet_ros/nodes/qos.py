@@ -1,6 +1,6 @@
 """The stack's QoS profiles, named once (README, "Nodes and topics") and passed in by name."""
-from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
-                       qos_profile_sensor_data)
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
+                       ReliabilityPolicy)
 
 # Camera, scan, pose, maps: best effort, keep last 5 (a late frame is worth less than a new one).
 SENSOR = qos_profile_sensor_data

@@ -14,9 +14,9 @@ stamp (the camera frame's): stamped more than ``max_command_age_s`` in the past 
 of the node clock (sim time under use_sim_time) it drives neutral and is counted as
 ``stale_commands`` / ``future_commands`` in /diagnostics.
 """
+from dataclasses import dataclass, field
 import sys
 import time
-from dataclasses import dataclass, field
 
 from geometry_msgs.msg import TwistStamped
 from rclpy.clock import Clock, ClockType

@@ -20,10 +20,10 @@ from typing import Optional
 import numpy as np
 import yaml
 
-from monet_ros.hashing import file_sha256
 from monet_ros import configio
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.writer import BagWriter, WriterConfig
+from monet_ros.hashing import file_sha256
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.episode import EpisodeConfig, SimCar
 from monet_ros.sim.expert import Expert, ExpertConfig

@@ -11,7 +11,7 @@ import functools
 
 import numpy as np
 
-from monet_ros.navigation.topology_map import TopologyMapConfig, render_topology_map
+from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
 from monet_ros.sim.camera import Camera, CameraConfig
 from monet_ros.sim.lidar import Lidar, LidarConfig
 from monet_ros.sim.tasks import TaskLabelConfig, TaskLabeler

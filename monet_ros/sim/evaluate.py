@@ -191,8 +191,8 @@ def add_arguments(parser):
 
 def run(args):
     """Evaluate and print the table; exit 0, or 2 on bad input."""
-    from monet_ros.sim.scenarios import ScenarioError, load_scenarios
-    from monet_ros.sim.world import WorldError, load_world
+    from monet_ros.sim.scenarios import load_scenarios, ScenarioError
+    from monet_ros.sim.world import load_world, WorldError
     try:
         world = load_world(args.world, args.seed)
         tasks = None

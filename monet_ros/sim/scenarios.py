@@ -32,7 +32,7 @@ from monet_ros import configio
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.geometry import Footprint
 from monet_ros.sim.tasks import TASKS
-from monet_ros.sim.world import Box, World, load_world
+from monet_ros.sim.world import Box, load_world, World
 
 SCENARIOS_DIR = pathlib.Path(__file__).resolve().parent / 'scenarios'
 # A route node given in a scenario must lie this close to a road-graph node.

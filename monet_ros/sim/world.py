@@ -35,7 +35,7 @@ import numpy as np
 
 from monet_ros import configio
 from monet_ros.sim import geometry
-from monet_ros.sim.geometry import BOX, WALL, Footprint
+from monet_ros.sim.geometry import BOX, Footprint, WALL
 
 WORLDS_DIR = pathlib.Path(__file__).resolve().parent / 'worlds'
 _TOL = 1e-6

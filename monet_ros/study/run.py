@@ -62,6 +62,7 @@ def _versions():
     import onnxruntime
     import sklearn
     import torch
+
     from monet_ros.model.checkpoint import software_versions
     versions = dict(software_versions())
     versions.update({'torch': torch.__version__, 'onnxruntime': onnxruntime.__version__,
@@ -145,8 +146,8 @@ def decoder_feature(features):
 def judge_features(held, held_names, fit, fit_names, *, checkpoint_sha256, seed):
     """Similarity scores and RSMs of every feature; decoder fitted on ``fit``, scored on held."""
     from monet_ros.interpret.decoder import fit_decoder
-    from monet_ros.model.rsm import merge_labels, TASK_MERGE
     from monet_ros.interpret.features import similarity_table
+    from monet_ros.model.rsm import merge_labels, TASK_MERGE
     table = similarity_table(held, held['task'], held_names)
     similarity = {key: {'score': r.score, 'classes': list(r.classes), 'counts': r.counts,
                         'similarity': r.similarity.tolist(), 'rsm': r.rsm.tolist()}
@@ -259,6 +260,7 @@ def rsm_figure(path, similarity, title):
 def tsne_figure(path, held, names, feature, *, points, seed, title):
     """t-SNE of one feature on held-out frames, coloured by task (SI merged into ST)."""
     from sklearn.manifold import TSNE
+
     from monet_ros.model.rsm import merge_labels, TASK_MERGE
     plt = _pyplot()
     keep = np.flatnonzero(held['task'] >= 0)
@@ -325,8 +327,9 @@ LEARNING_KEYS = ('train_l1', 'val_l1', 'val_hd_score', 'val_hd_mean_energy',
 def run_study(study, model, seed, *, force=False):
     """Train and judge one run; return the path of its result.json (existing runs: kept)."""
     import torch
-    from monet_ros.interpret.figures import learning_curves
+
     from monet_ros.hashing import file_sha256
+    from monet_ros.interpret.figures import learning_curves
     from monet_ros.training.export_onnx import export_onnx
 
     name = run_name(model, seed)

@@ -24,14 +24,14 @@ import time
 import numpy as np
 import yaml
 
-from monet_ros.hashing import file_sha256
 from monet_ros import configio
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.reader import BagError, open_bag
+from monet_ros.hashing import file_sha256
 from monet_ros.navigation import map_files
 from monet_ros.navigation.road_graph import Route
 from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
-from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image, to_uint8
+from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_uint8
 from monet_ros.training.data import TASK_NAMES
 from monet_ros.training.shards import ShardError, ShardWriter
 

@@ -79,8 +79,7 @@ def _size_on_disk(path):
 def run(args):
     """Build the data set; return 0 on success, 2 for bad bags, settings or output."""
     from monet_ros.bags.reader import BagError
-    from monet_ros.training.build_dataset import build_dataset, DatasetError, \
-        load_dataset_config
+    from monet_ros.training.build_dataset import build_dataset, DatasetError, load_dataset_config
     from monet_ros.training.shards import ShardError
 
     def fail(message):

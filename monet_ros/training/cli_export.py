@@ -118,7 +118,7 @@ def sim_frames(count, *, worlds=SIM_CALIBRATION_WORLDS, seed=0):
 def sim_feeds(count, model_cfg, *, worlds=SIM_CALIBRATION_WORLDS, seed=0):
     """Return ``count`` simulator frames, preprocessed as the runtime does, as feeds."""
     from monet_ros.model.quantize import calibration_feed
-    from monet_ros.sensors.preprocess import PreprocessConfig, preprocess_image
+    from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig
     cfg = PreprocessConfig(output_size=model_cfg.image_size)
     return [calibration_feed(preprocess_image(frame, cfg), tmap)
             for frame, tmap in sim_frames(count, worlds=worlds, seed=seed)]

@@ -3,8 +3,8 @@
 Loaded with monet_ros.configio: dataclass defaults, then config/train.yaml (or another file),
 then ``-o key.sub=value`` overrides; unknown keys are an error.
 """
-import typing
 from dataclasses import dataclass, field
+import typing
 
 from monet_ros import configio
 from monet_ros.model.config import ModelConfig

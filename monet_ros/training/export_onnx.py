@@ -51,6 +51,7 @@ def export_onnx(model, path, *, opset=DEFAULT_OPSET, metadata=None):
     output names and the monet_ros version, so the runtime can check what it loaded.
     """
     import onnx
+
     from monet_ros import configio
     model.eval()
     names = output_names(model.cfg)

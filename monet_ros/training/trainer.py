@@ -308,6 +308,7 @@ class Trainer:
         every task, up to K e / (e + K - 1) for K orthogonal task clusters.
         """
         import numpy as np
+
         from monet_ros.model.rsm import task_similarity
         names = getattr(self.val_set, 'task_names', None) or DEFAULT_TASK_NAMES
         ids = np.concatenate(tasks)

@@ -5,11 +5,11 @@ The node feeds commands, the human override and arm requests in and calls ``poll
 (SerialLink, or none at all in dry-run) and keeps what the board reports for /rc/command,
 /vehicle/mode and /diagnostics. The clock is injectable so every timeout is testable.
 """
+from dataclasses import dataclass, field
 import math
 import numbers
 import threading
 import time
-from dataclasses import dataclass, field
 from typing import Optional
 
 from . import protocol

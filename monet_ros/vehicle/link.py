@@ -3,13 +3,13 @@
 SerialLink owns the port and the framing state; it reports READY only after the board's HELLO
 (opening the port resets an Arduino through DTR) and refuses to write anything before that.
 """
+from dataclasses import dataclass
 import enum
 import errno
 import os
 import stat
 import threading
 import time
-from dataclasses import dataclass
 
 import serial
 

@@ -4,11 +4,11 @@ A frame is ``COBS(type u8 | seq u16 LE | payload | crc u16 LE) + 0x00``; the CRC
 CRC-16/CCITT-FALSE over type, seq and payload. Every multi-byte field is little-endian.
 """
 import dataclasses
+from dataclasses import dataclass
 import enum
 import math
 import numbers
 import struct
-from dataclasses import dataclass
 from typing import ClassVar
 
 PROTOCOL_VERSION = 1
@@ -675,6 +675,7 @@ def message_from_fields(type_name, fields):
 if __name__ == '__main__':
     import json
     import sys
+
     # ``python -m monet_ros.vehicle.protocol > test/data/golden_frames.json`` regenerates it.
     json.dump(golden_frames(), sys.stdout, indent=1)
     sys.stdout.write('\n')

@@ -5,6 +5,7 @@ VirtualArduino runs it in a thread behind a pty whose stable symlink pyserial ca
 simulate a reset, an unplug and the DTR reset that opening a real Arduino's port causes.
 """
 import collections
+from dataclasses import dataclass
 import os
 import queue
 import random
@@ -13,7 +14,6 @@ import tempfile
 import threading
 import time
 import tty
-from dataclasses import dataclass
 from typing import Optional
 
 from . import protocol
