@@ -181,8 +181,11 @@ def _hours(seconds):
     return f'{seconds / 60:.0f} min' if seconds < 5400 else f'{seconds / 3600:.1f} h'
 
 
-def build_report(results, *, study_dir, notes=None, figure_dir=None):
-    """Return the markdown of the report (and draw its figures into ``figure_dir``)."""
+def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=None):
+    """Return the markdown of the report (and draw its figures into ``figure_dir``).
+
+    ``expected`` lists the study's run names; those without a result are named as missing.
+    """
     study_dir = pathlib.Path(study_dir)
     by = _by_model(results)
     lines = ['# MoNet study: five models, measured here', '',
@@ -196,8 +199,10 @@ def build_report(results, *, study_dir, notes=None, figure_dir=None):
         figure_dir.mkdir(parents=True, exist_ok=True)
         score_figure(figure_dir / 'scores.png', results)
         success_figure(figure_dir / 'success.png', results)
-    missing = [f'{m}-{s}' for m in VARIANTS for s in sorted({r['seed'] for r in results})
-               if not any(r['model'] == m and r['seed'] == s for r in results)]
+    if expected is None:
+        expected = [f'{m}-{s}' for m in VARIANTS for s in sorted({r['seed'] for r in results})]
+    done = {r['name'] for r in results}
+    missing = [name for name in expected if name not in done]
     if missing:
         lines += [f'**Incomplete:** runs not finished yet: {", ".join(missing)}.', '']
 
@@ -302,6 +307,7 @@ def write_report(study, *, out=None):
     notes_path = study_dir / 'NOTES.md'
     notes = notes_path.read_text(encoding='utf-8') if notes_path.is_file() else None
     text = build_report(load_results(results_dir), study_dir=out.parent, notes=notes,
-                        figure_dir=out.parent / 'figures')
+                        figure_dir=out.parent / 'figures',
+                        expected=[name for _, _, name in study.run_names()])
     out.write_text(text, encoding='utf-8')
     return out
