@@ -4,9 +4,11 @@ record:
   ros__parameters:
     # Bag directory to create (must not exist); empty: rosbag2_<date>-<time> here
     output: ''
-    # Comma-separated topics, each /name or /name:pkg/msg/Type (empty: every topic seen)
+    # Comma-separated topics, each name or name:pkg/msg/Type; a relative name is in the node's
+    #   namespace, /name is absolute (empty: every topic seen)
     topics: ''
-    # Comma-separated topics never recorded when discovering all
+    # Comma-separated topics never recorded when discovering all (relative: in the node's
+    #   namespace)
     exclude: /rosout,/parameter_events
     # How often the graph is checked for new topics and publishers [0.01, 60.0]
     discovery_period_s: 0.5

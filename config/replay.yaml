@@ -10,9 +10,10 @@ replay:
     loop: false
     # With loop: stop after this many passes (0 = forever) [0, 1000000]
     max_loops: 0
-    # Recorded topics to replay, comma-separated (empty: all)
+    # Recorded topics to replay, comma-separated, as the bag names them (empty: all)
     topics: ''
-    # Comma-separated /old:=/new pairs, applied after the topic selection
+    # Comma-separated /old:=/new pairs of bag names, applied after the topic selection (in a
+    #   namespace /new is published in it, as every recorded name)
     remap: ''
     # Publish /clock from the bag time (for nodes run with use_sim_time)
     publish_clock: false
@@ -24,7 +25,8 @@ replay:
     # Before the first message, wait until every replayed topic has this many subscribers [0, 1000]
     wait_for_subscribers: 0
     # Comma-separated topics that also need wait_for_subscribers subscribers first (e.g. the
-    #   stack's inner topics, so its nodes are wired before the first frame)
+    #   stack's inner topics, so its nodes are wired before the first frame; relative: in the
+    #   node's namespace)
     wait_for_topics: ''
     # Give up waiting for subscribers after this long and replay anyway [0.0, 3600.0]
     wait_timeout_s: 10.0

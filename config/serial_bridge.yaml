@@ -5,7 +5,7 @@ serial_bridge:
     # Serial device of the Arduino (a /dev/serial/by-id/... path survives re-enumeration)
     port: /dev/ttyACM0
     # Take the port from this latched std_msgs/String topic instead of port (up sim:
-    #   /sim/serial_port, the virtual Arduino); empty: open port
+    #   /sim/serial_port, the virtual Arduino; relative: in the node's namespace); empty: open port
     port_topic: ''
     # Refuse any port that is not a pseudo-terminal (up sim sets it: only the virtual Arduino,
     #   never a real board)

@@ -6,8 +6,9 @@ topology_map:
     # Road graph, required: a nav2_route GeoJSON or the project's YAML (nodes, edges); monet-ros
     #   export-map writes a simulator world's
     graph_file: ''
-    # Pose source: /localization/pose (pose node) or an external localiser, e.g. /amcl_pose
-    pose_topic: /localization/pose
+    # Pose source: localization/pose (pose node) or an external localiser, e.g. amcl_pose
+    #   (relative: in the node's namespace; /name: absolute)
+    pose_topic: localization/pose
     # Message type of pose_topic: geometry_msgs/PoseStamped,
     #   geometry_msgs/PoseWithCovarianceStamped or nav_msgs/Odometry
     pose_type: geometry_msgs/PoseStamped

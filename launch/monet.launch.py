@@ -1,11 +1,12 @@
-"""``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH] [map_file:=...]``.
+"""``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH] [namespace:=NS]``.
 
 The same node set as ``monet-ros up`` (monet_ros.bringup.MODES), one process per node, each with
 its config/<name>.yaml from the package share folder. Replay mode has no serial bridge.
 pose and topology_map read only map files: sim mode exports the sim's world (its config) into a
 temporary folder, as ``monet-ros up sim`` does, and so does replay for a ``monet-ros collect``
 bag; the folder is removed when the launch shuts down. map_file:= and graph_file:= are for
-robot and replay.
+robot and replay. namespace:=car1 runs every node in /car1, as ``monet-ros up --namespace car1``
+(its config files go in as copies whose sections are under the namespace, in the same folder).
 """
 import os
 import shutil
@@ -18,7 +19,8 @@ from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import check_robot_maps, MODE_PARAMS, MODES, replay_setup, sim_map_params
+from monet_ros.bringup import (check_robot_maps, in_namespace, MODE_PARAMS, MODES,
+                               namespaced_params_file, replay_setup, ros_namespace, sim_map_params)
 
 
 def _nodes(context):
@@ -40,11 +42,19 @@ def _mode_nodes(context, map_dir):
         raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
     share = get_package_share_directory('monet_ros')
     bag = LaunchConfiguration('bag').perform(context)
+    try:
+        namespace = ros_namespace(LaunchConfiguration('namespace').perform(context))
+    except ValueError as exc:
+        raise RuntimeError(str(exc).replace('--namespace', 'namespace:=', 1)) from None
     # The mode's own safety settings, as `monet-ros up` applies them (bringup.MODE_PARAMS): in
     # sim the bridge drives the sim's virtual Arduino on its pty, never a real port.
     cfg_dir = os.path.join(share, 'config')
     names = MODES[mode]
     overrides = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
+    bridge = overrides.get('serial_bridge', {})
+    if bridge.get('port_topic'):
+        # The sim announces its port in its namespace; the bridge looks for it there.
+        bridge['port_topic'] = in_namespace(bridge['port_topic'], namespace)
     given = {}
     for node, key in (('pose', 'map_file'), ('topology_map', 'graph_file')):
         value = LaunchConfiguration(key).perform(context)
@@ -77,7 +87,8 @@ def _mode_nodes(context, map_dir):
         # The same plan as `monet-ros up replay BAG`: the bag's topics, /clock, use_sim_time,
         # and the recorded world's map files for a collect bag.
         try:
-            setup = replay_setup(bag, params=given, cfg_dir=cfg_dir, map_dir=map_dir)
+            setup = replay_setup(bag, params=given, cfg_dir=cfg_dir, map_dir=map_dir,
+                                 namespace=namespace)
         except ValueError as exc:
             raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
         for line in setup.notes:
@@ -86,11 +97,17 @@ def _mode_nodes(context, map_dir):
         for node, values in setup.params.items():
             overrides.setdefault(node, {}).update(values)
     for name in names:
-        parameters = [os.path.join(cfg_dir, f'{name}.yaml')]
+        config = os.path.join(cfg_dir, f'{name}.yaml')
+        if namespace is not None:
+            # A params file section names the node in full (/car1/camera): a copy under the
+            # namespace. The dicts below are written for the node's full name by launch_ros.
+            config = str(namespaced_params_file(config, namespace,
+                                                os.path.join(map_dir, 'params')))
+        parameters = [config]
         if name in overrides:
             parameters.append(overrides[name])
         actions.append(Node(package='monet_ros', executable=name, name=name, output='screen',
-                            parameters=parameters))
+                            namespace=namespace, parameters=parameters))
     return actions
 
 
@@ -100,6 +117,10 @@ def generate_launch_description():
         DeclareLaunchArgument('mode', default_value='sim',
                               description='robot, sim or replay'),
         DeclareLaunchArgument('bag', default_value='', description='bag to play (replay)'),
+        DeclareLaunchArgument('namespace', default_value='',
+                              description='ROS namespace of every node, e.g. car1 (topics '
+                                          '/car1/...; /tf, /tf_static, /clock, /diagnostics stay '
+                                          'absolute); empty: the root namespace'),
         DeclareLaunchArgument('map_file', default_value='',
                               description="pose's map: a nav2 map_server YAML (robot, replay)"),
         DeclareLaunchArgument('graph_file', default_value='',

@@ -11,6 +11,12 @@ wires the bridge to the simulator's virtual Arduino and to pseudo-terminals only
 opens only the configured port, ``up replay`` runs no bridge at all.
 DDS stays on loopback unless the caller chose otherwise, on a domain id printed at start.
 
+``--namespace car1`` starts every node in namespace /car1 (``--ros-args -r __ns:=/car1``): the
+nodes' topic names are relative, so the stack's topics become /car1/camera/image_raw, ...,
+and two cars share one network; /tf, /tf_static, /clock and /diagnostics stay absolute. A
+params file section names a node by its full name, so the config files and the overlay are
+passed as copies whose sections are under the namespace (``namespaced_params_file``).
+
 The car's nodes (pose, topology_map) read only map files. ``up sim`` exports the world the sim
 node runs (its world, seed, obstacle_count; no random boxes when it runs scenarios, which place
 their own) as a nav2 map_server map and a nav2_route graph, and starts pose at the sim's spawn
@@ -22,6 +28,7 @@ import dataclasses
 import os
 import pathlib
 import random
+import re
 import shutil
 import signal
 import subprocess
@@ -75,8 +82,70 @@ LOCKED = {
 # Parameters rclpy declares on every node.
 ROS_PARAMETERS = frozenset({'use_sim_time'})
 
+# The stack's topics as a bag recorded in the root namespace names them (absolute).
 CAMERA, SCAN, POSE, MAP = '/camera/image_raw', '/scan', '/localization/pose', '/topology_map'
 INITIAL_POSE, GOAL, LATENT = '/initialpose', '/route/goal', '/monet/latent_decision'
+
+# A ROS namespace: tokens of letters, digits and underscores, none starting with a digit,
+# joined by single slashes (a leading slash is optional, none at the end).
+_NAMESPACE = re.compile(r'/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*')
+
+
+def ros_namespace(text):
+    """Return ``text`` as an absolute ROS namespace ('car1' -> '/car1'); None for the root.
+
+    None, '' and '/' are the root namespace; a name that breaks the ROS name rules is a
+    ValueError in one line.
+    """
+    if text is None or str(text).strip() in ('', '/'):
+        return None
+    text = str(text).strip()
+    if not _NAMESPACE.fullmatch(text):
+        raise ValueError(f'--namespace {text!r}: not a ROS namespace (letters, digits and '
+                         'underscores, tokens joined by single slashes, none starting with a '
+                         'digit; e.g. car1 or fleet/car1)')
+    return '/' + text.lstrip('/')
+
+
+def in_namespace(topic, namespace):
+    """Return the name bringup gives a node for stack topic ``topic`` (absolute, as in a bag).
+
+    In the root namespace the absolute name, as always; in a namespace the relative one, which
+    the node resolves in its namespace ('/sim/serial_port' -> 'sim/serial_port').
+    """
+    return topic if namespace is None else topic.lstrip('/')
+
+
+def namespaced_params_file(path, namespace, out_dir):
+    """Write a copy of params file ``path`` whose node sections are under ``namespace``.
+
+    rcl matches a section by the node's full name: 'camera' is /camera, which a node in /car1
+    (/car1/camera) does not get. The copy names it /car1/camera; ``/**`` sections stay.
+    Returns the copy's path in ``out_dir``; a file that is not a params file is a ValueError.
+    """
+    import yaml
+    path = pathlib.Path(path)
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise ValueError(f'{path}: cannot read it as a params file: {_one_line(exc)}') from None
+    if not isinstance(data, dict):
+        raise ValueError(f'{path}: expected a ROS params file (node: {{ros__parameters: ...}})')
+    sections = {(str(section) if str(section).startswith('/**')
+                 else f'{namespace}/{str(section).lstrip("/")}'): body
+                for section, body in data.items()}
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    copy = out / path.name
+    k = 1
+    while copy.exists():          # the overlay may share a config file's name
+        copy = out / f'{path.stem}_{k}{path.suffix}'
+        k += 1
+    copy.write_text(f'# {path} with its node sections under namespace {namespace} '
+                    '(monet-ros up --namespace)\n'
+                    + yaml.safe_dump(sections, default_flow_style=False, sort_keys=False))
+    return copy
+
 
 # Nodes whose normal exit ends the run without it being a failure: replay at the end of a bag,
 # sim after its last scenario (exit_when_done).
@@ -100,8 +169,12 @@ class ReplaySetup:
 
 
 def replay_setup(bag_path, *, goal=None, params=None, overlay=None, cfg_dir=None,
-                 map_dir=None):
+                 map_dir=None, namespace=None):
     """Plan the replay of ``bag_path``; ``params`` are the user's overrides (they win).
+
+    The bag's names are absolute (as recorded in the root namespace); with a ``namespace``
+    the replay node publishes them in it (nodes/replay.py, ``published_name``) and waits for
+    the stack's topics there.
 
     pose needs a map (pose.map_file) and topology_map a road graph (topology_map.graph_file),
     from ``params``, ``overlay`` or config/. Where one is missing and the bag's collect.yaml
@@ -202,6 +275,8 @@ def replay_setup(bag_path, *, goal=None, params=None, overlay=None, cfg_dir=None
                      'the frames too old or too new')
     replay = params.setdefault('replay', {})
     replay['bag'] = os.path.abspath(bag_path)
+    namespace = ros_namespace(namespace)
+    waits = [in_namespace(topic, namespace) for topic in waits]
     for key, value in (('topics', ','.join(play)), ('publish_clock', True),
                        ('wait_for_subscribers', 1), ('wait_for_topics', ','.join(waits)),
                        # Model loading can take a minute on a busy machine. Once every node is
@@ -541,7 +616,7 @@ def check_parameters(mode, names, params, overlay, cfg_dir):
 
 
 def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None,
-               nodes=None, map_dir=None):
+               nodes=None, map_dir=None, namespace=None, params_dir=None):
     """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides.
 
     ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
@@ -550,9 +625,16 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
     one line before anything starts. The mode's own settings (``MODE_PARAMS``) go last.
     In sim mode pose and topology_map get the sim's world as map files written into
     ``map_dir`` (``sim_map_params``), which the caller keeps until the nodes have ended.
+    With a ``namespace`` every node gets ``-r __ns:=/NS`` and its params files as copies under
+    the namespace, written into ``params_dir`` (``namespaced_params_file``); a namespace that
+    breaks the ROS name rules is a ValueError in one line.
     """
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
+    namespace = ros_namespace(namespace)
+    if namespace is not None and params_dir is None:
+        raise ValueError('a namespace needs a folder for the namespaced params files '
+                         '(params_dir)')
     cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
     params = params or {}
     names = [n for n in MODES[mode] if nodes is None or n in nodes]
@@ -562,6 +644,10 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
                          f'({", ".join(names)})')
     overlay_keys = check_parameters(mode, names, params, overlay, cfg_dir)
     mode_params = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
+    bridge = mode_params.get('serial_bridge', {})
+    if bridge.get('port_topic'):
+        # The sim announces its port in its namespace; the bridge looks for it there.
+        bridge['port_topic'] = in_namespace(bridge['port_topic'], namespace)
     if mode == 'sim' and {'pose', 'topology_map'} & set(names):
         if map_dir is None:
             raise ValueError('sim mode needs a folder for the map files of the sim world '
@@ -569,14 +655,24 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
         for node, values in sim_map_params(map_dir, params=params, overlay=overlay,
                                            cfg_dir=cfg_dir).items():
             mode_params.setdefault(node, {}).update(values)
+    files = {}
+
+    def params_file(path):
+        if namespace is None:
+            return str(path)
+        if path not in files:
+            files[path] = str(namespaced_params_file(path, namespace, params_dir))
+        return files[path]
     specs = []
     for name in names:
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
+        if namespace is not None:
+            cmd += ['-r', f'__ns:={namespace}']
         base = cfg_dir / f'{name}.yaml'
         if base.is_file():
-            cmd += ['--params-file', str(base)]
+            cmd += ['--params-file', params_file(base)]
         if overlay is not None:
-            cmd += ['--params-file', str(overlay)]
+            cmd += ['--params-file', params_file(overlay)]
         values = {key: value for key, value in mode_params.get(name, {}).items()
                   if key not in overlay_keys.get(name, ())}
         values.update(params.get(name, {}))
@@ -759,6 +855,10 @@ def add_arguments(parser):
                         help='stop after this many seconds (default: run until Ctrl-C)')
     parser.add_argument('--print', dest='print_only', action='store_true',
                         help='print the node command lines and exit')
+    parser.add_argument('--namespace', metavar='NS',
+                        help='run every node in ROS namespace /NS (topics /NS/camera/image_raw, '
+                             '...; /tf, /tf_static, /clock, /diagnostics stay absolute), so two '
+                             'cars can share one network')
     parser.add_argument('--map-dir', metavar='DIR',
                         help="sim, replay of a collect bag: write the simulated world's map and "
                              'road graph for pose and topology_map into DIR and keep them '
@@ -802,15 +902,19 @@ def run(args):
 
     The map files ``up`` writes (sim mode, a replayed collect bag) go into ``--map-dir`` and
     stay there; without it into a temporary folder removed when the run ends (kept with
-    ``--print``, whose command lines name the files).
+    ``--print``, whose command lines name the files). So do the namespaced params files of a
+    ``--namespace`` run.
     """
     map_dir = getattr(args, 'map_dir', None)
-    temporary = None
-    if map_dir is None and args.mode in ('sim', 'replay'):
-        temporary = map_dir = tempfile.mkdtemp(prefix=f'monet-ros-up-{args.mode}-')
+    temporary = params_dir = None
+    wants_maps = map_dir is None and args.mode in ('sim', 'replay')
+    if wants_maps or getattr(args, 'namespace', None):
+        temporary = tempfile.mkdtemp(prefix=f'monet-ros-up-{args.mode}-')
+        map_dir = temporary if wants_maps else map_dir
+        params_dir = os.path.join(temporary, 'params')
     status = 2
     try:
-        status = _run(args, map_dir, temporary)
+        status = _run(args, map_dir, temporary, params_dir)
         return status
     except KeyboardInterrupt:     # before any node started (the supervisor handles it after)
         print('monet-ros up: Ctrl-C, stopping', file=sys.stderr)
@@ -822,9 +926,10 @@ def run(args):
             shutil.rmtree(temporary, ignore_errors=True)
 
 
-def _run(args, map_dir, temporary):
+def _run(args, map_dir, temporary, params_dir):
     params = {}
     try:
+        namespace = ros_namespace(getattr(args, 'namespace', None))
         for text in args.param:
             node, key, value = parse_param(text)
             params.setdefault(node, {})[key] = value
@@ -835,7 +940,7 @@ def _run(args, map_dir, temporary):
             if not os.path.exists(args.bag):
                 raise ValueError(f'{args.bag}: no such bag')
             setup = replay_setup(args.bag, goal=args.goal, params=params, overlay=args.overlay,
-                                 map_dir=map_dir)
+                                 map_dir=map_dir, namespace=namespace)
             for line in setup.notes:
                 print(f'monet-ros up: {line}', file=sys.stderr if line.startswith('warning')
                       else sys.stdout, flush=True)
@@ -843,17 +948,21 @@ def _run(args, map_dir, temporary):
         elif args.bag or args.goal:
             raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
         specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes,
-                           map_dir=map_dir)
+                           map_dir=map_dir, namespace=namespace, params_dir=params_dir)
         if args.mode == 'robot':
             check_robot_maps(params, args.overlay)
     except (ValueError, FileNotFoundError) as exc:
         print(f'monet-ros up: {exc}', file=sys.stderr)
         return 2
+    if namespace is not None:
+        print(f'monet-ros up: namespace {namespace}: topics {namespace}/camera/image_raw, ...; '
+              '/tf, /tf_static, /clock and /diagnostics stay absolute', flush=True)
     if args.print_only:
         for s in specs:
             print(f'{s.name}: {" ".join(s.cmd)}')
         if temporary is not None and any(os.scandir(temporary)):
-            print(f'monet-ros up: the map files named above are kept in {temporary} (remove it '
+            what = 'map files' if params_dir is None else 'files'
+            print(f'monet-ros up: the {what} named above are kept in {temporary} (remove it '
                   'when done; --map-dir DIR chooses the folder)', file=sys.stderr)
         return 0
     sup = Supervisor(specs)

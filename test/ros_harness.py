@@ -17,12 +17,17 @@ from rclpy.executors import SingleThreadedExecutor
 
 
 class NodeProcess:
-    """A node started as its own process; ``with NodeProcess('camera', params={...}) as p:``."""
+    """A node started as its own process; ``with NodeProcess('camera', params={...}) as p:``.
 
-    def __init__(self, name, *, params=None, params_file=None, args=(), env=None, cmd=None):
+    ``ros_args`` go right after ``--ros-args``, e.g. ``('-r', '__ns:=/car1')`` for a namespace.
+    """
+
+    def __init__(self, name, *, params=None, params_file=None, args=(), env=None, cmd=None,
+                 ros_args=()):
         self.name = name
         if cmd is None:
-            cmd = [sys.executable, '-m', f'monet_ros.nodes.{name}', *args, '--ros-args']
+            cmd = [sys.executable, '-m', f'monet_ros.nodes.{name}', *args, '--ros-args',
+                   *ros_args]
             if params_file:
                 cmd += ['--params-file', str(params_file)]
             for key, value in (params or {}).items():

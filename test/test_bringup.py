@@ -524,3 +524,77 @@ def test_misspelt_parameters_and_bad_overlays_are_one_line(capsys, tmp_path):
         lines = [ln for ln in err.splitlines() if ln.strip()]
         assert code == 2 and len(lines) == 1 and expect in lines[0], (argv, err)
         assert 'Traceback' not in err
+
+
+def test_namespace_remaps_every_node_and_namespaces_its_params_files(tmp_path):
+    """--namespace car1: each node gets ``-r __ns:=/car1`` and params files under /car1.
+
+    A params file section names a node in full, so config/<node>.yaml and the overlay go in as
+    copies whose sections are /car1/<node> (``/**`` kept); the bridge looks for the sim's port
+    in the namespace. Without a namespace the command lines are as they always were.
+    """
+    overlay = tmp_path / 'overlay.yaml'
+    overlay.write_text('sim:\n  ros__parameters:\n    seed: 3\n'
+                       '/**:\n  ros__parameters:\n    use_sim_time: false\n')
+    specs = bringup.node_specs('sim', overlay=overlay, map_dir=tmp_path / 'maps',
+                               namespace='car1', params_dir=tmp_path / 'params')
+    assert [s.name for s in specs] == list(bringup.MODES['sim'])
+    for spec in specs:
+        cmd = spec.cmd
+        assert cmd[cmd.index('--ros-args') + 1:][:2] == ['-r', '__ns:=/car1'], cmd
+        files = [cmd[k + 1] for k in range(len(cmd) - 1) if cmd[k] == '--params-file']
+        assert len(files) == 2 and all(f.startswith(str(tmp_path / 'params')) for f in files)
+        base = yaml.safe_load(pathlib.Path(files[0]).read_text())
+        assert list(base) == [f'/car1/{spec.name}']
+        config = yaml.safe_load((bringup.config_dir() / f'{spec.name}.yaml').read_text())
+        assert base[f'/car1/{spec.name}'] == config[spec.name]
+    assert yaml.safe_load(pathlib.Path(files[1]).read_text()) == {
+        '/car1/sim': {'ros__parameters': {'seed': 3}},
+        '/**': {'ros__parameters': {'use_sim_time': False}}}
+    assert 'port_topic:=sim/serial_port' in specs[-1].cmd
+    plain = bringup.node_specs('sim', overlay=overlay, map_dir=tmp_path / 'maps')
+    assert all('__ns:=/car1' not in s.cmd and '-r' not in s.cmd for s in plain)
+    assert 'port_topic:=/sim/serial_port' in plain[-1].cmd
+    assert f'--params-file {bringup.config_dir() / "sim.yaml"}' in ' '.join(plain[0].cmd)
+    for ns in ('/car1', 'fleet/car_2'):
+        spec = bringup.node_specs('replay', namespace=ns, params_dir=tmp_path / 'p2')[0]
+        assert f'__ns:=/{ns.lstrip("/")}' in spec.cmd
+    with pytest.raises(ValueError, match='params_dir'):
+        bringup.node_specs('replay', namespace='car1')
+
+
+def test_a_bad_namespace_is_refused_in_one_line(capsys):
+    """ROS names: letters, digits, underscores, single slashes; no token starts with a digit."""
+    for bad in ('1car', 'car-1', 'car1/', 'car//1', 'car1/2x', 'car 1'):
+        with pytest.raises(ValueError, match='not a ROS namespace'):
+            bringup.ros_namespace(bad)
+        code, lines, err = _up(capsys, 'sim', '--namespace', bad)
+        err_lines = [ln for ln in err.splitlines() if ln.strip()]
+        assert code == 2 and len(err_lines) == 1 and repr(bad) in err_lines[0], err
+        assert not lines
+    assert bringup.ros_namespace('car1') == bringup.ros_namespace('/car1') == '/car1'
+    assert bringup.ros_namespace('') is bringup.ros_namespace('/') is None
+
+
+def test_up_print_shows_the_namespace(capsys):
+    """`up sim --namespace car1 --print`: a line naming it, and the remap on every node."""
+    import shutil
+    code, lines, err = _up(capsys, 'sim', '--namespace', 'car1')
+    kept = err.split('kept in ', 1)[1].split()[0] if 'kept in ' in err else None
+    try:
+        assert code == 0, err
+        assert 'namespace /car1' in lines['monet-ros up']
+        for node in bringup.MODES['sim']:
+            assert '-r __ns:=/car1' in lines[node], lines[node]
+    finally:
+        if kept:
+            shutil.rmtree(kept, ignore_errors=True)
+
+
+def test_replay_in_a_namespace_waits_for_the_stack_there(tmp_path, capsys):
+    """The bag's names stay as recorded; the stack topics waited for are namespace-relative."""
+    bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE]))
+    setup = bringup.replay_setup(bag, map_dir=tmp_path / 'maps', namespace='car1')
+    replay = setup.params['replay']
+    assert replay['topics'] == f'{bringup.CAMERA},{bringup.SCAN}'
+    assert replay['wait_for_topics'] == 'monet/latent_decision,localization/pose,topology_map'

@@ -1,6 +1,7 @@
 """interpreter node contract: the real node over loopback DDS, fed latent decisions by a probe."""
 import json
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -214,4 +215,41 @@ def test_decisions_only_for_the_decoder_s_model(decoder_file, case):
                 assert level == 2 and 'ab' * 32 in message and SHA in message, message
             else:
                 assert level == 1 and MODEL_SHA in message, message
+            assert node.alive()
+
+
+def test_in_a_namespace_every_topic_is_under_it_but_diagnostics(decoder_file):
+    """Started with ``__ns:=/car1``: inputs and outputs on /car1/monet/..., none at the root.
+
+    Two such stacks share one network; /diagnostics stays absolute (ROS convention), the
+    status's hardware_id naming the node in full.
+    """
+    path, decoder = decoder_file
+    x, y, _ = _clusters(1, seed=5)
+    with Probe('interp_probe_ns') as probe:
+        for topic in ('/car1' + LABEL, LABEL):
+            probe.subscribe(String, topic, qos.DECISION)
+        for topic in ('/car1' + CLS, CLS):
+            probe.subscribe(String, topic, qos.LATCHED)
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        inside = probe.publisher(Float32MultiArray, '/car1/monet/latent_decision', qos.DECISION)
+        root = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        with NodeProcess('interpreter', params={'decoder_path': str(path),
+                                                'require_model_sha256': False},
+                         ros_args=('-r', '__ns:=/car1')) as node:
+            assert probe.wait_for(lambda: inside.get_subscription_count() > 0
+                                  and _value(probe, 'decisions') is not None, 30.0), node.output
+            assert root.get_subscription_count() == 0
+            root.publish(_latent(x[0], 1))
+            inside.publish(_latent(x[0], 2))
+            got = probe.wait_for_messages('/car1' + LABEL, 1, timeout=20.0)
+            assert [m.data for m in got] == [decoder.label(decoder.predict_proba(x[0]))]
+            assert probe.wait_for_messages('/car1' + CLS, 1, timeout=20.0)[0].data == \
+                ','.join(CLASSES)
+            time.sleep(1.0)       # anything the root latent would have caused has arrived
+            assert probe.messages(LABEL) == [] and probe.messages(CLS) == []
+            assert len(probe.messages('/car1' + LABEL)) == 1
+            status = next(s for m in probe.messages(DIAG) for s in m.status
+                          if s.name == 'interpreter')
+            assert status.hardware_id == '/car1/interpreter'
             assert node.alive()

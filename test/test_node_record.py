@@ -15,6 +15,7 @@ from monet_ros.bags import messages as m
 from monet_ros.bags.reader import BagError, open_bag
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+from monet_ros.nodes.record import parse_topics
 
 CMD, IMG, LABEL = '/rec/command', '/rec/image', '/rec/label'
 
@@ -80,6 +81,17 @@ def test_explicit_topic_with_type_only(tmp_path):
             assert node.stop() == 0
     with open_bag(out) as bag:
         assert list(bag.topics) == [CMD] and bag.topics[CMD].count == 5
+
+
+def test_topic_names_are_taken_in_the_node_namespace():
+    """A relative name is in the recorder's namespace, /name absolute; private names refused."""
+    assert parse_topics('camera/image_raw,/x:std_msgs/msg/String') == {
+        '/camera/image_raw': None, '/x': 'std_msgs/msg/String'}
+    assert parse_topics('camera/image_raw,/tf', '/car1') == {
+        '/car1/camera/image_raw': None, '/tf': None}
+    for bad in ('~private', '1scan', ':std_msgs/msg/String'):
+        with pytest.raises(ValueError, match='topic'):
+            parse_topics(bad)
 
 
 def test_killed_recorder_keeps_flushed_messages(tmp_path):

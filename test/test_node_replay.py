@@ -15,7 +15,7 @@ from monet_ros.bags.reader import open_bag
 from monet_ros.bags.writer import BagWriter
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.nodes.replay import profile_from_recorded
+from monet_ros.nodes.replay import profile_from_recorded, published_name
 
 T0 = 1_700_000_000_000_000_000
 CAMERA, COMMAND, LABEL = '/camera/image_raw', '/monet/command', '/monet/decision/label'
@@ -119,6 +119,32 @@ def test_selection_remap_loop_and_clock(tmp_path):
     assert clock and all(T0 <= c <= T0 + 12 * 50_000_000 for c in clock)
     # Within a pass the clock never runs back; it jumps back once, at the loop.
     assert sum(1 for a, b in zip(clock, clock[1:]) if b < a) <= 1
+
+
+def test_published_names_in_a_namespace():
+    """Bag names are absolute: as recorded at the root, node-relative in a namespace."""
+    assert published_name(CAMERA, '/') == CAMERA
+    assert published_name(CAMERA, '/car1') == 'camera/image_raw'
+    for name in ('/tf', '/tf_static', '/clock', '/diagnostics', '/rosout'):
+        assert published_name(name, '/car1') == name
+
+
+def test_in_a_namespace_recorded_topics_play_under_it_and_clock_stays_absolute(tmp_path):
+    """``__ns:=/car1``: a recorded /camera/image_raw plays on /car1/camera/image_raw, /clock."""
+    recorded = _write_bag(tmp_path / 'bag')
+    frames = [data for t, data in recorded if t == CAMERA]
+    with Probe('replay_probe_ns') as probe:
+        sink = _RawSink(probe, {'/car1' + CAMERA: (Image, False), CAMERA: (Image, False)})
+        probe.subscribe(Clock, '/clock', qos.SENSOR)
+        params = {'bag': str(tmp_path / 'bag'), 'rate': 1.0, 'topics': CAMERA,
+                  'publish_clock': True, 'wait_for_subscribers': 1,
+                  'wait_for_topics': 'camera/image_raw'}
+        with NodeProcess('replay', params=params, ros_args=('-r', '__ns:=/car1')) as node:
+            code = node.wait(30.0)
+            probe.wait_for(lambda: sink.total() >= len(frames), 5.0)
+    assert code == 0, node.output
+    assert len(sink.got['/car1' + CAMERA]) >= len(frames) - 2 and sink.got[CAMERA] == []
+    assert probe.messages('/clock'), node.output
 
 
 def test_corrupt_bag_is_one_line_and_exit_1(tmp_path):

@@ -235,6 +235,30 @@ def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
         assert '_service_event' not in text.split('replaying', 1)[1].split('\n', 1)[0]
 
 
+def test_up_replay_in_a_namespace_decides_under_it(drives):
+    """``up replay BAG --namespace car1``: the root-namespace bag drives the stack in /car1.
+
+    The replay publishes the recorded /camera/image_raw, /scan, ... as /car1/...; the stack's
+    decisions are on /car1/monet/..., none at the root.
+    """
+    d = drives['collect']
+    label, cmd = f'/car1{LABEL}', f'/car1{CMD}'
+    with Probe('replay_probe_namespace') as probe:
+        for msg_type, topic in ((String, label), (TwistStamped, cmd), (String, LABEL)):
+            probe.subscribe(msg_type, topic, DEEP_RELIABLE)
+        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
+                                    '--namespace', 'car1']) as up:
+            code = up.wait(SECONDS + 180.0)
+        text = up.output
+        probe.wait_for(lambda: len(probe.messages(label)) >= len(probe.messages(cmd)), 5.0)
+    assert code == 0, text[-4000:]
+    assert 'namespace /car1' in text and "'/car1/camera/image_raw'" in text, text[-4000:]
+    n = len(d['frames'])
+    for got in (probe.messages(label), probe.messages(cmd)):
+        assert 0.95 * n <= len(got) <= n, (len(got), n, text[-4000:])
+    assert probe.messages(LABEL) == []
+
+
 def _status(probe, name):
     """The newest /diagnostics values of node ``name``."""
     for msg in reversed(probe.messages('/diagnostics')):

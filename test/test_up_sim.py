@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 
+import pytest
 from ros_harness import Probe
 from std_msgs.msg import String
 
@@ -82,27 +83,40 @@ def _assert_clean_stop(up, status):
         assert not pathlib.Path(folder).exists(), folder
 
 
-def test_up_sim_drives_the_virtual_board_decides_and_stops_cleanly():
-    """No port step, no model parameter: armed board, labels from the default pair; clean stop."""
+@pytest.mark.parametrize('namespace', ['', 'car1'])
+def test_up_sim_drives_the_virtual_board_decides_and_stops_cleanly(namespace):
+    """No port step, no model parameter: armed board, labels from the default pair; clean stop.
+
+    With ``--namespace car1`` the same happens under /car1 (the bridge finds the port the sim
+    announces there, every node gets its config), and nothing is published at the root.
+    """
+    prefix = f'/{namespace}' if namespace else ''
+    mode, stamped, port = (f'{prefix}/vehicle/mode', f'{prefix}/monet/decision/stamped',
+                           f'{prefix}/sim/serial_port')
     with Probe('up_sim_probe') as probe:
-        probe.subscribe(String, '/vehicle/mode', qos.LATCHED)
-        probe.subscribe(String, '/monet/decision/stamped', qos.DECISION)
-        probe.subscribe(String, '/sim/serial_port', qos.LATCHED)
-        up = Up()
+        probe.subscribe(String, mode, qos.LATCHED)
+        probe.subscribe(String, stamped, qos.DECISION)
+        probe.subscribe(String, port, qos.LATCHED)
+        if namespace:
+            probe.subscribe(String, '/monet/decision/stamped', qos.DECISION)
+        up = Up(*(['--namespace', namespace] if namespace else []))
         try:
             assert probe.wait_for(lambda: any(m.data == 'armed' for m in probe.messages(
-                '/vehicle/mode')), 120.0), up.output[-4000:]
-            ports = probe.wait_for_messages('/sim/serial_port', 1, timeout=30.0)
+                mode)), 120.0), up.output[-4000:]
+            ports = probe.wait_for_messages(port, 1, timeout=30.0)
             assert ports and probe.wait_for(
                 lambda: f'{ports[-1].data} at 115200 baud' in up.output, 10.0), up.output
             assert 'pseudo-terminals only' in up.output
-            assert probe.wait_for(lambda: len(probe.messages('/monet/decision/stamped')) >= 3,
+            assert probe.wait_for(lambda: len(probe.messages(stamped)) >= 3,
                                   120.0), up.output[-4000:]
             # pose localises on the sim world's exported map, from the sim's spawn.
             assert re.search(r'localising on map file \S+/env1\.yaml, at the initial pose',
                              up.output), up.output[-4000:]
-            record = json.loads(probe.messages('/monet/decision/stamped')[-1].data)
+            record = json.loads(probe.messages(stamped)[-1].data)
             assert record['label'] in ('ST', 'LT', 'RT', 'CA') and record['stamp_ns'] > 0
+            if namespace:
+                assert f'namespace /{namespace}' in up.output
+                assert probe.messages('/monet/decision/stamped') == []
             status = up.ctrl_c()
         finally:
             up.kill()

@@ -18,7 +18,7 @@ from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.sensors.capture import CaptureConfig, CaptureError, Grabber, open_source
 
 NODE_NAME = 'camera'
-TOPIC = '/camera/image_raw'
+TOPIC = 'camera/image_raw'
 
 
 @dataclass
@@ -66,8 +66,8 @@ class CameraNode(Node):
         self._finished_reported = False
         self._started = False
         self._timer = self.create_timer(1.0 / p.rate_hz, self._tick)
-        self.get_logger().info(f'publishing {self._source.describe()} on {TOPIC} at '
-                               f'{p.rate_hz:g} Hz')
+        self.get_logger().info(f'publishing {self._source.describe()} on '
+                               f'{self._pub.topic_name} at {p.rate_hz:g} Hz')
 
     def _now_ns(self):
         return self.get_clock().now().nanoseconds

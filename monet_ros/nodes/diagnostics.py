@@ -14,6 +14,8 @@ class Diagnostics:
     def __init__(self, node, *, name=None, period_s=1.0):
         self._node = node
         self._name = name or node.get_name()
+        # Absolute in every namespace, as ROS has it (one /diagnostics for the aggregator);
+        # hardware_id, the node's fully qualified name, tells two cars' nodes apart.
         self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
         self._counts = {}
         self._values = {}

@@ -34,13 +34,13 @@ from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
-LATENT_TOPIC = '/monet/latent_decision'
-PROBABILITIES_TOPIC = '/monet/decision/probabilities'
-ENTROPY_TOPIC = '/monet/decision/entropy'
-LABEL_TOPIC = '/monet/decision/label'
-CLASSES_TOPIC = '/monet/decision/classes'
-STAMPED_TOPIC = '/monet/decision/stamped'
-MODEL_SHA_TOPIC = '/monet/model_sha256'
+LATENT_TOPIC = 'monet/latent_decision'
+PROBABILITIES_TOPIC = 'monet/decision/probabilities'
+ENTROPY_TOPIC = 'monet/decision/entropy'
+LABEL_TOPIC = 'monet/decision/label'
+CLASSES_TOPIC = 'monet/decision/classes'
+STAMPED_TOPIC = 'monet/decision/stamped'
+MODEL_SHA_TOPIC = 'monet/model_sha256'
 STAMP_PREFIX = 'stamp='
 # The only feature this node is fed; a decoder fitted on z_p or z_c belongs elsewhere.
 FEATURE = 'latent_decision'
@@ -134,10 +134,12 @@ class InterpreterNode(Node):
         self.stamped_pub = self.create_publisher(String, STAMPED_TOPIC, qos.DECISION)
         self.classes_pub = self.create_publisher(String, CLASSES_TOPIC, qos.LATCHED)
         self._model_sha = None
-        self.create_subscription(String, MODEL_SHA_TOPIC, self._on_model_sha, qos.LATCHED)
+        self._model_sha_sub = self.create_subscription(String, MODEL_SHA_TOPIC, self._on_model_sha,
+                                                       qos.LATCHED)
         # Latched: published once, late subscribers still get it.
         self.classes_pub.publish(String(data=','.join(self.classes)))
-        self.create_subscription(Float32MultiArray, LATENT_TOPIC, self._on_latent, qos.DECISION)
+        self._latent_sub = self.create_subscription(Float32MultiArray, LATENT_TOPIC,
+                                                    self._on_latent, qos.DECISION)
         self.get_logger().info(f'decoder {p.decoder_path}: classes {",".join(self.classes)}, '
                                f'{self.decoder.feature_dim}-d {FEATURE}')
 
@@ -156,16 +158,16 @@ class InterpreterNode(Node):
             self._refuse()
 
     def _refuse(self):
-        self.diag.problem(f'{MODEL_SHA_TOPIC}: the model runs checkpoint {self._model_sha}, '
-                          f'but decoder {self.params.decoder_path} was fitted on '
-                          f'{self.decoder.checkpoint_sha256}: no decisions published', ERROR)
+        self.diag.problem(f'{self._model_sha_sub.topic_name}: the model runs checkpoint '
+                          f'{self._model_sha}, but decoder {self.params.decoder_path} was fitted '
+                          f'on {self.decoder.checkpoint_sha256}: no decisions published', ERROR)
 
     def _on_latent(self, msg):
         if not self._bound():
             if self._model_sha is None:
                 self.diag.count('unbound_latents')
-                self.diag.problem(f'waiting for {MODEL_SHA_TOPIC} (the model that produced '
-                                  'this latent decision): nothing published')
+                self.diag.problem(f'waiting for {self._model_sha_sub.topic_name} (the model '
+                                  'that produced this latent decision): nothing published')
             else:
                 self.diag.count('refused_latents')
                 self._refuse()
@@ -175,7 +177,7 @@ class InterpreterNode(Node):
             probabilities = self.decoder.predict_proba(values)
         except ValueError as exc:  # wrong length, non-finite values
             self.diag.count('rejected')
-            self.diag.problem(f'{LATENT_TOPIC}: {exc}; nothing published')
+            self.diag.problem(f'{self._latent_sub.topic_name}: {exc}; nothing published')
             return
         entropy = float(self.decoder.entropy(probabilities))
         label = self.decoder.label(probabilities)

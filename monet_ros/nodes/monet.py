@@ -34,11 +34,11 @@ from monet_ros.nodes.interpreter import MODEL_SHA_TOPIC, stamp_dimension
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
-IMAGE_TOPIC = '/camera/image_raw'
-MAP_TOPIC = '/topology_map'
-COMMAND_TOPIC = '/monet/command'
-LATENT_TOPIC = '/monet/latent_decision'
-SALIENCY_TOPIC = '/monet/saliency'
+IMAGE_TOPIC = 'camera/image_raw'
+MAP_TOPIC = 'topology_map'
+COMMAND_TOPIC = 'monet/command'
+LATENT_TOPIC = 'monet/latent_decision'
+SALIENCY_TOPIC = 'monet/saliency'
 
 
 @dataclass
@@ -130,8 +130,8 @@ class MonetNode(Node):
         self.model_sha = self.policy.checkpoint_sha256 or self.policy.sha256
         self.model_sha_pub = self.create_publisher(String, MODEL_SHA_TOPIC, qos.LATCHED)
         self.model_sha_pub.publish(String(data=self.model_sha))
-        self.create_subscription(Image, IMAGE_TOPIC, self._on_image, qos.SENSOR)
-        self.create_subscription(Image, MAP_TOPIC, self._on_map, qos.SENSOR)
+        self._image_sub = self.create_subscription(Image, IMAGE_TOPIC, self._on_image, qos.SENSOR)
+        self._map_sub = self.create_subscription(Image, MAP_TOPIC, self._on_map, qos.SENSOR)
         # One thread runs the network on the newest frame (drop-oldest, like BufferQueue).
         self._worker = LatestWorker(self._process, name='monet-inference',
                                     on_error=self._on_worker_error).start()
@@ -153,7 +153,7 @@ class MonetNode(Node):
             topology_map = conv.image_to_numpy(msg, encoding='rgb8', height=side, width=side)
         except ValueError as exc:
             self.diag.count('rejected_maps')
-            self.diag.problem(f'{MAP_TOPIC}: {exc}')
+            self.diag.problem(f'{self._map_sub.topic_name}: {exc}')
             return
         self._maps.add(conv.stamp_to_ns(msg.header.stamp), topology_map)
 
@@ -171,13 +171,14 @@ class MonetNode(Node):
                                         width=self._raw_w)
         except ValueError as exc:
             self.diag.count('rejected_frames')
-            self.diag.problem(f'{IMAGE_TOPIC}: {exc}')
+            self.diag.problem(f'{self._image_sub.topic_name}: {exc}')
             return
         age_ns = self.get_clock().now().nanoseconds - stamp_ns
         if abs(age_ns) > self._max_age_ns:
             self.diag.count('stale_frames')
             what = 'old' if age_ns > 0 else 'in the future'
-            self.diag.problem(f'{IMAGE_TOPIC}: frame stamp is {abs(age_ns) / 1e9:.3f} s {what} '
+            self.diag.problem(f'{self._image_sub.topic_name}: frame stamp is '
+                              f'{abs(age_ns) / 1e9:.3f} s {what} '
                               f'(limit {self.params.max_frame_age_s:g} s)')
             return
         match = self._maps.nearest(stamp_ns, self._tolerance_ns)

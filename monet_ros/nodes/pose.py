@@ -49,10 +49,10 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'pose'
-SCAN_TOPIC = '/scan'
-POSE_TOPIC = '/localization/pose'
-INITIAL_POSE_TOPIC = '/initialpose'
-ODOMETRY_TOPIC = '/localization/odometry'
+SCAN_TOPIC = 'scan'
+POSE_TOPIC = 'localization/pose'
+INITIAL_POSE_TOPIC = 'initialpose'
+ODOMETRY_TOPIC = 'localization/odometry'
 TF_TOPIC = '/tf'
 TF_STATIC_TOPIC = '/tf_static'
 # Rotation from a camera body frame (x forward, z up) to its optical frame (z forward, x right,
@@ -209,6 +209,8 @@ class PoseNode(Node):
                 raise StartupError(f'pose: initial pose: {exc}') from None
         self._diag = Diagnostics(self)
         self._diag.set('map', source)
+        # As resolved in this node's namespace (and remapped): the name messages give it.
+        self._initial_topic = self.resolve_topic_name(INITIAL_POSE_TOPIC)
         self._pub = self.create_publisher(PoseStamped, POSE_TOPIC, qos.SENSOR)
         self._odom_pub = self.create_publisher(Odometry, ODOMETRY_TOPIC, qos.SENSOR)
         self._frames = Rep105Frames(p.odom_jump_m, p.odom_jump_rad)
@@ -224,7 +226,8 @@ class PoseNode(Node):
         # would not match it. Only the newest estimate matters, as for commands.
         self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC,
                                  self._on_initial_pose, qos.COMMAND)
-        state = 'at the initial pose' if initial is not None else 'waiting for /initialpose'
+        state = ('at the initial pose' if initial is not None
+                 else f'waiting for {self._initial_topic}')
         self.get_logger().info(f'localising on {source}, {state}')
 
     @staticmethod
@@ -277,11 +280,11 @@ class PoseNode(Node):
         q = msg.pose.pose.orientation
         yaw = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
         if frame not in ('', self.params.frame_id):
-            self._diag.problem(f'/initialpose in frame {frame!r}, expected '
+            self._diag.problem(f'{self._initial_topic} in frame {frame!r}, expected '
                                f'{self.params.frame_id!r}; ignored')
             return
         if not all(math.isfinite(v) for v in (x, y, yaw)):
-            self._diag.problem('/initialpose is not finite; ignored')
+            self._diag.problem(f'{self._initial_topic} is not finite; ignored')
             return
         with self._lock:
             self._pending_pose = (x, y, yaw)
@@ -296,9 +299,9 @@ class PoseNode(Node):
                 self._localiser.set_pose(pending)
                 self._reset_frames = True
             except ValueError as exc:
-                self._diag.problem(f'/initialpose refused: {exc}')
+                self._diag.problem(f'{self._initial_topic} refused: {exc}')
         if self._localiser.pose is None:
-            self._diag.set('state', 'waiting for /initialpose')
+            self._diag.set('state', f'waiting for {self._initial_topic}')
             self._diag.count('scans_without_pose')
             return
         ranges, geom, stamp_ns = conv.msg_to_scan(msg)

@@ -14,6 +14,7 @@ import threading
 import time
 
 from rclpy.exceptions import ParameterException
+from rclpy.expand_topic_name import expand_topic_name
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
@@ -27,7 +28,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.replay import message_class
-from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.runner import rcl_message, spin_node, StartupError
 
 NODE_NAME = 'record'
 _UNSPECIFIED = QosTime(0, 0)   # rmw's "unspecified" duration
@@ -43,9 +44,11 @@ class RecordParams:
     output: str = field(default='', metadata=param(
         'Bag directory to create (must not exist); empty: rosbag2_<date>-<time> here'))
     topics: str = field(default='', metadata=param(
-        'Comma-separated topics, each /name or /name:pkg/msg/Type (empty: every topic seen)'))
+        'Comma-separated topics, each name or name:pkg/msg/Type; a relative name is in the '
+        "node's namespace, /name is absolute (empty: every topic seen)"))
     exclude: str = field(default='/rosout,/parameter_events', metadata=param(
-        'Comma-separated topics never recorded when discovering all'))
+        'Comma-separated topics never recorded when discovering all (relative: in the '
+        "node's namespace)"))
     discovery_period_s: float = field(default=0.5, metadata=param(
         'How often the graph is checked for new topics and publishers', range=(0.01, 60.0)))
     storage: str = field(default='mcap', metadata=param('Storage: mcap or sqlite3'))
@@ -73,15 +76,25 @@ def _split(text):
     return [s.strip() for s in text.split(',') if s.strip()]
 
 
-def parse_topics(text):
-    """Return {topic: msgtype or None} from '/a,/b:pkg/msg/T' (None: type from the graph)."""
+def parse_topics(text, namespace='/'):
+    """Return {topic: msgtype or None} from 'a,/b:pkg/msg/T' (None: type from the graph).
+
+    A relative name is taken in ``namespace`` (the record node's), as the node's own topics
+    are: in the root namespace 'camera/image_raw' is /camera/image_raw. The keys are absolute,
+    as the graph and the bag name topics.
+    """
     out = {}
     for item in _split(text):
         name, _, msgtype = item.partition(':')
         name, msgtype = name.strip(), msgtype.strip() or None
-        if not name.startswith('/'):
-            raise ValueError(f'topic {item!r}: names must be absolute (/name[:pkg/msg/Type])')
-        out[name] = msgtype
+        if not name or name.startswith('~'):
+            raise ValueError(f'topic {item!r}: expected name[:pkg/msg/Type] (relative or '
+                             'absolute, not private)')
+        try:
+            full = expand_topic_name(name, NODE_NAME, namespace)
+        except ValueError as exc:
+            raise ValueError(f'topic {item!r}: {rcl_message(exc)}') from None
+        out[full] = msgtype
     return out
 
 
@@ -108,13 +121,13 @@ class RecordNode(Node):
         super().__init__(NODE_NAME)
         try:
             self.params = p = declare_params(self, RecordParams)
-            self._wanted = parse_topics(p.topics)
+            self._wanted = parse_topics(p.topics, self.get_namespace())
+            self._exclude = set(parse_topics(p.exclude, self.get_namespace()))
             cfg = WriterConfig(storage=p.storage, compression=p.compression,
                                flush_period_s=p.flush_period_s, flush_every=p.flush_every,
                                fsync=p.fsync)
         except (ParameterException, ValueError) as exc:
             raise StartupError(f'record: parameter: {exc}') from None
-        self._exclude = set(_split(p.exclude))
         output = p.output or time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
         self._path = pathlib.Path(output)
         try:

@@ -4,6 +4,11 @@ Pacing, looping, topic selection and remapping are bags.replay's Pacer; this nod
 publisher per replayed topic with the type and QoS the bag recorded, publishes each message's
 bytes unchanged, optionally drives /clock from the bag time, and exits 0 at the end of the bag
 (unless looping). An unreadable or corrupt bag is one clear line and exit status 1.
+
+Names: a bag stores absolute topic names. In the root namespace each is published as recorded
+(or remapped); in another namespace (``--ros-args -r __ns:=/car1``) as the node-relative name,
+so a recorded /camera/image_raw reaches the stack of /car1 on /car1/camera/image_raw
+(``published_name``). /tf, /tf_static, /clock, /diagnostics and the rcl topics stay absolute.
 """
 from dataclasses import dataclass, field
 import importlib
@@ -28,6 +33,10 @@ from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'replay'
 CLOCK_TOPIC = '/clock'
+# Recorded names published as they are in any namespace: tf2's (a multi-robot setup remaps
+# them), the clock, the aggregated diagnostics and rcl's own topics.
+GLOBAL_TOPICS = frozenset({'/tf', '/tf_static', CLOCK_TOPIC, '/diagnostics', '/rosout',
+                           '/parameter_events'})
 _PROGRESS_BYTES = 64 * 2**20   # bags at least this large show a progress bar while checked
 
 # Where a bag recorded no QoS: what rclpy publishers default to (reliable, volatile).
@@ -50,9 +59,10 @@ class ReplayParams:
     max_loops: int = field(default=0, metadata=param(
         'With loop: stop after this many passes (0 = forever)', range=(0, 1000000)))
     topics: str = field(default='', metadata=param(
-        'Recorded topics to replay, comma-separated (empty: all)'))
+        'Recorded topics to replay, comma-separated, as the bag names them (empty: all)'))
     remap: str = field(default='', metadata=param(
-        'Comma-separated /old:=/new pairs, applied after the topic selection'))
+        'Comma-separated /old:=/new pairs of bag names, applied after the topic selection (in '
+        'a namespace /new is published in it, as every recorded name)'))
     publish_clock: bool = field(default=False, metadata=param(
         'Publish /clock from the bag time (for nodes run with use_sim_time)'))
     clock_rate_hz: float = field(default=100.0, metadata=param(
@@ -65,7 +75,8 @@ class ReplayParams:
         range=(0, 1000)))
     wait_for_topics: str = field(default='', metadata=param(
         'Comma-separated topics that also need wait_for_subscribers subscribers first (e.g. '
-        "the stack's inner topics, so its nodes are wired before the first frame)"))
+        "the stack's inner topics, so its nodes are wired before the first frame; relative: "
+        "in the node's namespace)"))
     wait_timeout_s: float = field(default=10.0, metadata=param(
         'Give up waiting for subscribers after this long and replay anyway',
         range=(0.0, 3600.0)))
@@ -105,6 +116,18 @@ def _type_known(msgtype):
     except ValueError:
         return False
     return True
+
+
+def published_name(name, namespace):
+    """Return the topic name the replay node publishes recorded (or remapped) ``name`` on.
+
+    In the root namespace: ``name`` itself. In another: the node-relative name, so that it
+    resolves in that namespace ('/camera/image_raw' -> 'camera/image_raw', i.e.
+    /car1/camera/image_raw), except the GLOBAL_TOPICS, which stay absolute.
+    """
+    if namespace in ('', '/') or name in GLOBAL_TOPICS or not name.startswith('/'):
+        return name
+    return name[1:]
 
 
 def profile_from_recorded(offered, min_depth):
@@ -152,7 +175,8 @@ class ReplayNode(Node):
             self._pubs = {}
             for name, (msgtype, offered) in plan.topics.items():
                 profile = profile_from_recorded(offered, p.min_queue_depth)
-                self._pubs[name] = self.create_publisher(message_class(msgtype), name, profile)
+                self._pubs[name] = self.create_publisher(
+                    message_class(msgtype), published_name(name, self.get_namespace()), profile)
         except (BagError, ValueError) as exc:
             self._bag.close()
             raise StartupError(f'replay: {p.bag}: {exc}') from None
@@ -178,7 +202,8 @@ class ReplayNode(Node):
         self._begin_timer = self.create_timer(0.01, self._begin)
         count = sum(self._bag.topics[name].count for name in plan.sources)
         self.get_logger().info(f'replaying {count} messages of {p.bag} on '
-                               f'{sorted(self._pubs)} at rate {p.rate:g}'
+                               f'{sorted(pub.topic_name for pub in self._pubs.values())} at '
+                               f'rate {p.rate:g}'
                                + (' (looping)' if p.loop else ''))
 
     def _begin(self):
@@ -189,9 +214,12 @@ class ReplayNode(Node):
     def _wait_for_subscribers(self):
         want = self.params.wait_for_subscribers
         deadline = time.monotonic() + self.params.wait_timeout_s
-        extra = [t for t in _split(self.params.wait_for_topics) if t not in self._pubs]
+        published = {pub.topic_name for pub in self._pubs.values()}
+        extra = [name for name in map(self.resolve_topic_name, _split(self.params.wait_for_topics))
+                 if name not in published]
         while not self._done.is_set():
-            short = [n for n, pub in self._pubs.items() if pub.get_subscription_count() < want]
+            short = [pub.topic_name for pub in self._pubs.values()
+                     if pub.get_subscription_count() < want]
             short += [t for t in extra if self.count_subscribers(t) < want]
             if not short:
                 return

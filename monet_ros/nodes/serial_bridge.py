@@ -33,11 +33,11 @@ from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore, stamp_verdic
 from monet_ros.vehicle.link import LinkConfig, LinkError
 from monet_ros.vehicle.protocol import Mode
 
-COMMAND_TOPIC = '/monet/command'
-OVERRIDE_TOPIC = '/teleop/command'
-ARM_TOPIC = '/vehicle/arm'
-RC_TOPIC = '/rc/command'
-MODE_TOPIC = '/vehicle/mode'
+COMMAND_TOPIC = 'monet/command'
+OVERRIDE_TOPIC = 'teleop/command'
+ARM_TOPIC = 'vehicle/arm'
+RC_TOPIC = 'rc/command'
+MODE_TOPIC = 'vehicle/mode'
 # The board sends STATUS at 20 Hz; /rc/command and /vehicle/mode are checked as often.
 STATUS_PERIOD_S = 0.05
 # On a stop request, how long the bridge keeps ticking DISARM for the board to report it.
@@ -55,7 +55,8 @@ class SerialBridgeParams:
         'Serial device of the Arduino (a /dev/serial/by-id/... path survives re-enumeration)'))
     port_topic: str = field(default='', metadata=param(
         'Take the port from this latched std_msgs/String topic instead of port (up sim: '
-        '/sim/serial_port, the virtual Arduino); empty: open port'))
+        "/sim/serial_port, the virtual Arduino; relative: in the node's namespace); empty: "
+        'open port'))
     require_pty: bool = field(default=False, metadata=param(
         'Refuse any port that is not a pseudo-terminal (up sim sets it: only the virtual '
         'Arduino, never a real board)'))
@@ -154,8 +155,10 @@ class SerialBridgeNode(Node):
 
         self.rc_pub = self.create_publisher(TwistStamped, RC_TOPIC, qos.COMMAND)
         self.mode_pub = self.create_publisher(String, MODE_TOPIC, qos.LATCHED)
-        self.create_subscription(TwistStamped, COMMAND_TOPIC, self._on_command, qos.COMMAND)
-        self.create_subscription(TwistStamped, OVERRIDE_TOPIC, self._on_override, qos.COMMAND)
+        self._command_sub = self.create_subscription(TwistStamped, COMMAND_TOPIC, self._on_command,
+                                                     qos.COMMAND)
+        self._override_sub = self.create_subscription(TwistStamped, OVERRIDE_TOPIC,
+                                                      self._on_override, qos.COMMAND)
         self.create_subscription(Bool, ARM_TOPIC, self._on_arm, qos.COMMAND)
         if self.core is None:
             self.create_subscription(String, p.port_topic, self._on_port, qos.LATCHED)
@@ -220,13 +223,14 @@ class SerialBridgeNode(Node):
             key, what = (('stale_commands', 'old') if verdict == 'stale_stamp'
                          else ('future_commands', 'in the future'))
             self.diag.count(key)
-            self.diag.problem(f'{COMMAND_TOPIC}: stamp is {abs(stamp_age_s):.3f} s {what} '
+            self.diag.problem(f'{self._command_sub.topic_name}: stamp is '
+                              f'{abs(stamp_age_s):.3f} s {what} '
                               f'(limit {self.params.max_command_age_s:g} s): neutral')
         if not conv.command_is_valid(steering, throttle):
             # Passed on as it is: the core sends neutral for it (never a clipped value).
             self.diag.count('invalid_commands')
-            self.diag.problem(f'{COMMAND_TOPIC}: invalid command (steering {steering}, '
-                              f'throttle {throttle}): neutral')
+            self.diag.problem(f'{self._command_sub.topic_name}: invalid command (steering '
+                              f'{steering}, throttle {throttle}): neutral')
         if self.core is not None:   # before the port is known, nothing could drive anyway
             self.core.set_command(steering, throttle, stamp_age_s=stamp_age_s)
 
@@ -235,8 +239,8 @@ class SerialBridgeNode(Node):
         self.diag.count('overrides_in')
         if not conv.command_is_valid(steering, throttle):
             self.diag.count('invalid_overrides')
-            self.diag.problem(f'{OVERRIDE_TOPIC}: invalid override (steering {steering}, '
-                              f'throttle {throttle}): neutral')
+            self.diag.problem(f'{self._override_sub.topic_name}: invalid override (steering '
+                              f'{steering}, throttle {throttle}): neutral')
         if self.core is not None:
             self.core.set_override(steering, throttle)
 

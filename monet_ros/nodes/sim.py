@@ -37,18 +37,18 @@ from monet_ros.sim.realtime import CommandHold, NEUTRAL, RealtimeCar, StepClock
 from monet_ros.sim.scenario_runner import Event, route_goal, ScenarioRunner
 
 NODE_NAME = 'sim'
-IMAGE_TOPIC = '/camera/image_raw'
-SCAN_TOPIC = '/scan'
-TRUTH_TOPIC = '/sim/ground_truth_pose'
-LOCALIZATION_TOPIC = '/localization/pose'
-COLLISION_TOPIC = '/sim/collision'
-COMMAND_TOPIC = '/monet/command'
-PORT_TOPIC = '/sim/serial_port'
-INITIAL_POSE_TOPIC = '/initialpose'
-GOAL_TOPIC = '/route/goal'
-SCENARIO_TOPIC = '/sim/scenario'
-OUTCOME_TOPIC = '/sim/outcome'
-SUMMARY_TOPIC = '/sim/summary'
+IMAGE_TOPIC = 'camera/image_raw'
+SCAN_TOPIC = 'scan'
+TRUTH_TOPIC = 'sim/ground_truth_pose'
+LOCALIZATION_TOPIC = 'localization/pose'
+COLLISION_TOPIC = 'sim/collision'
+COMMAND_TOPIC = 'monet/command'
+PORT_TOPIC = 'sim/serial_port'
+INITIAL_POSE_TOPIC = 'initialpose'
+GOAL_TOPIC = 'route/goal'
+SCENARIO_TOPIC = 'sim/scenario'
+OUTCOME_TOPIC = 'sim/outcome'
+SUMMARY_TOPIC = 'sim/summary'
 # Scenario mode: the start pose is announced again this often while the stack settles.
 ANNOUNCE_PERIOD_S = 0.5
 # Start-pose covariance (x, y, yaw variances): the pose is known exactly, as RViz's estimate is.
@@ -135,6 +135,9 @@ class SimNode(Node):
         self._lock = threading.Lock()
         self._invalid_pending = False
         self._hold = CommandHold(p.command_timeout_s)
+        # The command topic as resolved in this node's namespace (and remapped), for the graph
+        # query and the messages that name it.
+        self._command_topic = self.resolve_topic_name(COMMAND_TOPIC)
         self._diag = Diagnostics(self)
         self._diag.set('world', f'{self._car.world.name} seed {p.seed}')
         self._image_pub = self.create_publisher(Image, IMAGE_TOPIC, qos.SENSOR)
@@ -162,7 +165,7 @@ class SimNode(Node):
         self._thread = threading.Thread(target=self._run, name='sim-physics', daemon=True)
         self._thread.start()
         x, y, yaw = self._car.pose
-        source = f'virtual Arduino {self._arduino.port}' if p.bridge else COMMAND_TOPIC
+        source = f'virtual Arduino {self._arduino.port}' if p.bridge else self._command_topic
         mode = (f', {len(self._runner.scenarios)} scenario(s) of {p.scenarios}'
                 if self._runner is not None else '')
         self.get_logger().info(f'{self._car.world.name}: car at ({x:.2f}, {y:.2f}, '
@@ -370,11 +373,11 @@ class SimNode(Node):
         self._next_stack_check = now + 0.1     # graph queries are not free: 10 Hz is enough
         missing = []
         if self._initial_pose_pub.get_subscription_count() < 1:
-            missing.append(f'a subscriber of {INITIAL_POSE_TOPIC} (pose)')
+            missing.append(f'a subscriber of {self._initial_pose_pub.topic_name} (pose)')
         if self._goal_pub.get_subscription_count() < 1:
-            missing.append(f'a subscriber of {GOAL_TOPIC} (topology_map)')
-        if self.count_publishers(COMMAND_TOPIC) < 1:
-            missing.append(f'a publisher of {COMMAND_TOPIC} (monet)')
+            missing.append(f'a subscriber of {self._goal_pub.topic_name} (topology_map)')
+        if self.count_publishers(self._command_topic) < 1:
+            missing.append(f'a publisher of {self._command_topic} (monet)')
         if self._arduino is not None:
             from monet_ros.vehicle.protocol import Mode
             if self._arduino.mode is not Mode.ARMED:
@@ -454,7 +457,7 @@ class SimNode(Node):
 
     def _on_done(self, event):
         summary = self._runner.summary(
-            policy='bridge' if self.params.bridge else COMMAND_TOPIC,
+            policy='bridge' if self.params.bridge else self._command_topic,
             wall_time_s=time.monotonic() - self._scenarios_started)
         data = summary.to_dict()
         self._summary_pub.publish(String(data=json.dumps(data)))

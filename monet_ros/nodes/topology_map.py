@@ -9,8 +9,8 @@ The goal snaps to the nearest graph node and the route is planned and tracked by
 navigation.route_tracker; navigation.topology_map renders one map per pose, stamped with the
 pose's stamp so the inference node can pair it with the camera frame.
 
-The pose comes from the pose node (/localization/pose, PoseStamped) by default, or from an
-external localiser: pose_topic and pose_type name it, e.g. AMCL's /amcl_pose
+The pose comes from the pose node (localization/pose, PoseStamped) by default, or from an
+external localiser: pose_topic and pose_type name it, e.g. AMCL's amcl_pose
 (PoseWithCovarianceStamped, published reliable + transient local: pose_qos latched also gets
 its last pose at start-up) or an Odometry in the map frame.
 """
@@ -34,9 +34,9 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'topology_map'
-POSE_TOPIC = '/localization/pose'
-GOAL_TOPIC = '/route/goal'
-MAP_TOPIC = '/topology_map'
+POSE_TOPIC = 'localization/pose'
+GOAL_TOPIC = 'route/goal'
+MAP_TOPIC = 'topology_map'
 # pose_type -> (message type, its geometry_msgs/Pose). Both spellings of a type name are
 # accepted (geometry_msgs/PoseStamped and geometry_msgs/msg/PoseStamped).
 POSE_TYPES = {
@@ -55,7 +55,8 @@ class TopologyMapParams:
         "Road graph, required: a nav2_route GeoJSON or the project's YAML (nodes, edges); "
         "monet-ros export-map writes a simulator world's"))
     pose_topic: str = field(default=POSE_TOPIC, metadata=param(
-        'Pose source: /localization/pose (pose node) or an external localiser, e.g. /amcl_pose'))
+        'Pose source: localization/pose (pose node) or an external localiser, e.g. amcl_pose '
+        "(relative: in the node's namespace; /name: absolute)"))
     pose_type: str = field(default='geometry_msgs/PoseStamped', metadata=param(
         'Message type of pose_topic: geometry_msgs/PoseStamped, '
         'geometry_msgs/PoseWithCovarianceStamped or nav_msgs/Odometry'))
@@ -111,7 +112,7 @@ class TopologyMapNode(Node):
             except GoalRejected as exc:
                 raise StartupError(f'topology_map: goal_x, goal_y: {exc}') from None
         else:
-            self.get_logger().info(f'waiting for {GOAL_TOPIC}')
+            self.get_logger().info(f'waiting for {self.resolve_topic_name(GOAL_TOPIC)}')
 
     @staticmethod
     def _pose_type(p):
