@@ -117,7 +117,7 @@ def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys, monkeypat
     assert cli.main(['study', 'report', '--config', str(config)]) == 0
     report = (tmp_path / 'study' / 'REPORT.md').read_text()
     assert '| monet | h_d |' in report and '| vitnet | z_c |' in report
-    assert 'monet_mul-0' in report  # listed as not finished yet
+    assert 'Incomplete' not in report  # both runs of this study are finished
     assert_not_blank(tmp_path / 'study/figures/scores.png')
     assert_not_blank(tmp_path / 'study/figures/success.png')
 
@@ -148,3 +148,16 @@ def test_orderings_say_which_claims_hold():
 
 def test_report_without_results_says_so(tmp_path):
     assert 'No finished runs yet.' in build_report([], study_dir=tmp_path)
+
+
+def test_report_names_the_runs_not_finished():
+    results = [dict(_result('monet', 0, {'latent_decision': 1.3}, {}), _dir='r/monet-0',
+                    budget={'steps': 1, 'batch_size': 1, 'samples': 1, 'paper_samples': 2,
+                            'fraction_of_paper': 0.5, 'precision': 'fp32', 'threads': 1},
+                    timing_s={'train': 1.0, 'features': 1.0, 'closed_loop': 1.0},
+                    machine={}, versions={},
+                    decoder={'feature': 'latent_decision', 'heldout_correct': 1,
+                             'heldout_total': 2, 'cv_accuracy': 0.5},
+                    validation={'val_l1': 0.1, 'heldout_l1': {'steer': 0.1, 'throttle': 0.1}})]
+    text = build_report(results, study_dir='.', expected=['monet-0', 'monet-1', 'vitnet-0'])
+    assert 'runs not finished yet: monet-1, vitnet-0.' in text

@@ -45,6 +45,11 @@ class Diagnostics:
         self._level = OK
         self._message = 'ok'
 
+    @property
+    def publisher(self):
+        """The /diagnostics publisher (to wait for its acknowledgements before exiting)."""
+        return self._pub
+
     def counter(self, key):
         """Return the value of counter ``key`` (0 if never counted)."""
         return self._counts.get(key, 0)

@@ -475,14 +475,15 @@ class SimNode(Node):
         self._stop.set()
         self._thread.join(timeout=5.0)
         self._renderer.stop()
-        # Reliable subscribers acknowledge on the writer's heartbeat: one deadline for both.
+        # The final counts go out before the wait, so they are acknowledged too.
+        self._diag.publish()
+        # Reliable subscribers acknowledge on the writer's heartbeat: one deadline for all.
         deadline = time.monotonic() + self.params.ack_timeout_s
-        for pub in (self._outcome_pub, self._summary_pub):
+        for pub in (self._outcome_pub, self._summary_pub, self._diag.publisher):
             left = max(0.0, deadline - time.monotonic())
             if not pub.wait_for_all_acked(Duration(seconds=left)):
                 self.get_logger().warning(f'{pub.topic_name}: not every subscriber '
                                           'acknowledged')
-        self._diag.publish()
         self.get_logger().info('exit_when_done: exiting')
         self.context.try_shutdown()
 
