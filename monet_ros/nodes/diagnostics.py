@@ -47,7 +47,7 @@ class Diagnostics:
 
     @property
     def publisher(self):
-        """The /diagnostics publisher (to wait for its acknowledgements before exiting)."""
+        """Return the /diagnostics publisher, to wait for its acknowledgements at exit."""
         return self._pub
 
     def counter(self, key):
