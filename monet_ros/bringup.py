@@ -394,28 +394,10 @@ def export_world(world, out_dir, *, seed=0, obstacle_count=-1):
     count. Returns a WorldMaps; a world that does not load or files that cannot be written are a
     ValueError in one line.
     """
-    from monet_ros.navigation.map_files import (MapFileError, save_map_server_map,
-                                                save_nav2_route_graph)
-    from monet_ros.sim.world import load_world
-    try:
-        count = int(obstacle_count)
-        overrides = {'obstacles': {'total': count}} if count >= 0 else None
-        loaded = load_world(world, seed=int(seed), overrides=overrides)
-        grid = loaded.occupancy_grid(MAP_RESOLUTION)
-        graph = loaded.road_graph()
-    except (OSError, ValueError, TypeError) as exc:  # WorldError is a ValueError
-        raise ValueError(f'world {world!r} (seed {seed}): {_one_line(exc)}') from None
-    out = pathlib.Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        map_file = save_map_server_map(out / f'{loaded.name}.yaml', grid.data,
-                                       resolution=grid.resolution,
-                                       origin=(grid.origin_x, grid.origin_y))
-        graph_file = save_nav2_route_graph(out / f'{loaded.name}_graph.geojson', graph,
-                                           name=f'{loaded.name}_graph')
-    except (OSError, MapFileError) as exc:
-        raise ValueError(f'map files of world {world!r} in {out}: {_one_line(exc)}') from None
-    return WorldMaps(loaded, map_file, graph_file)
+    from monet_ros.sim.cli_export_map import export_world as write_world
+    done = write_world(world, out_dir, seed=seed, obstacle_count=obstacle_count,
+                       resolution=MAP_RESOLUTION)
+    return WorldMaps(done.world, done.map_file, done.graph_file)
 
 
 def sim_map_params(out_dir, *, params=None, overlay=None, cfg_dir=None):
