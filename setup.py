@@ -17,6 +17,9 @@ console_scripts = [
     'replay = monet_ros.nodes.replay:main',
     'record = monet_ros.nodes.record:main',
     'sim = monet_ros.nodes.sim:main',
+    'controller = monet_ros.nodes.controller:main',
+    'arbiter = monet_ros.nodes.arbiter:main',
+    'foxglove_server = monet_ros.nodes.foxglove_server:main',
 ]
 
 setup(

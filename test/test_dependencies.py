@@ -13,7 +13,7 @@ PKG = pathlib.Path(__file__).resolve().parents[1] / 'monet_ros'
 LAYERS = (
     ('configio', 'hashing', 'handoff'),
     ('vehicle', 'bags', 'navigation', 'sensors'),
-    ('model',),
+    ('model', 'control'),
     ('sim',),
     ('training',),
     ('interpret', 'reference'),
@@ -26,7 +26,7 @@ PEER_EDGES = {('demo', 'bringup'), ('cli', 'bringup'), ('cli', 'demo'), ('cli', 
               ('cli', 'bench')}
 # The car's own nodes never import the simulator: a world reaches them as map files.
 CAR_NODES = ('pose', 'topology_map', 'monet', 'interpreter', 'serial_bridge', 'camera',
-             'record', 'replay')
+             'record', 'replay', 'controller', 'arbiter', 'foxglove_server')
 
 
 def unit_of(path):
