@@ -7,6 +7,9 @@ temporary folder, as ``monet-ros up sim`` does, and so does replay for a ``monet
 bag; the folder is removed when the launch shuts down. map_file:= and graph_file:= are for
 robot and replay. namespace:=car1 runs every node in /car1, as ``monet-ros up --namespace car1``
 (its config files go in as copies whose sections are under the namespace, in the same folder).
+hybrid:=true (sim, robot) adds the controller and the arbiter and remaps the serial bridge's
+monet/command to hybrid/command, as ``monet-ros up --hybrid`` (docs/hybrid.md); foxglove:=true
+adds the Foxglove WebSocket server, as ``monet-ros up --foxglove``.
 """
 import os
 import shutil
@@ -19,8 +22,11 @@ from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import (check_robot_maps, in_namespace, MODE_PARAMS, MODES,
-                               namespaced_params_file, replay_setup, ros_namespace, sim_map_params)
+from monet_ros.bringup import (BRIDGE_NODE, BRIDGE_REMAP, check_robot_maps, in_namespace,
+                               mode_nodes, MODE_PARAMS, MODES, namespaced_params_file,
+                               replay_setup, ros_namespace, sim_map_params)
+
+_TRUE = ('true', '1', 'yes', 'on')
 
 
 def _nodes(context):
@@ -49,7 +55,12 @@ def _mode_nodes(context, map_dir):
     # The mode's own safety settings, as `monet-ros up` applies them (bringup.MODE_PARAMS): in
     # sim the bridge drives the sim's virtual Arduino on its pty, never a real port.
     cfg_dir = os.path.join(share, 'config')
-    names = MODES[mode]
+    hybrid = LaunchConfiguration('hybrid').perform(context).strip().lower() in _TRUE
+    foxglove = LaunchConfiguration('foxglove').perform(context).strip().lower() in _TRUE
+    try:
+        names = mode_nodes(mode, hybrid=hybrid, foxglove=foxglove)
+    except ValueError as exc:
+        raise RuntimeError(str(exc).replace('--hybrid', 'hybrid:=true', 1)) from None
     overrides = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
     bridge = overrides.get('serial_bridge', {})
     if bridge.get('port_topic'):
@@ -93,7 +104,7 @@ def _mode_nodes(context, map_dir):
             raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
         for line in setup.notes:
             print(f'monet.launch.py: {line}')
-        names = setup.nodes
+        names = mode_nodes(mode, foxglove=foxglove, nodes=setup.nodes)
         for node, values in setup.params.items():
             overrides.setdefault(node, {}).update(values)
     for name in names:
@@ -106,8 +117,12 @@ def _mode_nodes(context, map_dir):
         parameters = [config]
         if name in overrides:
             parameters.append(overrides[name])
+        # hybrid: the bridge alone drives the arbiter's output (bringup.BRIDGE_REMAP).
+        remap = BRIDGE_REMAP[1].split(':=')
+        remappings = [tuple(remap)] if hybrid and name == BRIDGE_NODE else []
         actions.append(Node(package='monet_ros', executable=name, name=name, output='screen',
-                            namespace=namespace, parameters=parameters))
+                            namespace=namespace, parameters=parameters,
+                            remappings=remappings))
     return actions
 
 
@@ -121,6 +136,12 @@ def generate_launch_description():
                               description='ROS namespace of every node, e.g. car1 (topics '
                                           '/car1/...; /tf, /tf_static, /clock, /diagnostics stay '
                                           'absolute); empty: the root namespace'),
+        DeclareLaunchArgument('hybrid', default_value='false',
+                              description='true (sim, robot): add the controller and the '
+                                          'arbiter; the serial bridge drives /hybrid/command '
+                                          '(docs/hybrid.md)'),
+        DeclareLaunchArgument('foxglove', default_value='false',
+                              description='true: also start the Foxglove WebSocket server'),
         DeclareLaunchArgument('map_file', default_value='',
                               description="pose's map: a nav2 map_server YAML (robot, replay)"),
         DeclareLaunchArgument('graph_file', default_value='',

@@ -23,6 +23,14 @@ their own) as a nav2 map_server map and a nav2_route graph, and starts pose at t
 (``sim_map_params``); ``up replay`` does the same for a ``monet-ros collect`` bag, whose
 collect.yaml names its world. The files go into ``--map-dir`` (kept), else into a temporary
 folder that ``up`` removes when it ends.
+
+``--hybrid`` (sim and robot; docs/hybrid.md) inserts the conventional ``controller`` and the
+``arbiter`` before the serial bridge and remaps the bridge's input alone,
+``-r monet/command:=hybrid/command``: every other node keeps its topics (monet still publishes
+monet/command, which the arbiter reads), and the bridge's override, arming and stale-command
+rules stay above the arbiter. ``up replay --hybrid`` is refused: replay runs no bridge, so there
+is nothing for the arbiter to drive. ``--foxglove`` (every mode) adds the ``foxglove_server``
+node.
 """
 import dataclasses
 import os
@@ -45,6 +53,42 @@ MODES = {
     # section 7, item 10).
     'replay': ('replay', 'pose', 'topology_map', 'monet', 'interpreter'),
 }
+
+# `up sim|robot --hybrid` (docs/hybrid.md): the conventional controller and the arbiter start
+# before the bridge, and the bridge alone drives the arbiter's output instead of MoNet's.
+HYBRID_NODES = ('controller', 'arbiter')
+HYBRID_MODES = ('sim', 'robot')
+BRIDGE_NODE = 'serial_bridge'
+BRIDGE_REMAP = ('-r', 'monet/command:=hybrid/command')
+# `up --foxglove`: the Foxglove WebSocket server, after the stack's nodes.
+FOXGLOVE_NODE = 'foxglove_server'
+# Every node `up` can start, in any mode and with any option.
+ALL_NODES = tuple(sorted({n for names in MODES.values() for n in names}
+                         | set(HYBRID_NODES) | {FOXGLOVE_NODE}))
+
+
+def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None):
+    """Return the names of the nodes ``up MODE`` starts, in start order.
+
+    ``nodes`` narrows the mode's own node set (replay leaves out what the bag makes
+    unnecessary); ``hybrid`` inserts HYBRID_NODES before the bridge, ``foxglove`` appends the
+    Foxglove server. An unknown mode, or ``hybrid`` in a mode without a bridge, is a
+    ValueError in one line.
+    """
+    if mode not in MODES:
+        raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
+    names = [n for n in MODES[mode] if nodes is None or n in nodes]
+    if hybrid:
+        if mode not in HYBRID_MODES or BRIDGE_NODE not in names:
+            raise ValueError(f'--hybrid chooses the command the serial bridge drives, and '
+                             f'{mode} runs no bridge (it never drives the car): use up sim '
+                             '--hybrid or up robot --hybrid')
+        k = names.index(BRIDGE_NODE)
+        names[k:k] = HYBRID_NODES
+    if foxglove:
+        names.append(FOXGLOVE_NODE)
+    return tuple(names)
+
 
 # What each mode sets itself, after config/<node>.yaml and --overlay (a later -p wins in rcl).
 # sim: the simulator hosts a virtual Arduino and announces its pty on /sim/serial_port; the
@@ -78,6 +122,13 @@ LOCKED = {
     'robot': {'serial_bridge': {
         'port_topic': 'up robot opens the port its configuration names, never an announced one'}},
     'replay': {},
+}
+# What --hybrid sets itself: in sim the car is driven through the bridge (which the arbiter
+# feeds), never by the sim reading monet/command directly.
+HYBRID_LOCKED = {
+    'sim': {'sim': {'bridge': 'up sim --hybrid drives the simulated car through the bridge, '
+                              'which drives hybrid/command, the arbiter output'}},
+    'robot': {},
 }
 # Parameters rclpy declares on every node.
 ROS_PARAMETERS = frozenset({'use_sim_time'})
@@ -565,22 +616,25 @@ def read_overlay(path):
     return out
 
 
-def check_parameters(mode, names, params, overlay, cfg_dir):
+def check_parameters(mode, names, params, overlay, cfg_dir, *, hybrid=False):
     """Refuse, in one line (ValueError), unknown or mode-locked parameters before any start.
 
     Return {node: keys the overlay sets}: a mode default (MODE_PARAMS) yields to those.
+    With ``hybrid`` the settings of HYBRID_LOCKED are locked too.
     """
     known = {name: known_parameters(cfg_dir, name) for name in names}
-    locked = LOCKED.get(mode, {})
+    locked = {node: dict(keys) for node, keys in LOCKED.get(mode, {}).items()}
+    if hybrid:
+        for node, keys in HYBRID_LOCKED.get(mode, {}).items():
+            locked.setdefault(node, {}).update(keys)
     sections = [(node, values, '--param') for node, values in params.items()]
     overlay_keys = {}
     if overlay is not None:
         for section, values in read_overlay(overlay).items():
             if section != '/**' and section not in known:
-                every = sorted({n for ns in MODES.values() for n in ns})
-                if section not in every:
+                if section not in ALL_NODES:
                     raise ValueError(f'--overlay {overlay}: section {section!r} is not a node '
-                                     f'({", ".join(every)})')
+                                     f'({", ".join(ALL_NODES)})')
                 continue     # a node of another mode: not started here
             sections.append((section, values, f'--overlay {overlay}'))
             for target in (names if section == '/**' else [section]):
@@ -598,10 +652,14 @@ def check_parameters(mode, names, params, overlay, cfg_dir):
 
 
 def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_dir=None,
-               nodes=None, map_dir=None, namespace=None, params_dir=None):
+               nodes=None, map_dir=None, namespace=None, params_dir=None, hybrid=False,
+               foxglove=False):
     """Build the NodeSpecs of ``mode``; ``params`` maps node -> {param: value} overrides.
 
     ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
+    ``hybrid`` adds the controller and the arbiter and remaps the bridge's monet/command to
+    hybrid/command (BRIDGE_REMAP, the bridge's command line only); ``foxglove`` adds the
+    Foxglove server (``mode_nodes``).
     Unknown parameters (misspelt names, in ``params`` or the ``overlay`` file), a missing or
     unreadable overlay and a parameter the mode sets itself (``LOCKED``) raise ValueError in
     one line before anything starts. The mode's own settings (``MODE_PARAMS``) go last.
@@ -611,20 +669,18 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
     the namespace, written into ``params_dir`` (``namespaced_params_file``); a namespace that
     breaks the ROS name rules is a ValueError in one line.
     """
-    if mode not in MODES:
-        raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
+    names = list(mode_nodes(mode, hybrid=hybrid, foxglove=foxglove, nodes=nodes))
     namespace = ros_namespace(namespace)
     if namespace is not None and params_dir is None:
         raise ValueError('a namespace needs a folder for the namespaced params files '
                          '(params_dir)')
     cfg_dir = pathlib.Path(cfg_dir) if cfg_dir else config_dir()
     params = params or {}
-    names = [n for n in MODES[mode] if nodes is None or n in nodes]
     unknown = sorted(set(params) - set(names))
     if unknown:
         raise ValueError(f'--param names node(s) {unknown} that mode {mode!r} does not run '
                          f'({", ".join(names)})')
-    overlay_keys = check_parameters(mode, names, params, overlay, cfg_dir)
+    overlay_keys = check_parameters(mode, names, params, overlay, cfg_dir, hybrid=hybrid)
     mode_params = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
     bridge = mode_params.get('serial_bridge', {})
     if bridge.get('port_topic'):
@@ -650,6 +706,9 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
         if namespace is not None:
             cmd += ['-r', f'__ns:={namespace}']
+        if hybrid and name == BRIDGE_NODE:
+            # Relative, so it also holds in a namespace: /car1/monet/command -> /car1/hybrid/...
+            cmd += list(BRIDGE_REMAP)
         base = cfg_dir / f'{name}.yaml'
         if base.is_file():
             cmd += ['--params-file', params_file(base)]
@@ -707,7 +766,7 @@ class Supervisor:
             print(text, file=self.out, flush=True)
 
     def _relay(self, name, stream):
-        width = 13  # the longest node name, serial_bridge
+        width = max(13, *(len(s.name) for s in self.specs))  # serial_bridge at least
         for line in stream:
             line = line.rstrip('\n')
             tail = self._tails[name]
@@ -841,6 +900,12 @@ def add_arguments(parser):
                         help='run every node in ROS namespace /NS (topics /NS/camera/image_raw, '
                              '...; /tf, /tf_static, /clock, /diagnostics stay absolute), so two '
                              'cars can share one network')
+    parser.add_argument('--hybrid', action='store_true',
+                        help='sim, robot: add the conventional controller and the arbiter '
+                             '(docs/hybrid.md); the serial bridge drives /hybrid/command, '
+                             "the arbiter's choice between MoNet and the controller")
+    parser.add_argument('--foxglove', action='store_true',
+                        help='also start the Foxglove WebSocket server (foxglove_server)')
     parser.add_argument('--map-dir', metavar='DIR',
                         help="sim, replay of a collect bag: write the simulated world's map and "
                              'road graph for pose and topology_map into DIR and keep them '
@@ -915,6 +980,8 @@ def _run(args, map_dir, temporary, params_dir):
         for text in args.param:
             node, key, value = parse_param(text)
             params.setdefault(node, {})[key] = value
+        hybrid, foxglove = getattr(args, 'hybrid', False), getattr(args, 'foxglove', False)
+        mode_nodes(args.mode, hybrid=hybrid, foxglove=foxglove)   # refuses replay --hybrid
         nodes = None
         if args.mode == 'replay':
             if not args.bag:
@@ -930,7 +997,8 @@ def _run(args, map_dir, temporary, params_dir):
         elif args.bag or args.goal:
             raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
         specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes,
-                           map_dir=map_dir, namespace=namespace, params_dir=params_dir)
+                           map_dir=map_dir, namespace=namespace, params_dir=params_dir,
+                           hybrid=hybrid, foxglove=foxglove)
         if args.mode == 'robot':
             check_robot_maps(params, args.overlay)
     except (ValueError, FileNotFoundError) as exc:

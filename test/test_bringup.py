@@ -598,3 +598,160 @@ def test_replay_in_a_namespace_waits_for_the_stack_there(tmp_path, capsys):
     replay = setup.params['replay']
     assert replay['topics'] == f'{bringup.CAMERA},{bringup.SCAN}'
     assert replay['wait_for_topics'] == 'monet/latent_decision,localization/pose,topology_map'
+
+
+HYBRID_SIM = ('sim', 'pose', 'topology_map', 'monet', 'interpreter', 'controller', 'arbiter',
+              'serial_bridge')
+
+
+def _remaps(spec):
+    """The ``-r`` rules of a NodeSpec, in order."""
+    cmd = spec.cmd
+    return [cmd[k + 1] for k in range(len(cmd) - 1) if cmd[k] == '-r']
+
+
+def test_hybrid_inserts_controller_and_arbiter_and_remaps_the_bridge_alone(tmp_path):
+    """--hybrid: controller and arbiter before the bridge; only the bridge reads hybrid/command.
+
+    Every other node keeps its topics (no remap on any of them); in a namespace the bridge's
+    rule follows the namespace remap, relative, so it resolves under /car1.
+    """
+    specs = bringup.node_specs('sim', hybrid=True, map_dir=tmp_path / 'maps')
+    assert tuple(s.name for s in specs) == HYBRID_SIM
+    assert bringup.mode_nodes('sim', hybrid=True) == HYBRID_SIM
+    bridge = specs[-1].cmd
+    assert bridge[bridge.index('--ros-args') + 1:][:2] == ['-r', 'monet/command:=hybrid/command']
+    assert all(_remaps(s) == [] for s in specs[:-1])
+    assert [s.cmd[2] for s in specs[5:7]] == ['monet_ros.nodes.controller',
+                                              'monet_ros.nodes.arbiter']
+    assert f'--params-file {bringup.config_dir() / "arbiter.yaml"}' in ' '.join(specs[6].cmd)
+    # The mode's own bridge wiring is unchanged.
+    assert 'port_topic:=/sim/serial_port' in bridge and 'require_pty:=true' in bridge
+    robot = bringup.node_specs('robot', hybrid=True)
+    assert [s.name for s in robot] == ['camera', *HYBRID_SIM[1:]]
+    assert _remaps(robot[-1]) == ['monet/command:=hybrid/command']
+    spaced = bringup.node_specs('sim', hybrid=True, map_dir=tmp_path / 'maps',
+                                namespace='car1', params_dir=tmp_path / 'params')
+    assert _remaps(spaced[-1]) == ['__ns:=/car1', 'monet/command:=hybrid/command']
+    assert all(_remaps(s) == ['__ns:=/car1'] for s in spaced[:-1])
+    # Without --hybrid: the stack as always, the bridge on monet/command.
+    plain = bringup.node_specs('sim', map_dir=tmp_path / 'maps')
+    assert [s.name for s in plain] == list(bringup.MODES['sim'])
+    assert all(_remaps(s) == [] for s in plain)
+
+
+def test_replay_hybrid_is_refused_in_one_line_and_foxglove_joins_any_mode(capsys, tmp_path):
+    """Replay runs no bridge, so --hybrid has nothing to drive; --foxglove adds its server."""
+    bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE]))
+    code, lines, _, err = _printed(capsys, bag, '--hybrid', map_dir=tmp_path / 'maps')
+    err_lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(err_lines) == 1 and not lines, err
+    assert '--hybrid' in err_lines[0] and 'replay runs no bridge' in err_lines[0], err
+    with pytest.raises(ValueError, match='runs no bridge'):
+        bringup.node_specs('replay', hybrid=True)
+    code, lines, _, err = _printed(capsys, bag, '--foxglove', map_dir=tmp_path / 'maps')
+    assert code == 0 and 'monet_ros.nodes.foxglove_server' in lines['foxglove_server'], err
+    assert 'serial_bridge' not in lines
+    for mode, argv in (('sim', ()), ('robot', ROBOT_MAPS)):
+        code, lines, err = _up(capsys, mode, '--foxglove', '--hybrid', *argv)
+        assert code == 0, err
+        assert list(lines)[-2:] == ['serial_bridge', 'foxglove_server'], lines
+        assert 'monet/command:=hybrid/command' in lines['serial_bridge']
+        assert 'hybrid/command' not in lines['foxglove_server']
+    code, lines, err = _up(capsys, 'sim')
+    assert code == 0 and 'foxglove_server' not in lines and 'arbiter' not in lines, err
+
+
+def test_hybrid_parameters_are_checked_and_the_sim_drives_through_the_bridge(capsys, tmp_path):
+    """arbiter parameters: misspelt ones are refused; sim.bridge is --hybrid's own setting.
+
+    An overlay may hold sections for the hybrid nodes also when they do not run.
+    """
+    code, lines, err = _up(capsys, 'sim', '--hybrid', '--param', 'arbiter.entropy_high=1.2')
+    assert code == 0 and 'entropy_high:=1.2' in lines['arbiter'], err
+    code, _, err = _up(capsys, 'sim', '--hybrid', '--param', 'arbiter.entropy_hihg=1.2')
+    assert code == 2 and "did you mean 'entropy_high'?" in err, err
+    code, _, err = _up(capsys, 'sim', '--param', 'arbiter.entropy_high=1.2')
+    assert code == 2 and "node(s) ['arbiter'] that mode 'sim' does not run" in err, err
+    code, _, err = _up(capsys, 'sim', '--hybrid', '--param', 'sim.bridge=false')
+    err_lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert code == 2 and len(err_lines) == 1, err
+    assert "sim.bridge is set by mode 'sim'" in err_lines[0] and 'hybrid' in err_lines[0]
+    code, lines, err = _up(capsys, 'sim', '--param', 'sim.bridge=false')
+    assert code == 0 and 'bridge:=false' in lines['sim'], err
+    overlay = tmp_path / 'hybrid.yaml'
+    overlay.write_text('arbiter:\n  ros__parameters:\n    min_hold_s: 2.0\n')
+    code, lines, err = _up(capsys, 'sim', '--overlay', overlay)
+    assert code == 0 and 'arbiter' not in lines, err
+    code, lines, err = _up(capsys, 'sim', '--hybrid', '--overlay', overlay)
+    assert code == 0 and f'--params-file {overlay}' in lines['arbiter'], err
+
+
+def test_up_help_names_hybrid_and_foxglove(capsys):
+    """`monet-ros up --help` documents both options."""
+    from monet_ros import cli
+    with pytest.raises(SystemExit) as done:
+        cli.main(['up', '--help'])
+    assert done.value.code == 0
+    text = ' '.join(capsys.readouterr().out.split())
+    assert '--hybrid' in text and 'hybrid/command' in text and 'docs/hybrid.md' in text
+    assert '--foxglove' in text and 'foxglove_server' in text
+
+
+def _launch_module(monkeypatch):
+    """launch/monet.launch.py with stand-ins for launch, launch_ros and ament_index_python.
+
+    They are not on the package index; the stand-ins record what the file asks of them, so the
+    node list and the remaps it builds are checked without a ROS install.
+    """
+    import importlib.util
+    import types
+    root = pathlib.Path(__file__).resolve().parents[1]
+
+    class Config:
+        def __init__(self, name):
+            self.name = name
+
+        def perform(self, context):
+            return context.get(self.name, '')
+
+    class Node:
+        def __init__(self, **kwargs):
+            self.kwargs = kwargs
+    stubs = {
+        'ament_index_python': {}, 'launch_ros': {},
+        'ament_index_python.packages': {'get_package_share_directory': lambda name: str(root)},
+        'launch': {'LaunchDescription': list},
+        'launch.actions': {'DeclareLaunchArgument': lambda *a, **k: None,
+                           'OpaqueFunction': lambda **k: None,
+                           'RegisterEventHandler': lambda *a, **k: None},
+        'launch.event_handlers': {'OnShutdown': lambda **k: None},
+        'launch.substitutions': {'LaunchConfiguration': Config},
+        'launch_ros.actions': {'Node': Node},
+    }
+    for name, attrs in stubs.items():
+        monkeypatch.setitem(sys.modules, name, types.SimpleNamespace(**attrs))
+    spec = importlib.util.spec_from_file_location('monet_launch', root / 'launch'
+                                                  / 'monet.launch.py')
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_launch_file_has_hybrid_and_foxglove_arguments(monkeypatch, tmp_path):
+    """hybrid:=true: controller and arbiter, the bridge alone remapped; foxglove:=true adds it."""
+    launch = _launch_module(monkeypatch)
+    nodes = launch._mode_nodes({'mode': 'sim', 'hybrid': 'true', 'foxglove': 'true'},
+                               str(tmp_path))
+    names = [n.kwargs['name'] for n in nodes]
+    assert names == [*HYBRID_SIM, 'foxglove_server']
+    remaps = {n.kwargs['name']: n.kwargs['remappings'] for n in nodes}
+    assert remaps.pop('serial_bridge') == [('monet/command', 'hybrid/command')]
+    assert all(r == [] for r in remaps.values()), remaps
+    plain = launch._mode_nodes({'mode': 'sim'}, str(tmp_path / 'plain'))
+    assert [n.kwargs['name'] for n in plain] == list(bringup.MODES['sim'])
+    assert all(n.kwargs['remappings'] == [] for n in plain)
+    bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE]))
+    with pytest.raises(RuntimeError, match='hybrid:=true chooses the command'):
+        launch._mode_nodes({'mode': 'replay', 'bag': str(bag), 'hybrid': 'true'},
+                           str(tmp_path / 'r'))

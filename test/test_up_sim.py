@@ -17,10 +17,12 @@ import sys
 import threading
 import time
 
+from geometry_msgs.msg import TwistStamped
 import pytest
 from ros_harness import Probe
 from std_msgs.msg import String
 
+from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 
 
@@ -132,3 +134,64 @@ def test_ctrl_c_while_the_nodes_start_prints_no_traceback():
     finally:
         up.kill()
     _assert_clean_stop(up, status)
+
+
+# A short held-out scenario, as test/test_stack_closed_loop.py drives it with MoNet alone.
+HYBRID_SCENARIO = ('--param', 'sim.world=heldout', '--param', 'sim.scenarios=heldout',
+                   '--param', 'sim.scenario_names=st_south_east_bound',
+                   '--param', 'sim.settle_s=1.5', '--param', 'sim.exit_when_done=true')
+
+
+def _subscribers(probe, topic):
+    return {info.node_name for info in probe.node.get_subscriptions_info_by_topic(topic)}
+
+
+def test_up_sim_hybrid_drives_the_scenario_through_the_arbiter():
+    """`up sim --hybrid`: the bridge drives /hybrid/command, the arbiter's pick, to the goal.
+
+    Only the bridge reads /hybrid/command and it no longer reads /monet/command (which the
+    arbiter does); every command driven is one of MoNet's or the controller's, with its stamp;
+    /hybrid/source names a source; the scenario ends in success and up stops by itself.
+    """
+    topics = {'/hybrid/command': TwistStamped, '/monet/command': TwistStamped,
+              '/controller/command': TwistStamped}
+    with Probe('up_hybrid_probe') as probe:
+        for topic, kind in topics.items():
+            probe.subscribe(kind, topic, qos.COMMAND)
+        probe.subscribe(String, '/hybrid/source', qos.LATCHED)
+        probe.subscribe(String, '/vehicle/mode', qos.LATCHED)
+        probe.subscribe(String, '/sim/outcome', qos.DECISION)
+        up = Up('--hybrid', *HYBRID_SCENARIO)
+        try:
+            assert probe.wait_for(lambda: any(m.data == 'armed' for m in probe.messages(
+                '/vehicle/mode')), 120.0), up.output[-4000:]
+            assert probe.wait_for(lambda: any(
+                m.data.startswith(('monet:', 'controller:'))
+                for m in probe.messages('/hybrid/source')), 120.0), up.output[-4000:]
+            assert probe.wait_for(lambda: len(probe.messages('/hybrid/command')) >= 20, 60.0)
+            hybrid = _subscribers(probe, '/hybrid/command')
+            monet = _subscribers(probe, '/monet/command')
+            assert 'serial_bridge' in hybrid and 'arbiter' not in hybrid, hybrid
+            assert 'arbiter' in monet and 'serial_bridge' not in monet, monet
+            assert 'arbiter' in _subscribers(probe, '/controller/command')
+            status = up.proc.wait(timeout=180.0)
+        finally:
+            up.kill()
+    text = up.output
+    assert status == 0 and 'sim finished, stopping the other nodes' in text, text[-4000:]
+    assert 'Traceback' not in text and '[FATAL]' not in text, text[-6000:]
+    outcomes = [json.loads(m.data) for m in probe.messages('/sim/outcome')]
+    assert [o['outcome'] for o in outcomes] == ['success'], (outcomes, text[-4000:])
+    # What the bridge drove is what a source sent, stamp and values (the one neutral command
+    # of a switch to 'none' aside).
+    sent = {conv.stamp_to_ns(m.header.stamp): (m.twist.angular.z, m.twist.linear.x)
+            for topic in ('/monet/command', '/controller/command')
+            for m in probe.messages(topic)}
+    driven = [m for m in probe.messages('/hybrid/command')
+              if (m.twist.angular.z, m.twist.linear.x) != (0.0, 0.0)]
+    matched = [m for m in driven if sent.get(conv.stamp_to_ns(m.header.stamp))
+               == (m.twist.angular.z, m.twist.linear.x)]
+    # The probe may miss a source message (depth 1) that the arbiter got: most, not all.
+    assert driven and len(matched) >= 0.8 * len(driven), (len(matched), len(driven))
+    switches = [m.data for m in probe.messages('/hybrid/source')]
+    print(f'up sim --hybrid: {outcomes[0]["time_s"]:.2f} s, sources {switches}')
