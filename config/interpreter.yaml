@@ -11,3 +11,7 @@ interpreter:
     # Publish decisions only while the model announced on /monet/model_sha256 is the decoder's
     #   checkpoint (another: ERROR, nothing published); false: any latent
     require_model_sha256: true
+    # Publish monet/live_view, the live Fig. 7 (camera + saliency, probabilities, entropy, active
+    #   source; rgb8, ~1.5 ms a decision, docs/live_view.md); subscribes the camera, saliency and
+    #   hybrid/source
+    live_view: false

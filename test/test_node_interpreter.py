@@ -7,9 +7,11 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
 from ros_harness import NodeProcess, Probe
+from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, Float32MultiArray, String
 
 from monet_ros.interpret.decoder import fit_decoder
+from monet_ros.interpret.live_view import LiveView
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.interpreter import stamp_dimension, stamp_of
@@ -253,3 +255,108 @@ def test_in_a_namespace_every_topic_is_under_it_but_diagnostics(decoder_file):
                           if s.name == 'interpreter')
             assert status.hardware_id == '/car1/interpreter'
             assert node.alive()
+
+
+# ---- the live Fig. 7 ---------------------------------------------------------------------------
+IMAGE, SALIENCY, SOURCE, LIVE = ('/camera/image_raw', '/monet/saliency', '/hybrid/source',
+                                 '/monet/live_view')
+
+
+def test_live_view_is_off_by_default(decoder_file):
+    """Without live_view: camera, saliency and source unsubscribed, no live-view publisher."""
+    path, _ = decoder_file
+    with Probe('interp_probe_live_off') as probe, NodeProcess('interpreter', params={
+            'decoder_path': str(path), 'require_model_sha256': False}) as node:
+        probe.subscribe(Image, LIVE, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        latent = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        inputs = [probe.publisher(Image, IMAGE, qos.SENSOR),
+                  probe.publisher(Image, SALIENCY, qos.SENSOR),
+                  probe.publisher(String, SOURCE, qos.LATCHED)]
+        # Once the node subscribes its latent decisions and reports, its endpoints all exist.
+        assert probe.wait_for(lambda: latent.get_subscription_count() > 0
+                              and _value(probe, 'decisions') is not None, 30.0), node.output
+        assert [pub.get_subscription_count() for pub in inputs] == [0, 0, 0]
+        assert probe.node.count_publishers(LIVE) == 0
+        assert _value(probe, 'live_views') is None
+        assert node.alive()
+
+
+def _frame(value, stamp_ns):
+    """A 640x480 mono8 camera frame: a gradient offset by ``value``, so frames differ."""
+    pixels = ((np.arange(640)[None, :] // 3 + np.arange(480)[:, None] // 2 + value) % 256)
+    return conv.numpy_to_image(pixels.astype(np.uint8), stamp_ns=stamp_ns, frame_id='camera')
+
+
+def test_live_view_draws_each_decision_with_the_frame_and_saliency_of_its_stamp(decoder_file):
+    """One rgb8 image per decision, stamped like it, equal to the drawing core's for the same
+    inputs: the frame and saliency of the decision's stamp (not the newest), the active source
+    from the latched /hybrid/source; a saliency that never comes is replaced by the newest.
+    """
+    path, decoder = decoder_file
+    s1, s2, s3 = 1_700_000_000_100_000_000, 1_700_000_000_166_666_667, 1_700_000_000_233_333_333
+    frames = {s: _frame(40 * k, s) for k, s in enumerate((s1, s2, s3))}
+    saliency = np.zeros((224, 224), np.uint8)
+    saliency[20:80, 120:200] = 255
+    with Probe('interp_probe_live') as probe, NodeProcess('interpreter', params={
+            'decoder_path': str(path), 'require_model_sha256': False,
+            'live_view': True}) as node:
+        live_sub = probe.subscribe(Image, LIVE, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        latent = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        image_pub = probe.publisher(Image, IMAGE, qos.SENSOR)
+        saliency_pub = probe.publisher(Image, SALIENCY, qos.SENSOR)
+        source_pub = probe.publisher(String, SOURCE, qos.LATCHED)
+        source_pub.publish(String(data='controller: entropy above 0.9 for 5 decisions'))
+        assert probe.wait_for(lambda: latent.get_subscription_count() > 0
+                              and image_pub.get_subscription_count() > 0
+                              and saliency_pub.get_subscription_count() > 0
+                              and live_sub.get_publisher_count() > 0
+                              and _value(probe, 'live_view_source') == 'controller',
+                              30.0), node.output
+        # Best-effort inputs: a round of the three frames and the saliency is sent again until
+        # the node counted all of one round (s3 is the newest frame: s1 must not take it).
+        for _ in range(10):
+            frames_in = _counter(probe, 'live_view_frames_in')
+            saliency_in = _counter(probe, 'live_view_saliency_in')
+            for s in (s1, s2, s3):
+                image_pub.publish(frames[s])
+                time.sleep(0.1)
+            saliency_pub.publish(conv.numpy_to_image(saliency, stamp_ns=s1, frame_id='camera'))
+            if probe.wait_for(lambda: _counter(probe, 'live_view_frames_in') == frames_in + 3
+                              and _counter(probe, 'live_view_saliency_in') == saliency_in + 1,
+                              3.0):
+                break
+        else:
+            pytest.fail(f'the node did not receive one whole round of inputs\n{node.output}')
+
+        x, _, _ = _clusters(2, seed=11)
+        core = LiveView(CLASSES)
+        latent.publish(_latent(np.asarray(x[0], np.float32), s1))
+        got = probe.wait_for_messages(LIVE, 1, timeout=20.0)
+        assert len(got) == 1, node.output
+        p1 = decoder.predict_proba(np.asarray(x[0], np.float32))
+        want = core.draw(conv.image_to_numpy(frames[s1]), saliency, p1, decoder.entropy(p1),
+                         source='controller', reason='entropy above 0.9 for 5 decisions',
+                         stamp_ns=s1)
+        msg = got[0]
+        assert (msg.encoding, msg.height, msg.width) == ('rgb8', *want.shape[:2])
+        assert conv.stamp_to_ns(msg.header.stamp) == s1 and msg.header.frame_id == 'camera'
+        np.testing.assert_array_equal(conv.image_to_numpy(msg, encoding='rgb8'), want)
+
+        # MoNet drives again; the next decision's saliency never comes: the newest one is used.
+        source_pub.publish(String(data='monet: handback'))
+        assert probe.wait_for(lambda: _value(probe, 'live_view_source') == 'monet', 20.0)
+        latent.publish(_latent(np.asarray(x[1], np.float32), s2))
+        got = probe.wait_for_messages(LIVE, 2, timeout=20.0)
+        assert len(got) == 2, node.output
+        p2 = decoder.predict_proba(np.asarray(x[1], np.float32))
+        want = core.draw(conv.image_to_numpy(frames[s2]), saliency, p2, decoder.entropy(p2),
+                         source='monet', reason='handback', stamp_ns=s2,
+                         notes=['saliency: the most recent, not the decision stamp'])
+        assert conv.stamp_to_ns(got[1].header.stamp) == s2
+        np.testing.assert_array_equal(conv.image_to_numpy(got[1], encoding='rgb8'), want)
+        assert probe.wait_for(lambda: _counter(probe, 'live_views') == 2
+                              and _counter(probe, 'live_view_inexact') == 1, 20.0)
+        assert _counter(probe, 'decisions') == 2 and _counter(probe, 'live_view_errors') == 0
+        assert node.alive()

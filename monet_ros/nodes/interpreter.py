@@ -17,22 +17,34 @@ dimension in dim[1]; /monet/decision/stamped (std_msgs/String, JSON) carries sta
 entropy and probabilities of each decision together, for subscribers that need Float32 entropy
 and String label matched to a frame. /monet/decision/entropy and /monet/decision/label are
 unchanged (no header).
+
+Live Fig. 7 (``live_view``, off by default): the node also subscribes the camera, the saliency
+map and the latched /hybrid/source, and publishes /monet/live_view (sensor_msgs/Image rgb8,
+``interpret/live_view.py``) once per decision: the frame and saliency of the decision's stamp
+(``LivePairing``; the most recent ones when those do not come within LIVE_VIEW_WAIT_S), drawn
+in a worker thread (drop-oldest, counted) so the decision callback never waits for it. With
+``live_view`` false nothing of this is subscribed or published.
 """
 from dataclasses import dataclass, field
 import json
 import sys
+import time
 
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
+from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
 
 from monet_ros import reference
+from monet_ros.handoff import LatestWorker
 from monet_ros.interpret.decoder import DecoderError, load_decoder
+from monet_ros.interpret.live_view import LivePairing, LiveView, parse_source
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.sensors.preprocess import PreprocessConfig
 
 LATENT_TOPIC = 'monet/latent_decision'
 PROBABILITIES_TOPIC = 'monet/decision/probabilities'
@@ -41,6 +53,18 @@ LABEL_TOPIC = 'monet/decision/label'
 CLASSES_TOPIC = 'monet/decision/classes'
 STAMPED_TOPIC = 'monet/decision/stamped'
 MODEL_SHA_TOPIC = 'monet/model_sha256'
+IMAGE_TOPIC = 'camera/image_raw'
+SALIENCY_TOPIC = 'monet/saliency'
+SOURCE_TOPIC = 'hybrid/source'
+LIVE_VIEW_TOPIC = 'monet/live_view'
+# How long a decision waits for the camera frame and saliency map of its stamp (the monet node
+# publishes the saliency just after the latent decision), and how often that is checked.
+LIVE_VIEW_WAIT_S = 0.1
+LIVE_VIEW_POLL_S = 0.02
+# Camera frames and saliency maps kept for stamp matching (2 s at 15 Hz).
+LIVE_VIEW_BUFFER = 30
+_LIVE_COUNTERS = ('live_views', 'live_view_dropped', 'live_view_inexact', 'live_view_frames_in',
+                  'live_view_saliency_in', 'live_view_errors')
 STAMP_PREFIX = 'stamp='
 # The only feature this node is fed; a decoder fitted on z_p or z_c belongs elsewhere.
 FEATURE = 'latent_decision'
@@ -59,6 +83,10 @@ class InterpreterParams:
     require_model_sha256: bool = field(default=True, metadata=param(
         'Publish decisions only while the model announced on /monet/model_sha256 is the '
         "decoder's checkpoint (another: ERROR, nothing published); false: any latent"))
+    live_view: bool = field(default=False, metadata=param(
+        'Publish monet/live_view, the live Fig. 7 (camera + saliency, probabilities, entropy, '
+        'active source; rgb8, ~1.5 ms a decision, docs/live_view.md); subscribes the camera, '
+        'saliency and hybrid/source'))
 
 
 PARAMS = InterpreterParams
@@ -140,8 +168,106 @@ class InterpreterNode(Node):
         self.classes_pub.publish(String(data=','.join(self.classes)))
         self._latent_sub = self.create_subscription(Float32MultiArray, LATENT_TOPIC,
                                                     self._on_latent, qos.DECISION)
+        self._live = None
+        if p.live_view:
+            self._start_live_view()
         self.get_logger().info(f'decoder {p.decoder_path}: classes {",".join(self.classes)}, '
-                               f'{self.decoder.feature_dim}-d {FEATURE}')
+                               f'{self.decoder.feature_dim}-d {FEATURE}'
+                               + (f'; live view on {LIVE_VIEW_TOPIC}' if p.live_view else ''))
+
+    # ------------------------------------------------------------ the live Fig. 7
+
+    def _start_live_view(self):
+        """Subscribe the camera, saliency and source; draw in a worker (drop-oldest)."""
+        pre = PreprocessConfig()
+        self._raw_size = (pre.raw_height, pre.raw_width)
+        self._live = LiveView(self.classes)
+        self._pairing = LivePairing(capacity=LIVE_VIEW_BUFFER,
+                                    wait_ns=int(LIVE_VIEW_WAIT_S * 1e9))
+        self._source = parse_source('')
+        # Every key exists before the worker starts: it then only updates existing entries.
+        for key in _LIVE_COUNTERS:
+            self.diag.count(key, 0)
+        for key, value in (('live_view_ms', ''), ('live_view_source', self._source[0])):
+            self.diag.set(key, value)
+        self.live_view_pub = self.create_publisher(Image, LIVE_VIEW_TOPIC, qos.SENSOR)
+        self._image_sub = self.create_subscription(Image, IMAGE_TOPIC, self._on_image,
+                                                   qos.SENSOR)
+        self._saliency_sub = self.create_subscription(Image, SALIENCY_TOPIC, self._on_saliency,
+                                                      qos.SENSOR)
+        self._source_sub = self.create_subscription(String, SOURCE_TOPIC, self._on_source,
+                                                    qos.LATCHED)
+        self._live_worker = LatestWorker(self._draw_live_view, name='live-view',
+                                         on_error=self._on_live_error).start()
+        self._live_timer = self.create_timer(LIVE_VIEW_POLL_S, self._poll_live_view)
+
+    def _on_image(self, msg):
+        self.diag.count('live_view_frames_in')
+        self._submit_live(self._pairing.add_frame(conv.stamp_to_ns(msg.header.stamp), msg))
+
+    def _on_saliency(self, msg):
+        self.diag.count('live_view_saliency_in')
+        self._submit_live(self._pairing.add_saliency(conv.stamp_to_ns(msg.header.stamp), msg))
+
+    def _on_source(self, msg):
+        self._source = parse_source(msg.data)
+        self.diag.set('live_view_source', self._source[0])
+
+    def _poll_live_view(self):
+        self._submit_live(self._pairing.poll(time.monotonic_ns()))
+
+    def _submit_live(self, released):
+        for paired in released:
+            if self._live_worker.submit(paired):
+                self.diag.count('live_view_dropped')
+
+    def _on_live_error(self, exc, paired):
+        self.diag.count('live_view_errors')
+        self.diag.problem(f'{LIVE_VIEW_TOPIC}: drawing failed: {type(exc).__name__}: {exc}',
+                          ERROR)
+
+    def _draw_live_view(self, paired):
+        """Draw one decision (worker thread) and publish it, stamped like the decision."""
+        t0 = time.perf_counter()
+        probabilities, entropy, source = paired.decision
+        notes, frame, saliency = [], None, None
+        if paired.frame is not None:
+            try:
+                frame = conv.image_to_numpy(paired.frame, encoding='mono8',
+                                            height=self._raw_size[0], width=self._raw_size[1])
+            except ValueError as exc:
+                notes.append('camera frame refused')
+                self.diag.problem(f'{self._image_sub.topic_name}: {exc}')
+        if paired.saliency is not None:
+            try:
+                saliency = conv.image_to_numpy(paired.saliency, encoding='mono8')
+            except ValueError as exc:
+                notes.append('saliency refused')
+                self.diag.problem(f'{self._saliency_sub.topic_name}: {exc}')
+        if frame is not None and not paired.frame_exact:
+            notes.append('frame: the most recent, not the decision stamp')
+        if saliency is not None and not paired.saliency_exact:
+            notes.append('saliency: the most recent, not the decision stamp')
+        if not (paired.frame_exact and paired.saliency_exact):
+            self.diag.count('live_view_inexact')
+        pixels = self._live.draw(frame, saliency, probabilities, entropy, source=source[0],
+                                 reason=source[1], stamp_ns=paired.stamp_ns, notes=notes)
+        stamp_ns = paired.stamp_ns
+        if stamp_ns is None:
+            stamp_ns = (conv.stamp_to_ns(paired.frame.header.stamp) if paired.frame is not None
+                        else self.get_clock().now().nanoseconds)
+        frame_id = paired.frame.header.frame_id if paired.frame is not None else 'camera'
+        self.live_view_pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns,
+                                                       frame_id=frame_id, encoding='rgb8'))
+        self.diag.count('live_views')
+        self.diag.set('live_view_ms', f'{(time.perf_counter() - t0) * 1e3:.1f}')
+
+    def destroy_node(self):
+        """Stop the live-view worker before the publisher it uses goes away."""
+        worker = getattr(self, '_live_worker', None)
+        if worker is not None:
+            worker.stop(timeout=5.0)
+        return super().destroy_node()
 
     def _bound(self):
         """Whether latent decisions come from the decoder's model (or binding is not required)."""
@@ -196,6 +322,10 @@ class InterpreterNode(Node):
         self.diag.set('label', label)
         self.diag.set('entropy', f'{entropy:.3f}')
         self.diag.clear()
+        if self._live is not None:
+            # With the source in force when the decision was made, not when it is drawn.
+            self._submit_live(self._pairing.add_decision(
+                stamp_ns, (probabilities, entropy, self._source), time.monotonic_ns()))
 
 
 def main(args=None):
