@@ -7,8 +7,8 @@ import pytest
 
 from monet_ros import cli
 from monet_ros.sim.episode import EpisodeConfig, SimCar
-from monet_ros.sim.evaluate import (evaluate, EvaluationResults, load_policy, NetworkDriver,
-                                    run_scenario)
+from monet_ros.sim.evaluate import (controller_factory, ControllerDriver, evaluate,
+                                    EvaluationResults, load_policy, NetworkDriver, run_scenario)
 from monet_ros.sim.expert import expert_factory, ExpertConfig
 from monet_ros.sim.scenarios import (build_scenario, load_scenario_file, load_scenarios,
                                      ObstacleSpec, ScenarioError, ScenarioSpec)
@@ -279,5 +279,74 @@ def test_model_and_onnx_policies_match_the_network(tiny_model, heldout):
     assert onnx_driver.policy.backend == 'onnx'
     assert onnx_driver.act(obs) == pytest.approx((steering, throttle), abs=1e-4)
     assert onnx_driver.trace == []  # no trace unless asked for
-    with pytest.raises(ValueError, match='expert, a .pt checkpoint or an .onnx'):
+    with pytest.raises(ValueError, match='expert, controller, a .pt checkpoint or an .onnx'):
         load_policy(path.with_suffix('.txt'))
+
+
+# ----- the conventional controller ------------------------------------------------------------
+class _NoGroundTruth:
+    """An observation that fails the test when the simulator's ground truth is read."""
+
+    HIDDEN = ('pose', 'route_s', 'task', 'camera', 'topology_map', '_car', '_route_window')
+
+    def __init__(self, obs):
+        self._obs = obs
+
+    def __getattr__(self, name):
+        if name in self.HIDDEN:
+            raise AssertionError(f'the controller read obs.{name}')
+        return getattr(self._obs, name)
+
+
+def _blind(factory):
+    """Wrap a policy factory so its policies see only what the car has."""
+    class Blind:
+        def __init__(self, policy):
+            self.policy = policy
+
+        def act(self, obs):
+            return self.policy.act(_NoGroundTruth(obs))
+    return lambda car, seed: Blind(factory(car, seed))
+
+
+def test_controller_drives_held_out_scenarios_localised_without_ground_truth(world, heldout):
+    """The controller localises from the scan and passes boxes, turns and narrow corridors."""
+    names = ['ca_south_weave', 'ca_link_narrow', 'ca_west_center', 'rt_east_to_link']
+    res = evaluate(_blind(controller_factory()), world, [heldout[n] for n in names], seed=0,
+                   policy_name='controller')
+    assert [r.outcome for r in res.scenarios] == ['success'] * len(names), res.table()
+    assert res.per_task()['CA'] == {'success': 3, 'total': 3, 'rate': 1.0}
+    for r in res.scenarios:
+        assert r.max_deviation_m < heldout[r.name].spec.max_route_deviation
+
+
+def test_controller_driver_localises_within_centimetres(heldout):
+    """Along the weave the localised pose stays near the truth and the boxes are passed."""
+    drivers = []
+    factory = controller_factory(keep_trace=True)
+
+    def keep(car, seed):
+        drivers.append(factory(car, seed))
+        return drivers[-1]
+    result = run_scenario(keep, heldout['ca_south_weave'])
+    assert result.outcome == 'success'
+    (driver,) = drivers
+    assert isinstance(driver, ControllerDriver)
+    error = [np.hypot(*(t['pose'][:2] - t['true_pose'][:2])) for t in driver.trace]
+    assert max(error) < 0.1
+    offsets = [t['status'].offset_m for t in driver.trace]
+    assert min(offsets) < -0.2 and max(offsets) > 0.2   # right of one box, left of the other
+
+
+def test_cli_evaluates_the_controller(tmp_path):
+    scenarios = tmp_path / 'one.yaml'
+    scenarios.write_text('world: heldout\nscenarios:\n  - {name: box, task: CA, spawn: start, '
+                         'route: [[20, 1.2]], goal: [11, 1.2], obstacles: [{x: 7, y: 1.3, '
+                         'length: 0.4, width: 0.5, yaw_deg: 0, height: 0.6}]}\n')
+    out = tmp_path / 'results.json'
+    code = cli.main(['evaluate', '--world', 'heldout', '--policy', 'controller', '--scenarios',
+                     str(scenarios), '--out', str(out), '--quiet'])
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data['policy'] == 'controller'
+    assert data['per_task']['CA'] == {'success': 1, 'total': 1, 'rate': 1.0}

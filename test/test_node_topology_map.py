@@ -7,7 +7,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
 from ros_harness import NodeProcess, Probe
@@ -229,3 +229,58 @@ def test_unknown_pose_type_is_one_line():
     lines = [ln for ln in node.output.splitlines() if ln.strip()]
     assert len(lines) == 1, node.output
     assert "'geometry_msgs/Pose'" in lines[0] and 'PoseWithCovarianceStamped' in lines[0]
+
+
+def _path_points_yaws(msg):
+    points = np.array([(p.pose.position.x, p.pose.position.y) for p in msg.poses])
+    yaws = np.array([conv.msg_to_pose(p)[2] for p in msg.poses])
+    return points, yaws
+
+
+def test_route_path_is_latched_and_republished_on_every_plan(tmp_path):
+    """Each (re)planned route goes out on route/path (frame map); late joiners get the last."""
+    graph = load_world('env1').road_graph()
+    graph_file = save_road_graph(tmp_path / 'env1_graph.yaml', graph)
+    with Probe('topomap_probe') as probe:
+        probe.subscribe(Path, '/route/path', qos.LATCHED)
+        probe.subscribe(Image, MAP, qos.SENSOR)
+        poses = probe.publisher(PoseStamped, '/localization/pose', qos.SENSOR)
+        goals = probe.publisher(PoseStamped, '/route/goal', qos.LATCHED)
+        goals.publish(conv.pose_to_msg(70.2, 1.1, 0.0, stamp_ns=0))   # node 5, straight ahead
+        with NodeProcess('topology_map', params={'graph_file': str(graph_file)}) as node:
+            assert probe.wait_for(lambda: poses.get_subscription_count() > 0, 20.0), node.output
+            stamps = []
+            for _ in range(100):
+                msg = _pose_msg(probe, POSE)
+                stamps.append(conv.stamp_to_ns(msg.header.stamp))
+                poses.publish(msg)
+                if probe.wait_for(lambda: probe.messages('/route/path'), 0.1):
+                    break
+            paths = probe.messages('/route/path')
+            assert len(paths) == 1, node.output
+            first = paths[0]
+            assert first.header.frame_id == 'map'
+            assert conv.stamp_to_ns(first.header.stamp) in stamps   # the pose it planned from
+            points, yaws = _path_points_yaws(first)
+            np.testing.assert_allclose(points, graph.route(POSE, 5).points, atol=1e-9)
+            np.testing.assert_allclose(yaws, 0.0, atol=1e-9)          # all along +x
+            assert all(p.header.frame_id == 'map' for p in first.poses)
+            # More poses on the same route: no new path.
+            _map_for(probe, poses, POSE)
+            assert len(probe.messages('/route/path')) == 1
+
+            # A new goal: the route is replanned and published again.
+            goals.publish(conv.pose_to_msg(1.0, 14.0, 0.0, stamp_ns=0))   # node 6
+            deadline = time.monotonic() + 15.0
+            while len(probe.messages('/route/path')) < 2 and time.monotonic() < deadline:
+                _map_for(probe, poses, POSE)
+            assert len(probe.messages('/route/path')) == 2, node.output
+            second, _ = _path_points_yaws(probe.messages('/route/path')[1])
+            np.testing.assert_allclose(second, graph.route(POSE, 6).points, atol=1e-9)
+            # Joining late: the latched last route arrives without any new pose.
+            with Probe('late_probe') as late:
+                late.subscribe(Path, '/route/path', qos.LATCHED)
+                assert late.wait_for(lambda: late.messages('/route/path'), 15.0)
+                got, _ = _path_points_yaws(late.messages('/route/path')[0])
+                np.testing.assert_allclose(got, second, atol=1e-9)
+            assert node.alive()

@@ -7,7 +7,9 @@ the sim node runs.
 
 The goal snaps to the nearest graph node and the route is planned and tracked by
 navigation.route_tracker; navigation.topology_map renders one map per pose, stamped with the
-pose's stamp so the inference node can pair it with the camera frame.
+pose's stamp so the inference node can pair it with the camera frame. Every (re)planned route
+goes out on route/path (nav_msgs/Path, latched, frame ``map_frame``, stamped with the pose it
+was planned from; each pose faces along its segment) for the controller node.
 
 The pose comes from the pose node (localization/pose, PoseStamped) by default, or from an
 external localiser: pose_topic and pose_type name it, e.g. AMCL's amcl_pose
@@ -19,7 +21,8 @@ import math
 import sys
 
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
+import numpy as np
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
@@ -37,6 +40,7 @@ NODE_NAME = 'topology_map'
 POSE_TOPIC = 'localization/pose'
 GOAL_TOPIC = 'route/goal'
 MAP_TOPIC = 'topology_map'
+PATH_TOPIC = 'route/path'
 # pose_type -> (message type, its geometry_msgs/Pose). Both spellings of a type name are
 # accepted (geometry_msgs/PoseStamped and geometry_msgs/msg/PoseStamped).
 POSE_TYPES = {
@@ -79,6 +83,20 @@ class TopologyMapParams:
 PARAMS = (TopologyMapParams, RouteTrackerConfig, TopologyMapConfig)
 
 
+def route_to_path_msg(points, *, stamp_ns, frame_id):
+    """Build a nav_msgs/Path of route ``points`` (M, 2); each pose faces along its segment."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    d = np.diff(points, axis=0)
+    yaw = np.arctan2(d[:, 1], d[:, 0]) if len(d) else np.zeros(0)
+    # The last pose keeps its segment's heading.
+    yaw = np.concatenate([yaw, yaw[-1:] if len(yaw) else [0.0]])
+    msg = Path()
+    msg.header = conv.pose_to_msg(0.0, 0.0, 0.0, stamp_ns=stamp_ns, frame_id=frame_id).header
+    msg.poses = [conv.pose_to_msg(x, y, a, stamp_ns=stamp_ns, frame_id=frame_id)
+                 for (x, y), a in zip(points.tolist(), yaw.tolist())]
+    return msg
+
+
 class TopologyMapNode(Node):
     """Renders one topology map per pose along the route to the latest accepted goal."""
 
@@ -98,6 +116,8 @@ class TopologyMapNode(Node):
         self._diag.set('graph', source)
         self._diag.set('goal_node', 'none')
         self._pub = self.create_publisher(Image, MAP_TOPIC, qos.SENSOR)
+        # Latched: a controller started later still gets the route it must follow.
+        self._path_pub = self.create_publisher(Path, PATH_TOPIC, qos.LATCHED)
         # Poses and maps are sensor-like: a late pose is worth less than the next one. One map
         # costs about 1 ms, so it is rendered in the callback (goal and pose stay serialised).
         pose_qos = qos.LATCHED if p.pose_qos == 'latched' else qos.SENSOR
@@ -194,6 +214,8 @@ class TopologyMapNode(Node):
         if state.replanned:
             self._diag.count('replans')
             self._diag.set('route_m', f'{state.route.length:.2f}')
+            self._path_pub.publish(route_to_path_msg(state.route.points, stamp_ns=stamp_ns,
+                                                     frame_id=self.params.map_frame))
         pixels = render_topology_map((x, y, yaw), self._graph, state.route, self._map_cfg,
                                      route_window=state.window)
         self._pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns, encoding='rgb8',

@@ -4,8 +4,11 @@
 SimCar and judges each episode: ``success`` (goal region reached in time), ``collision``,
 ``off_route`` (farther than the scenario's limit from the route), ``timeout``, or
 ``invalid_action`` (a non-finite command). ``monet-ros evaluate`` is its command line.
-A policy factory is ``factory(car, seed) -> policy``; a policy has ``act(observation)``.
+A policy factory is ``factory(car, seed) -> policy``; a policy has ``act(observation)``:
+the expert, a trained network (NetworkDriver) or the conventional controller, localised from
+the scan (ControllerDriver, docs/control.md).
 """
+import dataclasses
 from dataclasses import asdict, dataclass
 import json
 import pathlib
@@ -152,21 +155,129 @@ class NetworkDriver:
         return out.steering, out.throttle
 
 
+# ----- the conventional controller --------------------------------------------------------
+class ControllerDriver:
+    """The conventional controller as a closed-loop policy, with what the car itself has.
+
+    The pose comes from the project's localiser (navigation.localisation.ScanLocaliser, the
+    pose node's core) matching ``obs.scan`` against ``occupancy_map`` (the world's walls, no
+    boxes, as ``up sim`` exports it for scenarios), started at ``start_pose`` as ``up sim``
+    starts pose; the speed is the forward speed between the last two localised poses (what
+    the pose node's /localization/odometry carries: the car has no wheel odometry) and the
+    route ``obs.route``, the one the topology_map node plans on the road graph. It never reads
+    ``obs.pose`` or the world. The localiser predicts at constant velocity, as the pose node
+    does; along a corridor with no feature in range that velocity is never corrected
+    (docs/control.md, Limits).
+
+    ``wheel_odometry`` models a car with wheel encoders: the speed is ``obs.speed`` and the
+    localiser's motion hint is dead reckoning, the wheel speed (mean of the last two) over
+    the step on the arc of the last command's curvature.
+    With ``keep_trace`` every step's localised and true pose and the controller's status are
+    kept in ``trace`` (for tests and docs/control.md's figures).
+    """
+
+    def __init__(self, occupancy_map, start_pose, *, config=None, localisation=None,
+                 wheel_odometry=False, keep_trace=False):
+        from monet_ros.control.controller import Controller
+        from monet_ros.navigation.localisation import ScanLocaliser
+        self.localiser = ScanLocaliser(occupancy_map, config=localisation,
+                                       initial_pose=start_pose)
+        self.controller = Controller(config)
+        self.wheel_odometry = bool(wheel_odometry)
+        self.keep_trace = bool(keep_trace)
+        self.trace = []
+        self._last = None   # (stamp_ns, speed, commanded curvature) of the previous step
+        self._last_pose = None  # (stamp_ns, localised pose) of the previous step
+
+    def _motion(self, obs):
+        if not self.wheel_odometry or self._last is None:
+            return None
+        stamp_ns, speed, curvature = self._last
+        ds = 0.5 * (speed + float(obs.speed)) * (obs.stamp_ns - stamp_ns) * 1e-9
+        turn = ds * curvature
+        if abs(turn) < 1e-9:
+            return (ds, 0.0, 0.0)
+        radius = 1.0 / curvature
+        return (radius * np.sin(turn), radius * (1.0 - np.cos(turn)), turn)
+
+    def act(self, obs):
+        """Localise on the observation's scan, then run the controller on it."""
+        scan = obs.scan
+        located = self.localiser.update(scan.ranges, scan.angle_min, scan.angle_increment,
+                                        range_min=scan.range_min, range_max=scan.range_max,
+                                        motion=self._motion(obs), stamp=obs.stamp_ns * 1e-9)
+        speed = float(obs.speed) if self.wheel_odometry else self._pose_speed(obs.stamp_ns,
+                                                                              located.pose)
+        command = self.controller.act(located.pose, speed, obs.route, scan.ranges,
+                                      scan.angles)
+        self._last = (obs.stamp_ns, speed, self.controller.status.curvature)
+        if self.keep_trace:
+            self.trace.append({'time_s': obs.stamp_ns * 1e-9, 'pose': located.pose.copy(),
+                               'true_pose': obs.pose.copy(), 'status': self.controller.status})
+        return command
+
+    def _pose_speed(self, stamp_ns, pose):
+        """Return the forward speed (m/s) since the previous localised pose, as pose's twist."""
+        last, self._last_pose = self._last_pose, (stamp_ns, np.array(pose, dtype=float))
+        if last is None or stamp_ns <= last[0]:
+            return 0.0
+        dx, dy = np.asarray(pose[:2], dtype=float) - last[1][:2]
+        yaw = float(pose[2])
+        return float((dx * np.cos(yaw) + dy * np.sin(yaw)) / ((stamp_ns - last[0]) * 1e-9))
+
+
+def controller_config_for(vehicle_cfg, config=None):
+    """Return ``config`` (default ControllerConfig()) with the car's geometry and scaling."""
+    from monet_ros.control.controller import ControllerConfig
+    fp = vehicle_cfg.footprint
+    return dataclasses.replace(
+        config or ControllerConfig(), wheelbase_m=vehicle_cfg.wheelbase,
+        max_steering_deg=vehicle_cfg.max_steering_deg, max_speed_mps=vehicle_cfg.max_speed,
+        half_width_m=0.5 * fp.width, front_m=fp.length - fp.rear_overhang,
+        rear_m=fp.rear_overhang)
+
+
+def controller_factory(config=None, *, localisation=None, resolution=0.05,
+                       wheel_odometry=False, keep_trace=False):
+    """Return ``factory(car, seed) -> ControllerDriver`` for the evaluator.
+
+    The localiser's map is the car's world without its boxes, rasterised at ``resolution`` as
+    ``export_world`` writes it (built once per world and reused across its scenarios).
+    """
+    from monet_ros.navigation.localisation import OccupancyMap
+    from monet_ros.sim.scenarios import with_boxes
+    maps = {}
+
+    def factory(car, seed):
+        world = car.world
+        key = (world.name, world.corridor_rects.tobytes(), float(resolution))
+        if key not in maps:
+            grid = with_boxes(world, ()).occupancy_grid(resolution)
+            maps[key] = OccupancyMap.from_occupancy_grid(grid)
+        return ControllerDriver(maps[key], car.pose,
+                                config=controller_config_for(car.vehicle.cfg, config),
+                                localisation=localisation, wheel_odometry=wheel_odometry,
+                                keep_trace=keep_trace)
+    return factory
+
+
 def load_policy(spec, *, num_threads=0):
     """Return the ``model.inference.Policy`` of a .pt checkpoint or an .onnx export."""
     from monet_ros.model.inference import Policy
     path = pathlib.Path(spec)
     if path.suffix not in ('.onnx', '.pt', '.pth', '.ckpt'):
-        raise ValueError(f'--policy must be expert, a .pt checkpoint or an .onnx file, '
-                         f'got {spec!r}')
+        raise ValueError(f'--policy must be expert, controller, a .pt checkpoint or an .onnx '
+                         f'file, got {spec!r}')
     return Policy.load(path, num_threads=num_threads)
 
 
 def policy_factory_for(spec):
-    """Return (factory, name) for 'expert', a checkpoint path (.pt) or an ONNX path (.onnx)."""
+    """Return (factory, name) for 'expert', 'controller', a .pt checkpoint or an .onnx path."""
     if spec == 'expert':
         from monet_ros.sim.expert import expert_factory
         return expert_factory(), 'expert'
+    if spec == 'controller':
+        return controller_factory(), 'controller'
     driver = NetworkDriver(load_policy(spec))
     # The network is stateless across steps: one loaded copy serves every scenario.
     return (lambda car, seed: driver), str(spec)
@@ -177,7 +288,8 @@ def add_arguments(parser):
     """Register the evaluate options on ``parser``."""
     parser.add_argument('--world', default='heldout',
                         help='world name or YAML path (default: %(default)s)')
-    parser.add_argument('--policy', default='expert', metavar='expert|PATH.pt|PATH.onnx',
+    parser.add_argument('--policy', default='expert',
+                        metavar='expert|controller|PATH.pt|PATH.onnx',
                         help='the policy to evaluate (default: %(default)s)')
     parser.add_argument('--scenarios', default=None, metavar='FILE',
                         help='scenario file (default: the shipped one for the world)')
