@@ -7,7 +7,10 @@
    hosting a virtual Arduino), pose, topology_map, monet, interpreter and serial_bridge talking
    to the virtual Arduino over a pseudo-terminal, with record writing the run to a bag;
 4. a report from that bag: success per task through the stack, command latency, and a Fig. 7
-   style PNG (camera + saliency, probabilities, entropy, steering over time).
+   style PNG (camera + saliency, probabilities, entropy, steering over time);
+5. the same scenarios through the hybrid stack (``up sim --hybrid``, docs/hybrid.md): the
+   conventional controller and the arbiter beside MoNet, the bridge driving the arbiter's
+   /hybrid/command; its report (hybrid/) marks the hand-overs on its Fig. 7 timeline.
 Everything is written under --out (default out/demo), the map and road graph that pose and
 topology_map run on included (stack_maps/, the held-out world as map files). DDS stays on
 loopback.
@@ -25,6 +28,7 @@ RECORD_TOPICS = ('/camera/image_raw', '/monet/command', '/monet/saliency',
                  '/monet/decision/probabilities', '/monet/decision/entropy',
                  '/monet/decision/label', '/sim/outcome', '/sim/ground_truth_pose',
                  '/localization/pose', '/vehicle/mode')
+HYBRID_TOPICS = ('/hybrid/command', '/hybrid/source', '/controller/command')
 
 
 def add_arguments(parser):
@@ -39,7 +43,7 @@ def add_arguments(parser):
     parser.add_argument('--stack-timeout', type=float, default=300.0,
                         help='give up on the stack run after this many seconds')
     parser.add_argument('--skip', default='', help='comma-separated steps to skip: '
-                        'collect,evaluate,stack')
+                        'collect,evaluate,stack,hybrid')
 
 
 def _say(text):
@@ -80,15 +84,20 @@ def step_evaluate(out, model_path, per_task):
     return data
 
 
-def step_stack(out, refs, scenario_names, timeout_s):
-    """Run the ROS stack closed loop on the held-out world and record it; return the bag path."""
+def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
+    """Run the ROS stack closed loop on the held-out world and record it; return the bag path.
+
+    With ``hybrid`` the stack is ``up sim --hybrid``'s (the controller and the arbiter start
+    before the bridge, which drives /hybrid/command), written under ``hybrid_`` names.
+    """
     from monet_ros.bringup import node_specs, NodeSpec, Supervisor
 
-    port_file = out / 'arduino_port'
-    bag = out / 'stack_bag'
+    prefix = 'hybrid_' if hybrid else ''
+    port_file = out / f'{prefix}arduino_port'
+    bag = out / f'{prefix}stack_bag'
     # up sim's map files of the sim's world, kept beside the run: pose and topology_map read
     # only files (the scenarios place their own boxes, so the map has none of the random ones).
-    maps = out / 'stack_maps'
+    maps = out / f'{prefix}stack_maps'
     for p in (port_file, bag, maps):
         if p.is_dir():
             shutil.rmtree(p)
@@ -102,10 +111,11 @@ def step_stack(out, refs, scenario_names, timeout_s):
         'interpreter': {'decoder_path': str(refs['decoder.json'])},
         'serial_bridge': {'arm_on_start': True},
     }
-    specs = {s.name: s for s in node_specs('sim', params=params, map_dir=maps)}
+    specs = {s.name: s for s in node_specs('sim', params=params, map_dir=maps, hybrid=hybrid)}
+    topics = RECORD_TOPICS + (HYBRID_TOPICS if hybrid else ())
     record = NodeSpec(name='record', cmd=[
         sys.executable, '-m', 'monet_ros.nodes.record', '--ros-args',
-        '-p', f'output:={bag}', '-p', f'topics:={",".join(RECORD_TOPICS)}'])
+        '-p', f'output:={bag}', '-p', f'topics:={",".join(topics)}'])
     sup = Supervisor([specs['sim'], record])
     sup.start()
     # The bridge can only open the virtual Arduino once the sim has created it.
@@ -118,7 +128,8 @@ def step_stack(out, refs, scenario_names, timeout_s):
     port = port_file.read_text().strip()
     bridge = specs['serial_bridge']
     bridge.cmd += ['-p', f'port:={port}']
-    for name in ('pose', 'topology_map', 'monet', 'interpreter'):
+    for name in ('pose', 'topology_map', 'monet', 'interpreter') + (
+            ('controller', 'arbiter') if hybrid else ()):
         sup.launch(specs[name])
     sup.launch(bridge)
     status = sup.wait(timeout_s=timeout_s)
@@ -159,6 +170,18 @@ def run(args):
         report['stack'] = {k: stack[k] for k in ('success_per_task', 'command_latency',
                                                  'camera_frames', 'decisions', 'figure')
                            if k in stack}
+    if 'hybrid' not in skip:
+        try:
+            bag = step_stack(out, refs, args.stack_scenarios, args.stack_timeout, hybrid=True)
+        except RuntimeError as exc:
+            print(f'monet-ros demo: {exc}', file=sys.stderr)
+            return 1
+        stack = write_report(bag, out / 'hybrid', topics={'command': '/hybrid/command'},
+                             title='The hybrid on the held-out world (ROS stack, shaded: '
+                                   'the controller drives)')
+        report['hybrid'] = {k: stack[k] for k in ('success_per_task', 'command_latency',
+                                                  'camera_frames', 'decisions', 'figure',
+                                                  'handovers') if k in stack}
     report['wall_s'] = time.monotonic() - t0
     (out / 'demo_report.json').write_text(json.dumps(report, indent=2))
     _print_summary(report, out)
@@ -187,5 +210,16 @@ def _print_summary(report, out):
         lines.append(f'decisions for {s["decisions"]} of {s["camera_frames"]} camera frames')
         if 'figure' in s:
             lines.append(f'figure: {s["figure"]}')
+    if 'hybrid' in report:
+        h = report['hybrid']
+        lines.append('closed loop through the hybrid stack (MoNet, controller, arbiter; '
+                     'docs/hybrid.md):')
+        lines += [f'  {t:>3}: {v["success"]}/{v["total"]}'
+                  for t, v in h['success_per_task'].items()]
+        hand = h.get('handovers', {})
+        lines.append(f'hand-overs: {hand.get("switches", 0)} switches, '
+                     f'{hand.get("to_controller", 0)} to the controller')
+        if 'figure' in h:
+            lines.append(f'figure: {h["figure"]}')
     lines.append(f'report: {out / "demo_report.json"} ({report["wall_s"]:.0f} s)')
     print('\n'.join(lines), flush=True)

@@ -33,6 +33,27 @@ def test_timeline_draws_probabilities_entropy_steering_and_snapshots(tmp_path, m
     np.testing.assert_allclose(steering.get_lines()[0].get_ydata(), np.sin(t))
 
 
+def test_timeline_marks_the_hybrids_hand_overs_and_shades_the_controllers_spans(
+        tmp_path, monkeypatch):
+    """sources: a dashed line per hand-over, the controller's spans shaded, to the end."""
+    figures = saved_figures(monkeypatch)
+    t = np.linspace(0, 10, 50)
+    p = np.full((50, 4), 0.25)
+    sources = [(0.0, 'monet'), (3.0, 'controller'), (5.0, 'monet'), (8.0, 'controller')]
+    decision_timeline(tmp_path / 'fig7.png', times_s=t, probabilities=p,
+                      class_names=['ST', 'LT', 'RT', 'CA'], entropy=np.zeros(50),
+                      steering=np.zeros(50), sources=sources)
+    (fig,) = figures
+    for ax in fig.axes:
+        marks = [ln.get_xdata()[0] for ln in ax.get_lines() if ln.get_linestyle() == '--']
+        assert marks == [0.0, 3.0, 5.0, 8.0]
+        spans = sorted((round(patch.get_x(), 6), round(patch.get_x() + patch.get_width(), 6))
+                       for patch in ax.patches)
+        assert spans == [(3.0, 5.0), (8.0, 10.0)]
+    legend = [t.get_text() for t in fig.axes[-1].get_legend().get_texts()]
+    assert legend == ['controller drives']
+
+
 def test_timeline_rejects_mismatched_classes(tmp_path):
     """Probability columns must match the class names."""
     with pytest.raises(ValueError, match='class names'):

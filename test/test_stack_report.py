@@ -78,3 +78,39 @@ def test_write_report(tmp_path, monkeypatch):
     # Probabilities (one curve per class), entropy, steering.
     assert [line_count(ax) for ax in curves][1:] == [1, 1] and line_count(curves[0]) >= 2
     assert json.loads((tmp_path / 'out' / 'report.json').read_text())['decisions'] == 12
+
+
+def test_a_hybrid_run_reports_the_driven_command_and_its_hand_overs(tmp_path, monkeypatch):
+    """topics={'command': '/hybrid/command'}: steering from what the bridge drove, and the
+    arbiter's /hybrid/source texts counted as switches and marked on the figure."""
+    from figure_checks import saved_figures
+    figures = saved_figures(monkeypatch)
+    bag = tmp_path / 'run'
+    _write_run(bag)
+    hybrid = tmp_path / 'hybrid'
+    t0 = 1_000_000_000
+    with BagWriter(hybrid) as w:
+        w.add_topic('/monet/decision/probabilities', m.FLOAT32_MULTI_ARRAY, qos='decision')
+        w.add_topic('/monet/decision/entropy', m.FLOAT32, qos='decision')
+        w.add_topic('/hybrid/command', m.TWIST_STAMPED, qos='command')
+        w.add_topic('/hybrid/source', m.STRING, qos='latched')
+        texts = ['none: waiting for MoNet and the controller', 'controller: unconfirmed',
+                 'monet: 10 confident decisions', 'monet: still', 'controller: CA, ttc 1.2 s']
+        for k, text in enumerate(texts):
+            w.write('/hybrid/source', t0 + k * 10**9, m.string_to_msg(text))
+        for i in range(50):
+            stamp = t0 + i * 100_000_000
+            w.write('/hybrid/command', stamp + 5_000_000,
+                    m.command_to_msg(-0.5, 0.3, stamp_ns=stamp))
+            p = np.array([0.7, 0.1, 0.1, 0.1], np.float32)
+            w.write('/monet/decision/probabilities', stamp, m.float_array(p, CLASSES))
+            w.write('/monet/decision/entropy', stamp, m.float32_to_msg(0.9))
+    report = write_report(hybrid, tmp_path / 'out', topics={'command': '/hybrid/command'})
+    assert report['commands'] == 50 and report['command_latency']['median_ms'] == 5.0
+    # none -> controller -> monet (-> monet again, no switch) -> controller.
+    assert report['handovers']['switches'] == 3 and report['handovers']['to_controller'] == 2
+    (fig,) = figures
+    steering = fig.axes[-1]
+    np.testing.assert_allclose(steering.get_lines()[0].get_ydata(), -0.5)
+    assert [round(p.get_x(), 3) for p in steering.patches] == [1.0, 4.0]
+    assert 'handovers' not in write_report(bag, tmp_path / 'plain')

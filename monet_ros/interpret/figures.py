@@ -16,13 +16,17 @@ def _pyplot():
 
 
 def decision_timeline(path, *, times_s, probabilities, class_names, entropy, steering,
-                      snapshots=(), title='MoNet decision timeline', max_entropy=None):
+                      snapshots=(), title='MoNet decision timeline', max_entropy=None,
+                      sources=(), end_s=None):
     """Write a Fig. 7 style PNG to ``path``.
 
     ``times_s`` (T,), ``probabilities`` (T, K), ``entropy`` (T,) and ``steering`` (T,) share one
     time axis (``steering`` may have its own length if given as (times, values)).
     ``snapshots`` is a sequence of (time_s, camera image (H, W) uint8 or [-1, 1] float,
     saliency (h, w) in [0, 1]) drawn as camera + saliency overlays above the curves.
+    ``sources`` is the hybrid's hand-overs, (time_s, source name) in time order: each is
+    marked by a dashed line, and the spans the controller drives are shaded (until ``end_s``,
+    default the last time).
     """
     plt = _pyplot()
     times_s = np.asarray(times_s, dtype=float)
@@ -66,11 +70,30 @@ def decision_timeline(path, *, times_s, probabilities, class_names, entropy, ste
     for t, _, _ in snapshots:
         for ax in (ax_p, ax_e, ax_s):
             ax.axvline(t, color='grey', linewidth=0.6, alpha=0.6)
+    _mark_sources(sources, (ax_p, ax_e, ax_s), end_s if end_s is not None else
+                  float(max(times_s.max(initial=0.0), steer_t.max(initial=0.0))))
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _mark_sources(sources, axes, end_s):
+    """Shade the controller's spans and mark every hand-over on ``axes``."""
+    sources = list(sources)
+    label = 'controller drives'
+    for k, (t, name) in enumerate(sources):
+        until = sources[k + 1][0] if k + 1 < len(sources) else end_s
+        for ax in axes:
+            ax.axvline(t, color='tab:red', linestyle='--', linewidth=0.8)
+        if name == 'controller' and until > t:
+            for ax in axes:
+                ax.axvspan(t, until, color='tab:orange', alpha=0.25, linewidth=0,
+                           label=label if ax is axes[-1] else None)
+            label = None
+    if label is None:
+        axes[-1].legend(loc='lower left', fontsize=8)
 
 
 def learning_curves(path, rows, *, keys=('train_l1', 'val_l1'), title='Learning curves'):

@@ -19,6 +19,8 @@ TOPICS = {
     'probabilities': '/monet/decision/probabilities',
     'entropy': '/monet/decision/entropy',
     'outcome': '/sim/outcome',
+    # A hybrid run (up sim --hybrid, docs/hybrid.md): the arbiter's choice and what it drove.
+    'source': '/hybrid/source',
 }
 
 
@@ -39,6 +41,8 @@ class RunRecord:
     camera_frames: int
     saliency_stamps: list
     outcomes: list
+    # The hybrid's hand-overs: (time_s, source) at every /hybrid/source message.
+    sources: list = dataclasses.field(default_factory=list)
 
 
 def load_run(bag_path, topics=None):
@@ -49,7 +53,7 @@ def load_run(bag_path, topics=None):
     cmd_t, lat, steer, thr = [], [], [], []
     prob_t, probs, names = [], [], None
     ent_t, ent = [], []
-    sal_stamps, outcomes = [], []
+    sal_stamps, outcomes, sources = [], [], []
     frames = 0
     t0 = bag.start_ns
     for msg in bag.messages(wanted):
@@ -76,13 +80,16 @@ def load_run(bag_path, topics=None):
             sal_stamps.append((t, m.time_to_ns(decoded.header.stamp)))
         elif msg.topic == topics['outcome']:
             outcomes.append(json.loads(decoded.data))
+        elif msg.topic == topics['source']:
+            # The arbiter's text is '<source>: <reason>' (control/arbiter.py).
+            sources.append((t, str(decoded.data).split(':', 1)[0].strip()))
     k = len(names) if names else 0
     return RunRecord(
         t0_ns=t0, command_t=np.asarray(cmd_t), command_latency_ms=np.asarray(lat),
         steering=np.asarray(steer), throttle=np.asarray(thr), prob_t=np.asarray(prob_t),
         probabilities=np.asarray(probs, dtype=np.float32).reshape(len(probs), k),
         class_names=list(names or []), entropy_t=np.asarray(ent_t), entropy=np.asarray(ent),
-        camera_frames=frames, saliency_stamps=sal_stamps, outcomes=outcomes)
+        camera_frames=frames, saliency_stamps=sal_stamps, outcomes=outcomes, sources=sources)
 
 
 def latency_stats(latency_ms):
@@ -128,15 +135,20 @@ def snapshots(bag_path, run, count=4, topics=None):
     return [(chosen[s], frames[s], sal[s]) for s in sorted(chosen) if s in frames and s in sal]
 
 
-def write_report(bag_path, out_dir, *, title='MoNet on the held-out world (ROS stack)'):
-    """Write fig7.png and report.json for the run in ``bag_path``; return the report dict."""
+def write_report(bag_path, out_dir, *, title='MoNet on the held-out world (ROS stack)',
+                 topics=None):
+    """Write fig7.png and report.json for the run in ``bag_path``; return the report dict.
+
+    ``topics`` overrides TOPICS entries: a hybrid run reports the command the bridge drove,
+    ``{'command': '/hybrid/command'}``, and its hand-overs are marked on the figure.
+    """
     import pathlib
 
     from monet_ros.interpret.figures import decision_timeline
 
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    run = load_run(bag_path)
+    run = load_run(bag_path, topics)
     report = {
         'bag': str(bag_path),
         'camera_frames': run.camera_frames,
@@ -148,13 +160,21 @@ def write_report(bag_path, out_dir, *, title='MoNet on the held-out world (ROS s
         'classes': run.class_names,
         'entropy_log_base': 'e',
     }
+    if run.sources:
+        changes = [(t, name) for k, (t, name) in enumerate(run.sources)
+                   if k and name != run.sources[k - 1][1]]
+        report['handovers'] = {
+            'switches': len(changes),
+            'to_controller': sum(name == 'controller' for _, name in changes),
+            'sources': [[round(t, 3), name] for t, name in run.sources]}
     if run.prob_t.size and run.class_names:
         n = min(run.prob_t.size, run.entropy.size)
         decision_timeline(out_dir / 'fig7.png', times_s=run.prob_t[:n],
                           probabilities=run.probabilities[:n], class_names=run.class_names,
                           entropy=run.entropy[:n], steering=(run.command_t, run.steering),
-                          snapshots=snapshots(bag_path, run), title=title,
-                          max_entropy=float(np.log(len(run.class_names))))
+                          snapshots=snapshots(bag_path, run, topics=topics), title=title,
+                          max_entropy=float(np.log(len(run.class_names))),
+                          sources=run.sources)
         report['figure'] = str(out_dir / 'fig7.png')
     (out_dir / 'report.json').write_text(json.dumps(report, indent=2))
     return report

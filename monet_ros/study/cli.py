@@ -2,6 +2,7 @@
 
     monet-ros study run [--model monet] [--seed 0]    # every unfinished run of study.yaml
     monet-ros study report                            # study/REPORT.md from study/results/
+    monet-ros study hybrid [--tasks CA]               # MoNet, controller, hybrid (study/hybrid/)
 
 A run cut off (end of a session) resumes from its last checkpoint when started again; a
 finished run (its result.json exists) is skipped, so the study can be spread over sessions.
@@ -13,7 +14,7 @@ DEFAULT_CONFIG = 'study/study.yaml'
 
 def add_arguments(parser):
     """Register the study subcommand's arguments."""
-    parser.add_argument('action', choices=('run', 'report'))
+    parser.add_argument('action', choices=('run', 'report', 'hybrid'))
     parser.add_argument('--config', default=None,
                         help=f'StudyConfig YAML (default: {DEFAULT_CONFIG} in the repository)')
     parser.add_argument('--model', action='append', default=None,
@@ -25,7 +26,10 @@ def add_arguments(parser):
     parser.add_argument('--force', action='store_true',
                         help='redo the judging of runs that have a result.json')
     parser.add_argument('--out', default=None,
-                        help='report: write here instead of study/REPORT.md')
+                        help='report: write here instead of study/REPORT.md; hybrid: the '
+                        'results folder (default study/hybrid)')
+    parser.add_argument('--tasks', default=None, metavar='ST,SI,...',
+                        help='hybrid: only the held-out scenarios of these tasks')
 
 
 def run(args):
@@ -34,6 +38,8 @@ def run(args):
     from monet_ros.study.config import load_study_config, REPO
     from monet_ros.study.run import main_error, run_all, StudyError
 
+    if args.action == 'hybrid':
+        return _hybrid(args, REPO, main_error)
     path = args.config or str(REPO / DEFAULT_CONFIG)
     try:
         study = load_study_config(path, args.override)
@@ -53,4 +59,17 @@ def run(args):
     if not paths:
         print('monet-ros study: no run matches --model/--seed', file=sys.stderr)
         return 2
+    return 0
+
+
+def _hybrid(args, repo, main_error):
+    """Run ``study hybrid`` (study/hybrid.py) and print its table."""
+    from monet_ros.study.hybrid import HybridStudyConfig, report_lines, run_hybrid_study
+    tasks = tuple(t.strip().upper() for t in (args.tasks or '').split(',') if t.strip())
+    try:
+        cfg = HybridStudyConfig(tasks=tasks, out=args.out or HybridStudyConfig.out)
+        result = run_hybrid_study(cfg, repo=repo)
+    except (ValueError, OSError, RuntimeError) as exc:
+        return main_error(f'study hybrid: {exc}')
+    print('\n'.join(report_lines(result)))
     return 0

@@ -181,10 +181,12 @@ def _hours(seconds):
     return f'{seconds / 60:.0f} min' if seconds < 5400 else f'{seconds / 3600:.1f} h'
 
 
-def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=None):
+def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=None,
+                 hybrid=None):
     """Return the markdown of the report (and draw its figures into ``figure_dir``).
 
     ``expected`` lists the study's run names; those without a result are named as missing.
+    ``hybrid`` is the result of ``monet-ros study hybrid`` (study/hybrid.py), when there is one.
     """
     study_dir = pathlib.Path(study_dir)
     by = _by_model(results)
@@ -294,6 +296,9 @@ def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=No
                      f'[timeline]({rel}/timeline.png), '
                      f'[learning curves]({rel}/learning_curves.png)')
     lines.append('')
+    if hybrid is not None:
+        from monet_ros.study.hybrid import report_lines
+        lines += report_lines(hybrid)
     if notes:
         lines += ['## Notes', '', notes.strip(), '']
     return '\n'.join(lines)
@@ -306,8 +311,10 @@ def write_report(study, *, out=None):
     out = pathlib.Path(out) if out else study_dir / 'REPORT.md'
     notes_path = study_dir / 'NOTES.md'
     notes = notes_path.read_text(encoding='utf-8') if notes_path.is_file() else None
+    from monet_ros.study.hybrid import load_result
     text = build_report(load_results(results_dir), study_dir=out.parent, notes=notes,
                         figure_dir=out.parent / 'figures',
-                        expected=[name for _, _, name in study.run_names()])
+                        expected=[name for _, _, name in study.run_names()],
+                        hybrid=load_result(study_dir / 'hybrid' / 'result.json'))
     out.write_text(text, encoding='utf-8')
     return out
