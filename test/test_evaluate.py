@@ -8,7 +8,8 @@ import pytest
 from monet_ros import cli
 from monet_ros.sim.episode import EpisodeConfig, SimCar
 from monet_ros.sim.evaluate import (controller_factory, ControllerDriver, evaluate,
-                                    EvaluationResults, load_policy, NetworkDriver, run_scenario)
+                                    EvaluationResults, load_policy, NetworkDriver, run_scenario,
+                                    scenario_seed)
 from monet_ros.sim.expert import expert_factory, ExpertConfig
 from monet_ros.sim.scenarios import (build_scenario, load_scenario_file, load_scenarios,
                                      ObstacleSpec, ScenarioError, ScenarioSpec)
@@ -336,6 +337,45 @@ def test_controller_driver_localises_within_centimetres(heldout):
     assert max(error) < 0.1
     offsets = [t['status'].offset_m for t in driver.trace]
     assert min(offsets) < -0.2 and max(offsets) > 0.2   # right of one box, left of the other
+
+
+def test_controller_passes_the_south_boxes_with_the_run_seeds(heldout):
+    """ca_south_right_pass and ca_south_weave with the seeds a whole heldout run gives them.
+
+    Without odometry and without a motion hint the localiser ran ahead along the south
+    corridor (constant velocity, never corrected there), took the car for being at the goal
+    and stopped it there: two timeouts. The commands' dead reckoning keeps it on the car.
+    """
+    names = list(heldout)
+    factory = controller_factory(keep_trace=True)
+    for name in ('ca_south_right_pass', 'ca_south_weave'):
+        drivers = []
+
+        def keep(car, seed):
+            drivers.append(factory(car, seed))
+            return drivers[-1]
+        result = run_scenario(keep, heldout[name], scenario_seed(0, names.index(name)))
+        assert result.outcome == 'success', (name, result)
+        (driver,) = drivers
+        assert driver.motion == 'command'
+        error = [np.hypot(*(t['pose'][:2] - t['true_pose'][:2])) for t in driver.trace]
+        assert max(error) < 0.1, name
+
+
+def test_controller_driver_motion_options(heldout):
+    """Only the known motion hints, and driven() needs a step to apply to."""
+    factory = controller_factory()
+    car = SimCar(heldout['ca_south_weave'].world, heldout['ca_south_weave'].route,
+                 start_pose=heldout['ca_south_weave'].start_pose)
+    driver = factory(car, 0)
+    with pytest.raises(RuntimeError, match='before the first act'):
+        driver.driven(0.0, 0.0)
+    steering, throttle = driver.act(car.observe())
+    assert -1.0 <= steering <= 1.0 and 0.0 <= throttle <= 1.0
+    driver.driven(0.5, 0.2)     # the hybrid drove another command: the hint takes that one
+    assert driver.command_motion._commands[-1][1] == pytest.approx(0.2 * 1.5)
+    with pytest.raises(ValueError, match='motion must be one of'):
+        ControllerDriver(driver.localiser.map, car.pose, motion='odometry')
 
 
 def test_cli_evaluates_the_controller(tmp_path):

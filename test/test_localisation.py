@@ -8,7 +8,8 @@ import pytest
 
 from monet_ros import configio
 from monet_ros.navigation.localisation import (benchmark, between, box_world_grid, box_world_scan,
-                                               compose, l_corridor_path, l_corridor_world,
+                                               CommandMotion, CommandMotionConfig, compose,
+                                               l_corridor_path, l_corridor_world,
                                                LocalisationConfig, OccupancyMap, ScanLocaliser,
                                                wrap_angle)
 
@@ -212,6 +213,86 @@ def test_unmapped_obstacle_and_lidar_offset(world):
     assert abs(math.degrees(res.pose[2] - truth[2])) < 0.5
     # The person's beams are not inliers, so quality drops below 1 but stays high.
     assert 0.8 < res.quality < 1.0
+
+
+def test_command_motion_known_answers():
+    """The commanded speed through the drive's lag, on the commanded steering's arc."""
+    cm = CommandMotion(CommandMotionConfig(command_timeout_s=10.0))
+    assert cm.advance(0.0) is None                     # the first call sets the time
+    assert cm.advance(0.5) is None                     # no command yet: no hint
+    cm.command(0.5, 0.0, 0.4)                          # 0.6 m/s from rest, tau 0.3 s
+    dx, dy, dyaw = cm.advance(1.5)
+    assert dx == pytest.approx(0.6 * (1.0 - 0.3 * (1.0 - math.exp(-1.0 / 0.3))))
+    assert (dy, dyaw) == (pytest.approx(0.0), pytest.approx(0.0))
+    assert cm.speed == pytest.approx(0.6 * (1.0 - math.exp(-1.0 / 0.3)))
+    # Full left at speed: an arc of radius wheelbase / tan(20 deg), split across two calls.
+    cm = CommandMotion(CommandMotionConfig(command_speed_time_constant_s=0.0,
+                                           command_timeout_s=10.0))
+    cm.advance(0.0)
+    cm.command(0.0, 1.0, 1.0)
+    radius = 0.255 / math.tan(math.radians(20.0))
+    turn = 1.5 * 0.4 / radius
+    first = cm.advance(0.2)
+    total = compose(first, cm.advance(0.4))
+    assert total == pytest.approx([radius * math.sin(turn), radius * (1 - math.cos(turn)), turn])
+
+
+def test_command_motion_timeout_order_and_bad_input():
+    """A stale command drives neutral, a late one drives from the last advance, time running
+    backwards forgets everything, and bad values raise.
+    """
+    cm = CommandMotion(CommandMotionConfig(command_speed_time_constant_s=0.0))
+    cm.advance(0.0)
+    cm.command(0.0, 0.0, 1.0)
+    assert cm.advance(1.0)[0] == pytest.approx(1.5 * 0.2)   # 0.2 s timeout, then neutral
+    assert cm.speed == 0.0
+    cm.command(0.5, 0.0, 0.2)             # arrived after the scan at 1.0 s: drives from 1.0 s
+    assert cm.advance(1.1)[0] == pytest.approx(0.3 * 0.1)
+    cm.command(1.1, 0.0, 0.4)
+    cm.command(1.15, 0.0, 0.8)            # two commands between scans, both count
+    assert cm.advance(1.2)[0] == pytest.approx(0.6 * 0.05 + 1.2 * 0.05)
+    assert cm.advance(0.5) is None        # a clock reset (bag loop, sim restart)
+    assert cm.advance(0.6) is None        # and the old commands are gone
+    with pytest.raises(ValueError, match='finite'):
+        cm.command(1.0, math.nan, 0.0)
+    with pytest.raises(ValueError, match='finite'):
+        cm.advance(math.inf)
+    with pytest.raises(ValueError, match='command_wheelbase_m'):
+        CommandMotionConfig(command_wheelbase_m=0.0)
+    with pytest.raises(ValueError, match='command_max_steering_deg'):
+        CommandMotionConfig(command_max_steering_deg=90.0)
+
+
+def test_command_hint_keeps_the_featureless_corridor_where_constant_velocity_drifts(world):
+    """A car accelerating from rest along the L's featureless middle (a 4 m LiDAR sees only
+    the parallel walls): the constant-velocity prediction never learns the acceleration and
+    falls behind; dead reckoning from the commands keeps the along-track error small.
+    """
+    boxes, occ = world
+    cfg = CommandMotionConfig()
+    period, tau, target = 0.025, cfg.command_speed_time_constant_s, 1.0
+    truth, speed = [np.array([6.0, 1.2, 0.0])], 0.0
+    for _ in range(120):                                 # 3 s: ~2.1 m
+        decay = math.exp(-period / tau)
+        step = target * period + (speed - target) * tau * (1.0 - decay)
+        speed = target + (speed - target) * decay
+        truth.append(truth[-1] + [step, 0.0, 0.0])
+    rng = np.random.default_rng(5)
+    final = {}
+    for hint in (False, True):
+        loc = ScanLocaliser(occ, config=LocalisationConfig(search_on_init=False),
+                            initial_pose=truth[0])
+        cm = CommandMotion(cfg)
+        for k, pose in enumerate(truth):
+            ranges = box_world_scan(boxes, pose, ANGLES, 4.0) + rng.normal(0.0, 0.01, 1081)
+            motion = cm.advance(k * period) if hint else None
+            res = loc.update(ranges, ANGLES[0], ANGLES[1] - ANGLES[0], range_max=4.0,
+                             motion=motion, stamp=k * period)
+            cm.command(k * period, 0.0, target / cfg.command_max_speed_mps)
+            assert res.degenerate
+        final[hint] = errors(res.pose, truth[-1])
+    assert final[False][0] < -1.0                        # constant velocity: left behind
+    assert abs(final[True][0]) < 0.05 and abs(final[True][1]) < 0.03
 
 
 def test_bad_input_and_empty_scans(world):

@@ -7,11 +7,14 @@ import math
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+import numpy as np
 import pytest
 from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
 
+from monet_ros.navigation.localisation import box_world_grid, box_world_scan
 from monet_ros.navigation.map_files import save_map_server_map, save_occupancy_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -160,6 +163,68 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
     values, _ = _status(probe)
     assert int(values['bad_scans']) >= 1 and int(values['stale_scans']) >= 1
     assert int(values['initial_poses']) == 1 and int(values['searches']) >= 1
+
+
+def test_commands_give_the_motion_hint_along_a_featureless_corridor(tmp_path):
+    """The car stands in a long corridor whose 4 m scans show only the two side walls, while
+    full-throttle commands arrive: the commands are the motion hint, so the estimate moves on
+    along the corridor (nothing in the scan contradicts it). Once the bridge reports the board
+    disarmed the commands drive nothing and the estimate stops.
+    """
+    walls = [(-0.2, -0.2, 80.2, 0.0), (-0.2, 2.4, 80.2, 2.6), (-0.2, -0.2, 0.0, 2.6),
+             (80.0, -0.2, 80.2, 2.6)]
+    grid, origin = box_world_grid(walls, (-1.0, -1.0, 81.0, 3.6), 0.05)
+    map_yaml = save_occupancy_map(tmp_path / 'corridor.yaml', grid, resolution=0.05,
+                                  origin=origin)
+    angles = np.deg2rad(-135.0) + np.arange(541) * np.deg2rad(0.5)
+    true_pose = (40.0, 1.2, 0.0)
+    ranges = box_world_scan(walls, true_pose, angles, 4.0)
+
+    def scan_msg(stamp_ns):
+        return conv.scan_to_msg(ranges, angle_min=float(angles[0]),
+                                angle_increment=float(angles[1] - angles[0]), range_min=0.05,
+                                range_max=4.0, stamp_ns=stamp_ns)
+
+    def drive(n):
+        """Send n (full-throttle command, scan) pairs in lock-step; return the poses' x."""
+        xs = []
+        for _ in range(n):
+            now = probe.node.get_clock().now().nanoseconds
+            command.publish(conv.command_to_msg(0.0, 1.0, stamp_ns=now))
+            stamp = probe.node.get_clock().now().nanoseconds
+            scans.publish(scan_msg(stamp))
+            probe.wait_for(lambda: any(conv.stamp_to_ns(m.header.stamp) == stamp
+                                       for m in probe.messages(POSE)), 5.0, poll=0.005)
+            xs += [conv.msg_to_pose(m)[0] for m in probe.messages(POSE)
+                   if conv.stamp_to_ns(m.header.stamp) == stamp]
+            time.sleep(0.03)
+        return xs
+
+    params = dict(start_params(map_yaml, true_pose), motion_command_topic='monet/command')
+    with Probe('pose_probe') as probe:
+        probe.subscribe(PoseStamped, POSE, qos.SENSOR)
+        probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        scans = probe.publisher(LaserScan, '/scan', qos.SENSOR)
+        command = probe.publisher(TwistStamped, '/monet/command', qos.COMMAND)
+        mode = probe.publisher(String, '/vehicle/mode', qos.LATCHED)
+        with NodeProcess('pose', params=params) as node:
+            assert _wait_subscribed(probe, scans), node.output
+            assert _wait_subscribed(probe, command), node.output
+            assert _wait_subscribed(probe, mode), node.output
+            driven = drive(25)
+            mode.publish(String(data='disarmed'))
+            probe.wait_for(lambda: _status(probe)[0].get('vehicle_mode') == 'disarmed', 10.0)
+            drive(10)          # the modelled speed decays (0.3 s lag) ...
+            stopped = drive(15)   # ... then the car stands
+            probe.wait_for(lambda: int(_status(probe)[0].get('motion_commands', 0)) >= 40,
+                           10.0)
+            assert node.alive(), node.output
+    assert len(driven) >= 20 and len(stopped) >= 10, node.output
+    assert driven[-1] - driven[0] > 0.3           # the commands moved the estimate on
+    assert max(stopped) - min(stopped) < 0.05     # disarmed: the commands move nothing
+    values, _ = _status(probe)
+    assert values['motion'] == 'commands on /monet/command'
+    assert int(values['motion_commands']) >= 40
 
 
 def test_missing_map_file_is_one_line(tmp_path):

@@ -3,8 +3,8 @@
 ROS-free (docs/control.md). ``Controller.act(pose, speed, route_points, scan_ranges,
 scan_angles) -> (steering, throttle)``, both normalised to [-1, 1] as /monet/command is
 (steering * max_steering_deg, throttle * max_speed_mps; + = left, REP-103). It reads what the
-car has: the localised pose (rear-axle centre, map frame), the wheel speed, the planned route
-and one LiDAR scan; never the simulator's world.
+car has: the localised pose (rear-axle centre, map frame), the speed from the localised poses,
+the planned route and one LiDAR scan; never the simulator's world.
 
 Per call:
 

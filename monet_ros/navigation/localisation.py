@@ -147,6 +147,126 @@ class LocalisationConfig:
                                  f'got {getattr(self, name)}')
 
 
+@dataclass
+class CommandMotionConfig:
+    """The car's command calibration, for dead reckoning from its own commands.
+
+    Defaults are the car's (monet_ros/sim/vehicle.py VehicleConfig): throttle 1 is 1.5 m/s
+    through a 0.3 s first-order drive lag, steering 1 is 20 deg on a 0.255 m wheelbase, and a
+    command older than the serial bridge's command_timeout_s (0.2 s) drives neutral.
+    """
+
+    command_max_speed_mps: float = field(default=1.5, metadata=_param(
+        'Command motion hint: speed at throttle 1 (and -1 backwards), m/s', (0.01, 100.0)))
+    command_max_steering_deg: float = field(default=20.0, metadata=_param(
+        'Command motion hint: steering angle at steering 1, deg', (1.0, 89.0)))
+    command_wheelbase_m: float = field(default=0.255, metadata=_param(
+        'Command motion hint: wheelbase of the kinematic bicycle, m', (0.01, 10.0)))
+    command_speed_time_constant_s: float = field(default=0.3, metadata=_param(
+        'Command motion hint: first-order lag of the drive, s (0: none)', (0.0, 10.0)))
+    command_timeout_s: float = field(default=0.2, metadata=_param(
+        'Command motion hint: a command older than this drives neutral (the serial '
+        "bridge's command_timeout_s), s", (0.001, 10.0)))
+
+    def __post_init__(self):
+        for name in ('command_max_speed_mps', 'command_wheelbase_m', 'command_timeout_s'):
+            if not getattr(self, name) > 0:
+                raise ValueError(f'localisation.{name} must be > 0, got {getattr(self, name)}')
+        if not 0 < self.command_max_steering_deg < 90:
+            raise ValueError(f'localisation.command_max_steering_deg must be in (0, 90), got '
+                             f'{self.command_max_steering_deg}')
+        if not self.command_speed_time_constant_s >= 0:
+            raise ValueError(f'localisation.command_speed_time_constant_s must be >= 0, got '
+                             f'{self.command_speed_time_constant_s}')
+
+
+class CommandMotion:
+    """Dead reckoning from the car's own commands: the motion hint of a car without odometry.
+
+    ``command(time_s, steering, throttle)`` records a normalised command (as /monet/command)
+    from the moment it drives the car; ``advance(time_s)`` returns the motion (dx, dy, dyaw,
+    in the base frame at the previous call) the commands give since the previous call, or None
+    on the first call, before any command, and after time runs backwards. The speed follows the
+    commanded speed through the drive's first-order lag; the path is the arc of the commanded
+    steering (the servo is fast next to the drive). A command older than ``command_timeout_s``
+    gives speed 0, as the serial bridge drives neutral then. The hint knows nothing of a
+    collision, an RC override or a disarmed car: the scan match corrects it wherever the map
+    pins the pose down.
+    """
+
+    def __init__(self, config=None):
+        self.config = config or CommandMotionConfig()
+        self.reset()
+
+    def reset(self):
+        """Forget the commands, the speed and the time (a new start)."""
+        self._commands = []     # [(time_s, speed target m/s, curvature 1/m)], time order
+        self._time = None       # time of the last advance
+        self.speed = 0.0        # modelled speed at that time, m/s
+
+    def command(self, time_s, steering, throttle):
+        """Record a normalised (steering, throttle) command that drives the car from ``time_s``."""
+        time_s, steering, throttle = float(time_s), float(steering), float(throttle)
+        if not all(math.isfinite(v) for v in (time_s, steering, throttle)):
+            raise ValueError(f'command must be finite, got time {time_s}, steering {steering}, '
+                             f'throttle {throttle}')
+        cfg = self.config
+        speed = min(max(throttle, -1.0), 1.0) * cfg.command_max_speed_mps
+        angle = min(max(steering, -1.0), 1.0) * math.radians(cfg.command_max_steering_deg)
+        curvature = math.tan(angle) / cfg.command_wheelbase_m
+        if self._time is not None:
+            # A command that arrives after the motion up to a later scan was taken drives from
+            # that scan on.
+            time_s = max(time_s, self._time)
+        if self._commands and time_s < self._commands[-1][0]:
+            self._commands = [c for c in self._commands if c[0] <= time_s]
+        self._commands.append((time_s, speed, curvature))
+
+    def advance(self, time_s):
+        """Return the motion (dx, dy, dyaw) since the previous call, or None (see the class)."""
+        time_s = float(time_s)
+        if not math.isfinite(time_s):
+            raise ValueError(f'time must be finite, got {time_s}')
+        start, self._time = self._time, time_s
+        if start is None or time_s < start or not self._commands:
+            self.speed = 0.0 if start is None or time_s < start else self.speed
+            if start is not None and time_s < start:
+                self._commands = []
+            return None
+        cfg = self.config
+        pose = np.zeros(3)
+        t = start
+        # The command in force at t is the last one at or before it (none: neutral).
+        while t < time_s:
+            current = [c for c in self._commands if c[0] <= t]
+            later = [c[0] for c in self._commands if c[0] > t]
+            if current and t < current[-1][0] + cfg.command_timeout_s:
+                _, target, curvature = current[-1]
+                end = min(current[-1][0] + cfg.command_timeout_s, *later, time_s)
+            else:
+                target, curvature = 0.0, 0.0
+                end = min(*later, time_s) if later else time_s
+            dt = end - t
+            tau = cfg.command_speed_time_constant_s
+            if tau > 0:
+                decay = math.exp(-dt / tau)
+                distance = target * dt + (self.speed - target) * tau * (1.0 - decay)
+                self.speed = target + (self.speed - target) * decay
+            else:
+                distance, self.speed = target * dt, target
+            turn = distance * curvature
+            if abs(turn) < 1e-9:
+                step = (distance, 0.0, 0.0)
+            else:
+                step = (math.sin(turn) / curvature, (1.0 - math.cos(turn)) / curvature, turn)
+            pose = compose(pose, step)
+            t = end
+        # Keep the command in force and any later ones.
+        keep = [c for c in self._commands if c[0] <= time_s]
+        self._commands = keep[-1:] + [c for c in self._commands if c[0] > time_s]
+        return pose
+
+
 class OccupancyMap:
     """The known map: an occupancy grid plus its signed distance field.
 

@@ -7,6 +7,18 @@ world the sim node runs. The matcher is navigation.localisation.ScanLocaliser, r
 thread on the newest scan. The initial pose comes from parameters (use_initial_pose, initial_x,
 initial_y, initial_yaw) or /initialpose.
 
+The car has no wheel odometry. Without a motion hint the matcher predicts each scan at constant
+velocity, and along a corridor with no feature in range nothing corrects that velocity. With
+``motion_command_topic`` set (monet/command, the topic the serial bridge drives; hybrid/command
+behind the arbiter) the prediction is dead reckoning from the commands the car is driven with
+(navigation.localisation.CommandMotion: the commanded speed through the drive's lag, on the
+commanded steering's arc; a command older than command_timeout_s counts as neutral, as the
+bridge drives it). Commands are timed by their arrival on the node clock. While the serial
+bridge's /vehicle/mode says the commands do not drive the car, they are not used: disarmed or
+failsafe means neutral (the car coasts to a stop), rc_override, dry_run (replay), disconnected
+or unknown means the motion is not known and the prediction is at constant velocity. Before
+any mode arrives (up sim without the bridge) the commands drive.
+
 Each localised scan gives, all with the scan's stamp:
 
 - /localization/pose (PoseStamped, frame map);
@@ -31,16 +43,19 @@ import math
 import sys
 import threading
 
-from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TransformStamped
+from geometry_msgs.msg import (PoseStamped, PoseWithCovarianceStamped, TransformStamped,
+                               TwistStamped)
 from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
+from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 
 from monet_ros.handoff import LatestWorker
-from monet_ros.navigation.localisation import between, compose, LocalisationConfig, ScanLocaliser
+from monet_ros.navigation.localisation import (between, CommandMotion, CommandMotionConfig,
+                                               compose, LocalisationConfig, ScanLocaliser)
 from monet_ros.navigation.map_files import load_occupancy_map, MapFileError
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -54,6 +69,12 @@ POSE_TOPIC = 'localization/pose'
 INITIAL_POSE_TOPIC = 'initialpose'
 ODOMETRY_TOPIC = 'localization/odometry'
 TF_TOPIC = '/tf'
+VEHICLE_MODE_TOPIC = 'vehicle/mode'
+# /vehicle/mode values (serial_bridge): the board outputs neutral, or someone else drives.
+NEUTRAL_MODES = ('disarmed', 'failsafe')
+# The serial bridge drives the car from monet/command (the arbiter's hybrid/command is remapped
+# onto the bridge's input): the same commands give the motion hint.
+MOTION_COMMAND_TOPIC = 'monet/command'
 TF_STATIC_TOPIC = '/tf_static'
 # Rotation from a camera body frame (x forward, z up) to its optical frame (z forward, x right,
 # y down): roll -pi/2, yaw -pi/2.
@@ -116,9 +137,12 @@ class PoseParams:
     max_scan_age_s: float = field(default=1.0, metadata=param(
         'Scans whose stamp is further than this from the node clock are dropped (0: no check)',
         range=(0.0, 3600.0)))
+    motion_command_topic: str = field(default=MOTION_COMMAND_TOPIC, metadata=param(
+        'Commands (TwistStamped, as /monet/command) that drive the car: the motion hint is '
+        "dead reckoning from them (command_* parameters); '' predicts at constant velocity"))
 
 
-PARAMS = (PoseParams, LocalisationConfig)
+PARAMS = (PoseParams, LocalisationConfig, CommandMotionConfig)
 
 
 def quaternion_from_rpy(roll, pitch, yaw):
@@ -196,12 +220,16 @@ class PoseNode(Node):
         try:
             self.params = p = declare_params(self, PoseParams)
             loc_cfg = declare_params(self, LocalisationConfig)
+            motion_cfg = declare_params(self, CommandMotionConfig)
         except (ParameterException, ValueError) as exc:
             raise StartupError(f'pose: parameter: {exc}') from None
         occupancy, initial, source = self._load_map(p)
         self._localiser = ScanLocaliser(occupancy, config=loc_cfg)
         self._lock = threading.Lock()
         self._pending_pose = None
+        # Written by the command callback, read by the worker: under _lock.
+        self._command_motion = (CommandMotion(motion_cfg) if p.motion_command_topic.strip()
+                                else None)
         if initial is not None:
             try:
                 self._localiser.set_pose(initial)
@@ -222,6 +250,16 @@ class PoseNode(Node):
         self._worker = LatestWorker(self._localise, name='localise',
                                     on_error=self._on_worker_error).start()
         self.create_subscription(LaserScan, SCAN_TOPIC, self._on_scan, qos.SENSOR)
+        self._vehicle_mode = None   # None: no serial bridge reports one (the commands drive)
+        if self._command_motion is not None:
+            self.create_subscription(TwistStamped, p.motion_command_topic.strip(),
+                                     self._on_command, qos.COMMAND)
+            self.create_subscription(String, VEHICLE_MODE_TOPIC, self._on_vehicle_mode,
+                                     qos.LATCHED)
+            self._diag.set('motion', 'commands on '
+                           + self.resolve_topic_name(p.motion_command_topic.strip()))
+        else:
+            self._diag.set('motion', 'constant velocity')
         # RViz's "2D Pose Estimate" publishes reliable and volatile: a latched subscriber
         # would not match it. Only the newest estimate matters, as for commands.
         self.create_subscription(PoseWithCovarianceStamped, INITIAL_POSE_TOPIC,
@@ -274,6 +312,26 @@ class PoseNode(Node):
         if self._worker.submit(msg):
             self._diag.count('dropped_scans')
 
+    def _on_command(self, msg):
+        steering, throttle, _ = conv.msg_to_command(msg)
+        if not conv.command_is_valid(steering, throttle):
+            self._diag.count('bad_commands')
+            self._diag.problem(f'{self.params.motion_command_topic}: command ({steering}, '
+                               f'{throttle}) is not finite in [-1, 1]; not a motion hint')
+            return
+        with self._lock:
+            if self._vehicle_mode in NEUTRAL_MODES:
+                steering, throttle = 0.0, 0.0
+            self._command_motion.command(self._now_ns() / 1e9, steering, throttle)
+        self._diag.count('motion_commands')
+
+    def _on_vehicle_mode(self, msg):
+        with self._lock:
+            self._vehicle_mode = msg.data.strip()
+            if self._vehicle_mode in NEUTRAL_MODES:
+                self._command_motion.command(self._now_ns() / 1e9, 0.0, 0.0)
+        self._diag.set('vehicle_mode', msg.data.strip())
+
     def _on_initial_pose(self, msg):
         frame = msg.header.frame_id
         x, y = msg.pose.pose.position.x, msg.pose.pose.position.y
@@ -312,9 +370,15 @@ class PoseNode(Node):
             self._diag.count('bad_scans')
             return
         range_max = geom['range_max'] if math.isfinite(geom['range_max']) else math.inf
+        motion = None
+        if self._command_motion is not None:
+            with self._lock:
+                motion = self._command_motion.advance(stamp_ns / 1e9)
+                if self._vehicle_mode not in (None, 'armed', *NEUTRAL_MODES):
+                    motion = None   # an RC override, a replay, no board: motion unknown
         result = self._localiser.update(ranges, geom['angle_min'], geom['angle_increment'],
                                         range_min=geom['range_min'], range_max=range_max,
-                                        stamp=stamp_ns / 1e9)
+                                        motion=motion, stamp=stamp_ns / 1e9)
         x, y, yaw = (float(v) for v in result.pose)
         self._pub.publish(conv.pose_to_msg(x, y, yaw, stamp_ns=stamp_ns,
                                            frame_id=self.params.frame_id))

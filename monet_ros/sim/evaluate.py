@@ -165,32 +165,49 @@ class ControllerDriver:
     starts pose; the speed is the forward speed between the last two localised poses (what
     the pose node's /localization/odometry carries: the car has no wheel odometry) and the
     route ``obs.route``, the one the topology_map node plans on the road graph. It never reads
-    ``obs.pose`` or the world. The localiser predicts at constant velocity, as the pose node
-    does; along a corridor with no feature in range that velocity is never corrected
-    (docs/control.md, Limits).
+    ``obs.pose`` or the world.
 
-    ``wheel_odometry`` models a car with wheel encoders: the speed is ``obs.speed`` and the
-    localiser's motion hint is dead reckoning, the wheel speed (mean of the last two) over
-    the step on the arc of the last command's curvature.
-    With ``keep_trace`` every step's localised and true pose and the controller's status are
-    kept in ``trace`` (for tests and docs/control.md's figures).
+    ``motion`` is the localiser's motion hint:
+
+    - ``'command'`` (default): dead reckoning from the car's own last commands
+      (navigation.localisation.CommandMotion: the commanded speed through the drive's lag, on
+      the commanded steering's arc), what the pose node does with ``motion_command_topic``;
+    - ``'none'``: constant-velocity prediction, the pose node without that topic. Along a
+      corridor with no feature in range that velocity is never corrected (docs/control.md);
+    - ``'wheel'``: a car with wheel encoders, which this car is not: the speed is
+      ``obs.speed`` and the hint the wheel speed (mean of the last two) over the step on the
+      arc of the last command's curvature.
+
+    In the hybrid, the command that drove the car may be MoNet's: ``driven(steering,
+    throttle)`` after ``act`` replaces the controller's own command as the one that drives the
+    car until the next step. With ``keep_trace`` every step's localised and true pose, the
+    speed given to the controller and the controller's status are kept in ``trace`` (for
+    tests and docs/control.md's figures).
     """
 
+    MOTIONS = ('command', 'none', 'wheel')
+
     def __init__(self, occupancy_map, start_pose, *, config=None, localisation=None,
-                 wheel_odometry=False, keep_trace=False):
+                 motion='command', command_motion=None, keep_trace=False):
         from monet_ros.control.controller import Controller
-        from monet_ros.navigation.localisation import ScanLocaliser
+        from monet_ros.navigation.localisation import CommandMotion, ScanLocaliser
+        if motion not in self.MOTIONS:
+            raise ValueError(f'motion must be one of {self.MOTIONS}, got {motion!r}')
         self.localiser = ScanLocaliser(occupancy_map, config=localisation,
                                        initial_pose=start_pose)
         self.controller = Controller(config)
-        self.wheel_odometry = bool(wheel_odometry)
+        self.motion = motion
+        self.command_motion = CommandMotion(command_motion) if motion == 'command' else None
         self.keep_trace = bool(keep_trace)
         self.trace = []
         self._last = None   # (stamp_ns, speed, commanded curvature) of the previous step
         self._last_pose = None  # (stamp_ns, localised pose) of the previous step
+        self._stamp_ns = None   # stamp of the step whose command drives the car now
 
     def _motion(self, obs):
-        if not self.wheel_odometry or self._last is None:
+        if self.command_motion is not None:
+            return self.command_motion.advance(obs.stamp_ns * 1e-9)
+        if self.motion != 'wheel' or self._last is None:
             return None
         stamp_ns, speed, curvature = self._last
         ds = 0.5 * (speed + float(obs.speed)) * (obs.stamp_ns - stamp_ns) * 1e-9
@@ -206,15 +223,37 @@ class ControllerDriver:
         located = self.localiser.update(scan.ranges, scan.angle_min, scan.angle_increment,
                                         range_min=scan.range_min, range_max=scan.range_max,
                                         motion=self._motion(obs), stamp=obs.stamp_ns * 1e-9)
-        speed = float(obs.speed) if self.wheel_odometry else self._pose_speed(obs.stamp_ns,
-                                                                              located.pose)
+        if self.motion == 'wheel':
+            speed = float(obs.speed)
+        else:
+            speed = self._pose_speed(obs.stamp_ns, located.pose)
         command = self.controller.act(located.pose, speed, obs.route, scan.ranges,
                                       scan.angles)
         self._last = (obs.stamp_ns, speed, self.controller.status.curvature)
+        self._stamp_ns = obs.stamp_ns
+        if self.command_motion is not None:
+            self.command_motion.command(obs.stamp_ns * 1e-9, *command)
         if self.keep_trace:
             self.trace.append({'time_s': obs.stamp_ns * 1e-9, 'pose': located.pose.copy(),
-                               'true_pose': obs.pose.copy(), 'status': self.controller.status})
+                               'true_pose': obs.pose.copy(), 'speed': speed,
+                               'status': self.controller.status})
         return command
+
+    def driven(self, steering, throttle):
+        """Take (steering, throttle) as the command that drives the car from the last step on.
+
+        For a caller that drove another command than ``act`` returned (the hybrid's arbiter).
+        """
+        if self._stamp_ns is None:
+            raise RuntimeError('driven() before the first act()')
+        if self.command_motion is not None:
+            self.command_motion.command(self._stamp_ns * 1e-9, steering, throttle)
+        if self._last is not None:
+            from monet_ros.control.pure_pursuit import steering_to_curvature
+            cfg = self.controller.config
+            self._last = (self._last[0], self._last[1], steering_to_curvature(
+                float(steering), wheelbase_m=cfg.wheelbase_m,
+                max_steering_rad=cfg.max_steering_rad))
 
     def _pose_speed(self, stamp_ns, pose):
         """Return the forward speed (m/s) since the previous localised pose, as pose's twist."""
@@ -237,8 +276,21 @@ def controller_config_for(vehicle_cfg, config=None):
         rear_m=fp.rear_overhang)
 
 
-def controller_factory(config=None, *, localisation=None, resolution=0.05,
-                       wheel_odometry=False, keep_trace=False):
+def command_motion_for(vehicle_cfg, config=None):
+    """Return ``config`` (default CommandMotionConfig()) with the car's command calibration.
+
+    That is what the car knows of itself (its calibration), not the simulator's state.
+    """
+    from monet_ros.navigation.localisation import CommandMotionConfig
+    return dataclasses.replace(
+        config or CommandMotionConfig(), command_max_speed_mps=vehicle_cfg.max_speed,
+        command_max_steering_deg=vehicle_cfg.max_steering_deg,
+        command_wheelbase_m=vehicle_cfg.wheelbase,
+        command_speed_time_constant_s=vehicle_cfg.speed_time_constant)
+
+
+def controller_factory(config=None, *, localisation=None, resolution=0.05, motion='command',
+                       command_motion=None, keep_trace=False):
     """Return ``factory(car, seed) -> ControllerDriver`` for the evaluator.
 
     The localiser's map is the car's world without its boxes, rasterised at ``resolution`` as
@@ -256,7 +308,9 @@ def controller_factory(config=None, *, localisation=None, resolution=0.05,
             maps[key] = OccupancyMap.from_occupancy_grid(grid)
         return ControllerDriver(maps[key], car.pose,
                                 config=controller_config_for(car.vehicle.cfg, config),
-                                localisation=localisation, wheel_odometry=wheel_odometry,
+                                localisation=localisation, motion=motion,
+                                command_motion=command_motion_for(car.vehicle.cfg,
+                                                                  command_motion),
                                 keep_trace=keep_trace)
     return factory
 
