@@ -37,7 +37,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <!-- Not in rosdep's default keys: installed with pip on the car (see README). -->
-  <!-- torch, onnxruntime, onnx, rosbags -->
+  <!-- torch, onnxruntime, onnx, rosbags, foxglove-sdk (optional: the foxglove_server node) -->
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>ament_flake8</test_depend>

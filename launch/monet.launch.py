@@ -117,9 +117,10 @@ def _mode_nodes(context, map_dir):
         parameters = [config]
         if name in overrides:
             parameters.append(overrides[name])
-        # hybrid: the bridge alone drives the arbiter's output (bringup.BRIDGE_REMAP).
+        # hybrid: the bridge drives the arbiter's output (bringup.BRIDGE_REMAP), and pose takes
+        # its motion hint from that command too (docs/control.md).
         remap = BRIDGE_REMAP[1].split(':=')
-        remappings = [tuple(remap)] if hybrid and name == BRIDGE_NODE else []
+        remappings = [tuple(remap)] if hybrid and name in (BRIDGE_NODE, 'pose') else []
         actions.append(Node(package='monet_ros', executable=name, name=name, output='screen',
                             namespace=namespace, parameters=parameters,
                             remappings=remappings))

@@ -101,7 +101,10 @@ MODE_PARAMS = {
             'serial_bridge': {'port_topic': SIM_PORT_TOPIC, 'require_pty': True,
                               'arm_on_start': True}},
     'robot': {'serial_bridge': {'port_topic': '', 'require_pty': False}},
-    'replay': {},
+    # pose dead-reckons between scans from the commands that drive the car
+    # (motion_command_topic, docs/control.md); in a replay the stack's commands drive nothing,
+    # so pose predicts at constant velocity as it did before the hint.
+    'replay': {'pose': {'motion_command_topic': ''}},
 }
 # The mode's own settings that neither --param nor --overlay may change, and why.
 _SIM_MAP = ('up sim exports the simulated world as this map: set sim.world, sim.seed, '
@@ -706,8 +709,9 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
         cmd = [python, '-m', f'monet_ros.nodes.{name}', '--ros-args']
         if namespace is not None:
             cmd += ['-r', f'__ns:={namespace}']
-        if hybrid and name == BRIDGE_NODE:
+        if hybrid and name in (BRIDGE_NODE, 'pose'):
             # Relative, so it also holds in a namespace: /car1/monet/command -> /car1/hybrid/...
+            # pose follows the command the bridge drives for its motion hint (docs/control.md).
             cmd += list(BRIDGE_REMAP)
         base = cfg_dir / f'{name}.yaml'
         if base.is_file():

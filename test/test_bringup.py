@@ -611,17 +611,20 @@ def _remaps(spec):
 
 
 def test_hybrid_inserts_controller_and_arbiter_and_remaps_the_bridge_alone(tmp_path):
-    """--hybrid: controller and arbiter before the bridge; only the bridge reads hybrid/command.
+    """--hybrid: controller and arbiter before the bridge; the bridge drives hybrid/command.
 
-    Every other node keeps its topics (no remap on any of them); in a namespace the bridge's
-    rule follows the namespace remap, relative, so it resolves under /car1.
+    Every other node keeps its topics (no remap on any of them) except that pose, whose
+    motion hint is the command that drives the car, follows the bridge to hybrid/command; in a
+    namespace the rule follows the namespace remap, relative, so it resolves under /car1.
     """
     specs = bringup.node_specs('sim', hybrid=True, map_dir=tmp_path / 'maps')
     assert tuple(s.name for s in specs) == HYBRID_SIM
     assert bringup.mode_nodes('sim', hybrid=True) == HYBRID_SIM
     bridge = specs[-1].cmd
     assert bridge[bridge.index('--ros-args') + 1:][:2] == ['-r', 'monet/command:=hybrid/command']
-    assert all(_remaps(s) == [] for s in specs[:-1])
+    remapped = {s.name for s in specs if _remaps(s)}
+    assert remapped == {'serial_bridge', 'pose'}
+    assert _remaps(next(s for s in specs if s.name == 'pose')) == ['monet/command:=hybrid/command']
     assert [s.cmd[2] for s in specs[5:7]] == ['monet_ros.nodes.controller',
                                               'monet_ros.nodes.arbiter']
     assert f'--params-file {bringup.config_dir() / "arbiter.yaml"}' in ' '.join(specs[6].cmd)
@@ -633,7 +636,7 @@ def test_hybrid_inserts_controller_and_arbiter_and_remaps_the_bridge_alone(tmp_p
     spaced = bringup.node_specs('sim', hybrid=True, map_dir=tmp_path / 'maps',
                                 namespace='car1', params_dir=tmp_path / 'params')
     assert _remaps(spaced[-1]) == ['__ns:=/car1', 'monet/command:=hybrid/command']
-    assert all(_remaps(s) == ['__ns:=/car1'] for s in spaced[:-1])
+    assert all(_remaps(s) == ['__ns:=/car1'] for s in spaced[:-1] if s.name != 'pose')
     # Without --hybrid: the stack as always, the bridge on monet/command.
     plain = bringup.node_specs('sim', map_dir=tmp_path / 'maps')
     assert [s.name for s in plain] == list(bringup.MODES['sim'])
@@ -739,7 +742,7 @@ def _launch_module(monkeypatch):
 
 
 def test_the_launch_file_has_hybrid_and_foxglove_arguments(monkeypatch, tmp_path):
-    """hybrid:=true: controller and arbiter, the bridge alone remapped; foxglove:=true adds it."""
+    """hybrid:=true: controller and arbiter, the bridge and pose remapped; foxglove:=true too."""
     launch = _launch_module(monkeypatch)
     nodes = launch._mode_nodes({'mode': 'sim', 'hybrid': 'true', 'foxglove': 'true'},
                                str(tmp_path))
@@ -747,6 +750,7 @@ def test_the_launch_file_has_hybrid_and_foxglove_arguments(monkeypatch, tmp_path
     assert names == [*HYBRID_SIM, 'foxglove_server']
     remaps = {n.kwargs['name']: n.kwargs['remappings'] for n in nodes}
     assert remaps.pop('serial_bridge') == [('monet/command', 'hybrid/command')]
+    assert remaps.pop('pose') == [('monet/command', 'hybrid/command')]   # its motion hint
     assert all(r == [] for r in remaps.values()), remaps
     plain = launch._mode_nodes({'mode': 'sim'}, str(tmp_path / 'plain'))
     assert [n.kwargs['name'] for n in plain] == list(bringup.MODES['sim'])

@@ -61,6 +61,10 @@ def test_one_collision_avoidance_scenario_through_all_three_drivers(tmp_path):
     assert 'No finished runs yet' in report
 
 
-def test_study_hybrid_refuses_an_unknown_task(capsys):
+def test_study_hybrid_refuses_an_unknown_task_or_arbiter_field(capsys):
     assert cli.main(['study', 'hybrid', '--tasks', 'XX']) == 2
     assert 'study hybrid' in capsys.readouterr().err
+    assert cli.main(['study', 'hybrid', '-o', 'arbiter.no_such_rule=1']) == 2
+    assert 'no_such_rule' in capsys.readouterr().err
+    assert cli.main(['study', 'hybrid', '-o', 'train.max_steps=1']) == 2
+    assert 'arbiter.FIELD=VALUE' in capsys.readouterr().err

@@ -101,7 +101,7 @@ RUN git clone --depth 1 -b ${TENSORRT_BRANCH} https://github.com/NVIDIA/TensorRT
 # above), torch (the car runs ONNX Runtime or TensorRT; training stays on the workstation) and
 # the test and lint tools.
 COPY requirements.txt /tmp/requirements.txt
-RUN grep -vE '^(ros-jazzy-|torch==|pytest|flake8|pydocstyle)' /tmp/requirements.txt \
+RUN grep -vE '^(ros-jazzy-|torch==|pytest|flake8|pydocstyle|websocket-client)' /tmp/requirements.txt \
         > /tmp/requirements-car.txt \
     && python3 -m pip install --no-cache-dir -r /tmp/requirements-car.txt \
     && rm /tmp/requirements*.txt

@@ -2,7 +2,8 @@
 
     monet-ros study run [--model monet] [--seed 0]    # every unfinished run of study.yaml
     monet-ros study report                            # study/REPORT.md from study/results/
-    monet-ros study hybrid [--tasks CA]               # MoNet, controller, hybrid (study/hybrid/)
+    monet-ros study hybrid [--tasks CA] [-o arbiter.ttc_handover_s=1]   # MoNet, controller,
+                                                      # hybrid (study/hybrid/, docs/hybrid.md)
 
 A run cut off (end of a session) resumes from its last checkpoint when started again; a
 finished run (its result.json exists) is skipped, so the study can be spread over sessions.
@@ -65,11 +66,20 @@ def run(args):
 def _hybrid(args, repo, main_error):
     """Run ``study hybrid`` (study/hybrid.py) and print its table."""
     from monet_ros.study.hybrid import HybridStudyConfig, report_lines, run_hybrid_study
+    import yaml
     tasks = tuple(t.strip().upper() for t in (args.tasks or '').split(',') if t.strip())
+    arbiter = {}
+    for text in args.override:
+        key, _, value = text.partition('=')
+        if not key.startswith('arbiter.') or not value:
+            return main_error(f'study hybrid: -o {text!r}: expected arbiter.FIELD=VALUE '
+                              '(an ArbiterConfig field, docs/hybrid.md)')
+        arbiter[key[len('arbiter.'):]] = yaml.safe_load(value)
     try:
-        cfg = HybridStudyConfig(tasks=tasks, out=args.out or HybridStudyConfig.out)
+        cfg = HybridStudyConfig(tasks=tasks, out=args.out or HybridStudyConfig.out,
+                                arbiter=arbiter)
         result = run_hybrid_study(cfg, repo=repo)
-    except (ValueError, OSError, RuntimeError) as exc:
+    except (TypeError, ValueError, OSError, RuntimeError) as exc:
         return main_error(f'study hybrid: {exc}')
     print('\n'.join(report_lines(result)))
     return 0

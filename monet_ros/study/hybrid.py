@@ -117,6 +117,8 @@ class HybridDriver:
             entropy=Timed(d.entropy, now),
             controller=Timed(Command(float(steer_c), float(throttle_c), obs.stamp_ns), now),
             ttc=Timed(ttc, now))
+        # The controller's localiser dead-reckons from the command that drove the car.
+        self.controller.driven(result.command.steering, result.command.throttle)
         self.trace.append({'time_s': now, 'entropy': d.entropy,
                            'probabilities': d.probabilities.tolist(),
                            'steering': float(result.command.steering), 'source': result.source,
