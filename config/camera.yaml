@@ -20,3 +20,5 @@ camera:
     height: 0
     # Frame rate asked of a device (0 = its default) [0.0, 1000.0]
     device_fps: 0.0
+    # Append each published frame (stamp, time) to this file (monet-ros bench; empty: off)
+    trace_file: ''

@@ -12,6 +12,9 @@ monet:
     # CPU threads of the runtime (0: the library default). One keeps up (ONNX ~3 ms/frame) and
     #   leaves the other cores to the sensors; more made the worker drop frames in bursts [0, 64]
     num_threads: 1
+    # ONNX Runtime on preallocated input and output buffers bound to the session
+    #   (run_with_iobinding) instead of a feed dict per frame; other backends ignore it
+    io_binding: false
     # Largest stamp gap between a frame and the topology map it is paired with [0.001, 10.0]
     map_tolerance_s: 0.2
     # Topology maps kept for stamp matching [1, 1000]
@@ -22,3 +25,6 @@ monet:
     publish_saliency: true
     # frame_id of the published command
     frame_id: base_link
+    # Append each frame's arrival, its command's publication and any refusal to this file (monet-
+    #   ros bench; empty: off)
+    trace_file: ''

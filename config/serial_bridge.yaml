@@ -18,6 +18,9 @@ serial_bridge:
     arm_on_start: false
     # Frames per second sent to the board, whether or not the command changed [1.0, 500.0]
     rate_hz: 50.0
+    # Also write each new /monet/command at once, through the checks of a tick, instead of at the
+    #   next tick (up to 1/rate_hz later); the fixed-rate ticks go on
+    send_on_command: true
     # A /monet/command older than this is stale: neutral is sent [0.01, 5.0]
     command_timeout_s: 0.2
     # A /monet/command whose header stamp is further than this from the node clock (sim time with
@@ -40,3 +43,6 @@ serial_bridge:
     fail_if_absent: false
     # frame_id of the published /rc/command
     frame_id: base_link
+    # Append each command's arrival and each frame that carried it to this file (monet-ros bench;
+    #   empty: off)
+    trace_file: ''

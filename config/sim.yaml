@@ -63,3 +63,6 @@ sim:
     # Scenario mode, exit_when_done: wait this long for subscribers to acknowledge the outcomes and
     #   summary before exiting [0.0, 60.0]
     ack_timeout_s: 5.0
+    # Append each camera frame due and each one published (stamp, time) to this file (monet-ros
+    #   bench; empty: off)
+    trace_file: ''

@@ -10,8 +10,9 @@ per-repeat ratios of p50s, with its spread.
 Sections (``SECTIONS``, each a function of the settings returning a dict with ``rows``):
 
 - model: the network per frame at batch 1 on prepared inputs (``Policy.run_prepared``): eager
-  torch (baseline), ONNX Runtime fp32, ONNX Runtime int8 (quantised here from the fp32 export
-  with ``model.quantize``), plus the preprocessing. Beside them the compute floor: FLOPs per
+  torch (baseline), ONNX Runtime fp32, the same with I/O binding (preallocated buffers), ONNX
+  Runtime int8 (quantised here from the fp32 export with ``model.quantize``), plus the
+  preprocessing. Beside them the compute floor: FLOPs per
   frame (torch's flop counter: convolutions and matmuls) over the GEMM throughput measured on
   the same threads; for int8 the convolutions over the int8 GEMM rate (ONNX Runtime
   MatMulInteger, u8 x s8) and the rest over the fp32 one.
@@ -22,20 +23,32 @@ Sections (``SECTIONS``, each a function of the settings returning a dict with ``
   camera period (1/15 s).
 - replay: reading + decoding a recorded MCAP bag (camera frames and scans), per message and as
   a multiple of real time.
+- stack: the real nodes over DDS on loopback (the sim's camera at ``--stack-rate``, 30 Hz, its
+  virtual Arduino driven by the serial bridge, as in ``monet-ros up sim``), ``--stack-duration``
+  seconds per variant (``STACK_VARIANTS``: the baseline, each lever alone, the shipped
+  defaults). The nodes write per-message timestamps (their ``trace_file``, nodes/trace.py);
+  from those come the per-hop latencies (camera publish -> monet receive -> command publish ->
+  serial write, and end to end), the frames counted at every node, and from /proc the CPU of
+  each process. Beside them the frame read of the monet node, copy against zero-copy view.
 
 The JSON keeps the machine, the library versions, the threads and the settings beside the
-sections, as a list, so another section (the stack over DDS) adds one entry to ``SECTIONS``.
+sections, as a list; another section adds one entry to ``SECTIONS``.
 """
 import dataclasses
 import datetime
+import inspect
 import json
 import math
 import os
 import pathlib
 import platform
+import random
+import signal
+import subprocess
 import sys
 import tempfile
 import time
+import typing
 
 import numpy as np
 
@@ -61,15 +74,43 @@ class BenchSettings:
     eval_frames: int = 32
     seed: int = 0
     sections: tuple = ()      # names to run (empty: all)
+    # The stack section: each variant runs the nodes over DDS for stack_duration seconds.
+    stack_duration: float = 60.0
+    stack_repeats: int = 1            # runs of every variant, in rotating order
+    stack_rate_hz: float = 30.0       # the camera's rate (the D435i's 30 Hz)
+    stack_variants: tuple = ()        # keys of STACK_VARIANTS (empty: all)
+    stack_nodes: str = 'minimal'      # one of STACK_NODE_SETS
+    stack_camera: str = 'node'        # one of STACK_CAMERAS
+    stack_world: str = 'env1'
+    stack_settle_s: float = 3.0       # after the first command reached the port
+    stack_grace_s: float = 1.0        # after the window, for its last frames
+    stack_start_timeout_s: float = 180.0
 
     def __post_init__(self):
         for name in ('repeats', 'frames', 'block', 'threads', 'calibration_frames',
-                     'eval_frames'):
+                     'eval_frames', 'stack_repeats'):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f'--{name.replace("_", "-")} must be >= 1, '
                                  f'got {getattr(self, name)}')
         if int(self.warmup) < 0:
             raise ValueError(f'warmup must be >= 0, got {self.warmup}')
+        for name in ('stack_duration', 'stack_rate_hz', 'stack_start_timeout_s'):
+            if not float(getattr(self, name)) > 0:
+                raise ValueError(f'--{name.replace("_", "-")} must be > 0, '
+                                 f'got {getattr(self, name)}')
+        for name in ('stack_settle_s', 'stack_grace_s'):
+            if not float(getattr(self, name)) >= 0:
+                raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')
+        known = [v.key for v in STACK_VARIANTS]
+        unknown = sorted(set(self.stack_variants) - set(known))
+        if unknown:
+            raise ValueError(f'unknown stack variant(s) {unknown}; variants are {known}')
+        if self.stack_nodes not in STACK_NODE_SETS:
+            raise ValueError(f'--stack-nodes must be one of {STACK_NODE_SETS}, '
+                             f'got {self.stack_nodes!r}')
+        if self.stack_camera not in STACK_CAMERAS:
+            raise ValueError(f'--stack-camera must be one of {STACK_CAMERAS}, '
+                             f'got {self.stack_camera!r}')
 
 
 # ----- timing ----------------------------------------------------------------------------------
@@ -282,6 +323,7 @@ def model_section(settings):
         ckpt, fp32_path, found = _model_files(settings, tmp)
         torch_policy = Policy.load(ckpt, backend='torch', num_threads=threads)
         fp32 = Policy.load(fp32_path, backend='onnx', num_threads=threads)
+        bound = Policy.load(fp32_path, backend='onnx', num_threads=threads, io_binding=True)
         cfg = fp32.model_cfg
         t0 = time.perf_counter()
         feeds, source, evals, eval_source = calibration_sets(
@@ -301,7 +343,7 @@ def model_section(settings):
 
         runs = interleaved({
             'torch_eager': network(torch_policy), 'onnx_fp32': network(fp32),
-            'onnx_int8': network(int8),
+            'onnx_fp32_io_binding': network(bound), 'onnx_int8': network(int8),
             'preprocess': lambda i: fp32.prepare(*raw[i % len(raw)]),
         }, settings)
     from monet_ros.model.checkpoint import load_model
@@ -320,11 +362,15 @@ def model_section(settings):
             floor_ms=floor_int8,
             ratios={'torch_eager': ratio(base, runs['onnx_int8']),
                     'onnx_fp32': ratio(runs['onnx_fp32'], runs['onnx_int8'])}),
+        row('onnx_fp32_io_binding', 'ONNX Runtime fp32, I/O binding (preallocated buffers)',
+            runs['onnx_fp32_io_binding'], floor_ms=floor_fp32,
+            ratios={'onnx_fp32': ratio(runs['onnx_fp32'], runs['onnx_fp32_io_binding'])}),
         row('preprocess', 'preprocessing (crop, resize, scale; map to float)',
             runs['preprocess']),
     ]
-    for r in rows[:3]:
-        r['x_floor'] = r['p50_ms'] / r['floor_ms']
+    for r in rows:
+        if 'floor_ms' in r:
+            r['x_floor'] = r['p50_ms'] / r['floor_ms']
     speedup = rows[2]['ratios']['onnx_fp32']['median']
     return {
         'title': f'model per frame, batch 1, {threads} thread(s) ({cfg.variant}, '
@@ -512,12 +558,578 @@ def replay_section(settings):
     }
 
 
+# ----- the stack over DDS ----------------------------------------------------------------------
+# The hops a camera frame takes, by its stamp: (key, label, (role, event) from, (role, event) to);
+# the events are those of monet_ros/nodes/trace.py, the role 'camera' is the node that publishes
+# the frames (the camera node, or the sim).
+STACK_HOPS = (
+    ('render', 'camera: frame due -> publish (sim render)', ('camera', 'due'),
+     ('camera', 'publish')),
+    ('camera_to_monet', 'camera publish -> monet receive', ('camera', 'publish'),
+     ('monet', 'receive')),
+    ('monet_to_command', 'monet receive -> command publish', ('monet', 'receive'),
+     ('monet', 'command')),
+    ('command_to_serial', 'command publish -> serial write', ('monet', 'command'),
+     ('serial_bridge', 'write')),
+    ('end_to_end', 'camera publish -> serial write', ('camera', 'publish'),
+     ('serial_bridge', 'write')),
+)
+# Where a frame can be lost, in order: (key, what the count is, (role, event) that counts it).
+STACK_STAGES = (
+    ('due', 'camera frames due', ('camera', 'due')),
+    ('published', 'published by the camera', ('camera', 'publish')),
+    ('received', 'received by monet', ('monet', 'receive')),
+    ('commanded', 'command published by monet', ('monet', 'command')),
+    ('bridge_received', 'command received by the bridge', ('serial_bridge', 'receive')),
+    ('written', 'written to the serial port', ('serial_bridge', 'write')),
+)
+# monet's reasons for not commanding a frame it received (monet_ros/nodes/monet.py trace events).
+MONET_REFUSALS = ('superseded', 'no_map', 'stale', 'rejected', 'invalid')
+# Which frames: 'node' plays frames the sim rendered beforehand through the camera node (the
+# car's own node; the sim then renders nothing), 'sim' has the sim render and publish them
+# (as `monet-ros up sim`). Either way the sim drives the car from its virtual Arduino.
+STACK_CAMERAS = ('node', 'sim')
+# 'minimal' has the sim publish the true pose in place of the pose node; 'full' runs what
+# `monet-ros up sim` runs (monet_ros/bringup.py MODES), pose and interpreter included.
+STACK_NODE_SETS = ('minimal', 'full')
+STACK_FRAMES = 30                # distinct frames the camera node plays, in a loop
+# monet_ros/nodes/runner.py reads the executor from this variable (EXECUTOR_ENV there).
+EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
+DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+# Fast DDS transports: builtin (UDPv4 + shared memory, Fast DDS's default) or a profile file.
+DDS_PROFILES = {'shm': 'fastdds_shm.xml', 'udp': 'fastdds_udp_loopback.xml'}
+STACK_TARGET_MARGIN_MS = 5.0     # issue 11: end-to-end p99 <= model p50 + 5 ms
+STACK_WINDOW_S = 10.0            # spreads are over windows of this length
+
+
+def stack_node_names(nodes='minimal', camera='node'):
+    """Return the nodes a stack run starts, in start order (sensors first, the bridge last)."""
+    names = ['sim'] + (['camera'] if camera == 'node' else [])
+    names += (['pose'] if nodes == 'full' else []) + ['topology_map', 'monet']
+    return tuple(names + (['interpreter'] if nodes == 'full' else []) + ['serial_bridge'])
+
+
+@dataclasses.dataclass(frozen=True)
+class StackVariant:
+    """One configuration of the stack: the four levers, None where the node's default holds."""
+
+    key: str
+    label: str
+    executor: typing.Optional[str] = 'single'        # 'single' or 'events'
+    send_on_command: typing.Optional[bool] = False   # the bridge writes a new command at once
+    io_binding: typing.Optional[bool] = False        # ONNX Runtime on bound buffers
+    dds: str = 'builtin'                             # 'builtin' or a key of DDS_PROFILES
+
+    def params(self):
+        """Return {node: {parameter: value}} this variant sets."""
+        out = {}
+        if self.send_on_command is not None:
+            out['serial_bridge'] = {'send_on_command': self.send_on_command}
+        if self.io_binding is not None:
+            out['monet'] = {'io_binding': self.io_binding}
+        return out
+
+    def env(self, config):
+        """Return {variable: value, or None to unset it} this variant sets for every node."""
+        profile = str(config / DDS_PROFILES[self.dds]) if self.dds != 'builtin' else None
+        return {EXECUTOR_ENV: self.executor, DDS_PROFILE_ENV: profile}
+
+
+# The baseline is the stack before issue 11's levers; each lever changes one thing; 'shipped'
+# runs the nodes' own defaults (the levers adopted).
+STACK_VARIANTS = (
+    StackVariant('baseline', 'baseline (single-threaded executor, tick-only bridge, feed '
+                             'dict, builtin DDS transports)'),
+    StackVariant('events_executor', 'rclpy EventsExecutor', executor='events'),
+    StackVariant('send_on_command', 'bridge writes a new command at once',
+                 send_on_command=True),
+    StackVariant('io_binding', 'ONNX Runtime I/O binding', io_binding=True),
+    StackVariant('shm', 'Fast DDS shared memory, 4 MiB segments (config/fastdds_shm.xml)',
+                 dds='shm'),
+    StackVariant('udp', 'Fast DDS UDP on loopback only (config/fastdds_udp_loopback.xml)',
+                 dds='udp'),
+    StackVariant('shipped', 'as shipped (node defaults)', executor=None, send_on_command=None,
+                 io_binding=None),
+)
+
+
+def config_folder():
+    """Return the config/ folder: $MONET_ROS_CONFIG_DIR, the checkout, or the installed share."""
+    env = os.environ.get('MONET_ROS_CONFIG_DIR')
+    candidates = [pathlib.Path(env)] if env else []
+    candidates += [pathlib.Path(__file__).resolve().parents[1] / 'config',
+                   pathlib.Path(sys.prefix) / 'share' / 'monet_ros' / 'config']
+    for c in candidates:
+        if c.is_dir():
+            return c
+    raise FileNotFoundError('no monet_ros config folder (tried: '
+                            + ', '.join(str(c) for c in candidates) + ')')
+
+
+def read_trace(path):
+    """Return {event: {stamp_ns: first t_ns}} of a trace file (monet_ros/nodes/trace.py).
+
+    A missing file is empty; a malformed line is a ValueError naming the file and line, except
+    a last line without its newline (the node was killed while writing it), which is skipped.
+    """
+    events = {}
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return events
+    with open(path, encoding='ascii') as f:
+        for n, line in enumerate(f, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                kind, stamp, t = parts[0], int(parts[1]), int(parts[2])
+            except (IndexError, ValueError):
+                if not line.endswith('\n'):
+                    break
+                raise ValueError(f'{path}:{n}: not a trace line: {line.strip()[:80]!r}') from None
+            first = events.setdefault(kind, {})
+            if stamp not in first or t < first[stamp]:
+                first[stamp] = t
+    return events
+
+
+def cpu_seconds(pid):
+    """Return the user + system CPU seconds of process ``pid`` (/proc/<pid>/stat), or None."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    # After the command name: state is field 3 of proc(5), utime 14 and stime 15.
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def machine_busy():
+    """Return (busy, total) jiffies of all CPUs from /proc/stat, or None."""
+    try:
+        with open('/proc/stat', encoding='ascii') as f:
+            values = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = values[3] + (values[4] if len(values) > 4 else 0)   # idle + iowait
+    total = sum(values[:8])                                   # guest time is inside user
+    return total - idle, total
+
+
+def _percentiles(values_ms):
+    a = np.asarray(values_ms, dtype=np.float64)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def stack_figures(segments, *, window_s=STACK_WINDOW_S):
+    """Per-hop latencies and per-stage frame counts of the frames due in each segment's window.
+
+    ``segments`` is [(traces, t0_ns, t1_ns)], ``traces`` {role: read_trace(...)} with the roles
+    of STACK_HOPS. A frame is keyed by its camera stamp and counts in the window its ``due``
+    time falls in (its publication where the camera has no ``due``: the camera node). Each hop
+    is a row (summarise's keys: p50/p99 over all its frames; spreads over windows of
+    ``window_s``; ``segment_p50_ms`` per segment); ``frames`` counts every stage, ``lost`` what
+    each stage lost, ``monet_refusals`` why monet commanded no frame it received, ``foreign``
+    stamps the camera never made (another stack on this domain id). ``dropped`` counts the
+    frames the stack lost (published, never written); ``not_rendered`` those the sim did not
+    render in time (due, never published): the stand-in camera's, not the stack's.
+    """
+    per_hop = {key: [] for key, *_ in STACK_HOPS}   # [(segment, window, ms)]
+    frames = dict.fromkeys((key for key, _, _ in STACK_STAGES), 0)
+    refusals = dict.fromkeys(MONET_REFUSALS, 0)
+    foreign = windows_total = 0
+    for k, (traces, t0_ns, t1_ns) in enumerate(segments):
+        def times(role, event, traces=traces, counting=True):
+            # A camera without 'due' (the camera node) counts a frame from its publication;
+            # its render hop has no samples.
+            if (counting and role == 'camera' and event == 'due'
+                    and 'due' not in traces.get('camera', {})):
+                event = 'publish'
+            return traces.get(role, {}).get(event, {})
+
+        due = {s: t for s, t in times('camera', 'due').items() if t0_ns <= t < t1_ns}
+        windows = max(1, int(round((t1_ns - t0_ns) / 1e9 / window_s)))
+        windows_total += windows
+        edges = np.linspace(t0_ns, t1_ns, windows + 1)
+        slot = {s: min(windows - 1, int(np.searchsorted(edges, t, side='right')) - 1)
+                for s, t in due.items()}
+        for key, _, (src_role, src_event), (dst_role, dst_event) in STACK_HOPS:
+            src = times(src_role, src_event, counting=False)
+            dst = times(dst_role, dst_event, counting=False)
+            per_hop[key] += [(k, slot[s], (dst[s] - src[s]) / 1e6) for s in due
+                             if s in src and s in dst]
+        for key, _, (role, event) in STACK_STAGES:
+            seen = times(role, event)
+            frames[key] += sum(1 for s in due if s in seen)
+        for kind in MONET_REFUSALS:
+            refusals[kind] += sum(1 for s in due if s in times('monet', kind))
+        made = set(times('camera', 'due')) | set(times('camera', 'publish'))
+        seen = set(times('monet', 'receive')) | set(times('serial_bridge', 'receive'))
+        foreign += len(seen - made)
+    rows = []
+    for key, label, _, _ in STACK_HOPS:
+        values = per_hop[key]
+        if not values:
+            rows.append({'key': key, 'name': label, 'samples': 0})
+            continue
+        p50, p99 = _percentiles([v for _, _, v in values])
+        groups = {}
+        for seg, win, v in values:
+            groups.setdefault((seg, win), []).append(v)
+        spread = [_percentiles(g) for g in groups.values()]
+        by_segment = [[v for seg, _, v in values if seg == k] for k in range(len(segments))]
+        rows.append({'key': key, 'name': label, 'p50_ms': p50, 'p99_ms': p99,
+                     'p50_spread_ms': [min(s[0] for s in spread), max(s[0] for s in spread)],
+                     'p99_spread_ms': [min(s[1] for s in spread), max(s[1] for s in spread)],
+                     'mean_ms': float(np.mean([v for _, _, v in values])),
+                     'max_ms': float(max(v for _, _, v in values)), 'samples': len(values),
+                     'windows': len(spread),
+                     'segment_p50_ms': [_percentiles(s)[0] if s else None
+                                        for s in by_segment]})
+    stages = [key for key, _, _ in STACK_STAGES]
+    lost = {b: frames[a] - frames[b] for a, b in zip(stages, stages[1:])}
+    return {'rows': rows, 'frames': frames, 'lost': lost, 'monet_refusals': refusals,
+            'dropped': frames['published'] - frames['written'],
+            'not_rendered': frames['due'] - frames['published'], 'foreign': foreign,
+            'window_s': sum((t1 - t0) / 1e9 for _, t0, t1 in segments),
+            'windows': windows_total, 'segments': len(segments)}
+
+
+def _param_text(value):
+    if isinstance(value, bool):
+        return 'true' if value else 'false'
+    if value == '':
+        return "''"
+    return str(value)
+
+
+class _Stack:
+    """The stack's node processes: each in its own process group, all stopped on exit."""
+
+    def __init__(self, names, params, env, folder):
+        self.names, self.params, self.env, self.folder = names, params, env, folder
+        self.procs = {}
+        self._logs = []
+
+    def __enter__(self):
+        try:
+            for name in self.names:
+                cmd = [sys.executable, '-m', f'monet_ros.nodes.{name}', '--ros-args']
+                for key, value in self.params.get(name, {}).items():
+                    cmd += ['-p', f'{key}:={_param_text(value)}']
+                log = open(self.folder / f'{name}.log', 'w', encoding='utf-8')
+                self._logs.append(log)
+                self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log,
+                                                    stderr=subprocess.STDOUT,
+                                                    start_new_session=True)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def ended(self):
+        """Return (name, exit status) of a node that has ended, or None."""
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                return name, proc.returncode
+        return None
+
+    def tail(self, name, lines=8):
+        """Return the last lines a node printed, indented."""
+        try:
+            text = (self.folder / f'{name}.log').read_text(encoding='utf-8', errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join('    ' + line for line in text.splitlines()[-lines:])
+
+    def stop(self, timeout_s=10.0):
+        """SIGTERM every node (the bridge first: it disarms), then SIGKILL what is left."""
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for proc in reversed(list(self.procs.values())):
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait(timeout=5.0)
+        for log in self._logs:
+            log.close()
+        self._logs = []
+
+
+def stack_environment(variant, config, domain_id=None):
+    """Return the nodes' environment: loopback DDS, a domain id of this run, the variant's."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if domain_id is None:
+        taken = os.environ.get('ROS_DOMAIN_ID')
+        domain_id = random.SystemRandom().choice([d for d in range(10, 100)
+                                                  if str(d) != taken])
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['PYTHONUNBUFFERED'] = '1'
+    for key, value in variant.env(config).items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    return env
+
+
+def _camera_frames(settings, folder):
+    """Write STACK_FRAMES sim frames as PNG files for the camera node; return the folder."""
+    import cv2
+
+    from monet_ros.sim.realtime import RealtimeCar
+    from monet_ros.sim.world import load_world
+    world = load_world(settings.stack_world, seed=settings.seed)
+    car = RealtimeCar(world, start_pose=world.spawn_pose('start'), seed=settings.seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(STACK_FRAMES):
+        for _ in range(4):
+            car.step(0.2 * math.sin(k / 5.0), 0.3)
+        if not cv2.imwrite(str(folder / f'frame_{k:03d}.png'), car.render(car.pose)):
+            raise OSError(f'cannot write {folder / f"frame_{k:03d}.png"}')
+    return folder
+
+
+def run_stack(variant, settings, folder, *, log=None):
+    """Run the stack once in ``variant`` for ``settings.stack_duration`` s; return the segment.
+
+    The nodes start with their traces in ``folder``; the window opens ``stack_settle_s`` after
+    the first command reached the serial port and lasts the duration; the nodes get
+    ``stack_grace_s`` more for the window's last frames, then all are stopped (also on failure).
+    Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
+    'nodes'}, the input of ``variant_figures``.
+    """
+    from monet_ros.sim.cli_export_map import export_world
+    from monet_ros.sim.world import load_world
+    log = log or (lambda text: None)
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    config = config_folder()
+    names = stack_node_names(settings.stack_nodes, settings.stack_camera)
+    maps = export_world(settings.stack_world, folder / 'maps', seed=settings.seed)
+    camera = 'camera' if settings.stack_camera == 'node' else 'sim'
+    trace = {'camera': folder / f'{camera}.trace', 'monet': folder / 'monet.trace',
+             'serial_bridge': folder / 'serial_bridge.trace'}
+    params = {
+        'sim': {'world': settings.stack_world, 'seed': settings.seed, 'bridge': True,
+                'publish_localization': 'pose' not in names},
+        'topology_map': {'graph_file': str(maps.graph_file)},
+        'monet': {'trace_file': str(trace['monet'])},
+        'serial_bridge': {'port_topic': '/sim/serial_port', 'require_pty': True,
+                          'arm_on_start': True, 'trace_file': str(trace['serial_bridge'])},
+    }
+    if camera == 'camera':
+        params['sim']['publish_camera'] = False
+        params['camera'] = {'source': str(_camera_frames(settings, folder / 'frames')),
+                            'kind': 'folder', 'loop': True,
+                            'rate_hz': settings.stack_rate_hz,
+                            'trace_file': str(trace['camera'])}
+    else:
+        params['sim'].update({'camera_rate_hz': settings.stack_rate_hz,
+                              'trace_file': str(trace['camera'])})
+    if 'pose' in names:
+        x, y, yaw = (float(v) for v in load_world(settings.stack_world,
+                                                  seed=settings.seed).spawn_pose('start'))
+        params['pose'] = {'map_file': str(maps.map_file), 'use_initial_pose': True,
+                          'initial_x': x, 'initial_y': y, 'initial_yaw': yaw}
+    for node, values in variant.params().items():
+        params[node].update(values)
+    env = stack_environment(variant, config)
+    log(f'bench: stack {variant.key}: {", ".join(names)} on ROS_DOMAIN_ID='
+        f'{env["ROS_DOMAIN_ID"]}')
+    with _Stack(names, params, env, folder) as stack:
+        def check(when):
+            ended = stack.ended()
+            if ended is not None:
+                raise RuntimeError(f'stack {variant.key}: node {ended[0]} exited with status '
+                                   f'{ended[1]} {when}:\n' + stack.tail(ended[0]))
+
+        deadline = time.monotonic() + settings.stack_start_timeout_s
+        while not read_trace(trace['serial_bridge']).get('write'):
+            check('before the first command was written')
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f'stack {variant.key}: no command reached the serial port within '
+                    f'{settings.stack_start_timeout_s:g} s; the nodes said:\n'
+                    + '\n'.join(f'  {n}:\n{stack.tail(n, 4)}' for n in names))
+            time.sleep(0.2)
+        time.sleep(settings.stack_settle_s)
+        pids = {name: proc.pid for name, proc in stack.procs.items()}
+        cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        busy0, load0 = machine_busy(), os.getloadavg()
+        t0 = time.monotonic_ns()
+        end = time.monotonic() + settings.stack_duration
+        while time.monotonic() < end:
+            check('during the measurement')
+            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
+        t1 = time.monotonic_ns()
+        cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        busy1, load1 = machine_busy(), os.getloadavg()
+        time.sleep(settings.stack_grace_s)
+        check('after the measurement')
+    cpu = {name: (cpu1[name] - cpu0[name]) if None not in (cpu0[name], cpu1[name]) else None
+           for name in names}
+    busy = ([busy1[0] - busy0[0], busy1[1] - busy0[1]]
+            if busy0 is not None and busy1 is not None else None)
+    return {'traces': {role: read_trace(path) for role, path in trace.items()},
+            't0_ns': t0, 't1_ns': t1, 'cpu_s': cpu, 'wall_s': (t1 - t0) / 1e9, 'busy': busy,
+            'loadavg': [list(load0), list(load1)], 'domain_id': int(env['ROS_DOMAIN_ID']),
+            'nodes': list(names)}
+
+
+def variant_figures(variant, runs, config=None):
+    """Return the JSON-safe figures of one variant from its ``run_stack`` results."""
+    figures = stack_figures([(r['traces'], r['t0_ns'], r['t1_ns']) for r in runs])
+    wall = sum(r['wall_s'] for r in runs)
+    names = runs[0]['nodes']
+    cpu = {}
+    for name in names:
+        values = [r['cpu_s'].get(name) for r in runs]
+        cpu[name] = None if None in values else sum(values) / wall
+    busy = [r['busy'] for r in runs]
+    machine = None
+    if None not in busy and sum(b[1] for b in busy) > 0:
+        machine = sum(b[0] for b in busy) / sum(b[1] for b in busy) * (os.cpu_count() or 1)
+    figures.update({
+        'key': variant.key, 'label': variant.label, 'nodes': list(names),
+        'params': variant.params(), 'env': variant.env(config or config_folder()),
+        'domain_ids': [r['domain_id'] for r in runs],
+        'cpu_cores': cpu,      # CPU seconds per second: 1.0 is one core busy all the time
+        'machine_busy_cores': machine, 'loadavg': [runs[0]['loadavg'][0],
+                                                   runs[-1]['loadavg'][1]],
+    })
+    return figures
+
+
+def _image_copy_rows(settings):
+    """Time the monet node's frame read (a validated copy) against a view of the same bytes."""
+    from monet_ros.bags import messages as bagmsg
+    from monet_ros.training.cli_export import sim_frames
+    frames = [f for f, _ in sim_frames(4, worlds=('heldout',), seed=settings.seed)]
+    msgs = [bagmsg.numpy_to_image(f, stamp_ns=k, frame_id='camera') for k, f in enumerate(frames)]
+
+    def view(i):
+        msg = msgs[i % len(msgs)]
+        # The zero-copy read: the same bytes as (H, step) rows, no copy.
+        return np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)[:, :msg.width]
+
+    runs = interleaved({
+        'copy': lambda i: bagmsg.image_to_numpy(msgs[i % len(msgs)], encoding='mono8',
+                                                height=480, width=640),
+        'view': view}, settings)
+    return [row('image_copy', 'frame read: image_to_numpy, validated copy (as now)',
+                runs['copy']),
+            row('image_view', 'frame read: a view of msg.data (zero-copy)', runs['view'],
+                ratios={'image_copy': ratio(runs['copy'], runs['view'])})]
+
+
+def _model_p50_ms(settings):
+    """Return the shipped ONNX fp32 model's p50 per frame here, now (the target's base)."""
+    from monet_ros import reference
+    from monet_ros.model.inference import Policy
+    from monet_ros.training.cli_export import sim_frames
+    policy = Policy.load(reference.verify(['monet_ref.onnx'])['monet_ref.onnx'],
+                         num_threads=settings.threads)
+    prepared = [policy.prepare(f, m) for f, m in sim_frames(4, worlds=('heldout',),
+                                                            seed=settings.seed)]
+    runs = interleaved({'fp32': lambda i: policy.run_prepared(*prepared[i % len(prepared)])},
+                       settings)
+    return summarise(runs['fp32'])['p50_ms']
+
+
+def _end_to_end(figures):
+    return next(r for r in figures['rows'] if r['key'] == 'end_to_end')
+
+
+def _baseline_ratio(base, figures):
+    """Baseline end-to-end p50 / this variant's: pooled, and its spread over the repeats.
+
+    Each repeat runs every variant once, back to back, so a repeat's pair shares the load of
+    its minutes; with one repeat the spread is that of the window p50s instead.
+    """
+    b, r = _end_to_end(base), _end_to_end(figures)
+    if not (b.get('samples') and r.get('samples')):
+        return None
+    pairs = [x / y for x, y in zip(b['segment_p50_ms'], r['segment_p50_ms'])
+             if x is not None and y]
+    if len(pairs) > 1:
+        spread = [min(pairs), max(pairs)]
+    else:
+        spread = [b['p50_spread_ms'][0] / r['p50_spread_ms'][1],
+                  b['p50_spread_ms'][1] / r['p50_spread_ms'][0]]
+    return {'median': b['p50_ms'] / r['p50_ms'], 'spread': spread}
+
+
+def stack_section(settings, *, log=None):
+    """Run the stack over DDS in each variant: hop latencies, drops, CPU, levers by baseline."""
+    known = {v.key: v for v in STACK_VARIANTS}
+    variants = [known[k] for k in (list(settings.stack_variants) or list(known))]
+    model_p50 = _model_p50_ms(settings)
+    target_ms = model_p50 + STACK_TARGET_MARGIN_MS
+    runs = {v.key: [] for v in variants}
+    with tempfile.TemporaryDirectory(prefix='monet_bench_stack_') as tmp:
+        for k in range(settings.stack_repeats):
+            # The order rotates per repeat: no variant always runs first, or last.
+            shift = k % len(variants)
+            for variant in variants[shift:] + variants[:shift]:
+                runs[variant.key].append(run_stack(
+                    variant, settings, pathlib.Path(tmp) / f'{variant.key}_{k}', log=log))
+    results = {v.key: variant_figures(v, runs[v.key]) for v in variants}
+    rows = []
+    base = results.get('baseline')
+    for key, figures in results.items():
+        for r in figures['rows']:
+            if r['key'] == 'render' and not r.get('samples'):
+                continue    # the camera node renders nothing
+            entry = dict(r, key=f'{key}.{r["key"]}', name=f'{key}: {r["name"]}')
+            if r['key'] == 'end_to_end':
+                entry['target_ms'] = target_ms
+                if base is not None and key != 'baseline':
+                    found = _baseline_ratio(base, figures)
+                    if found is not None:
+                        entry['ratios'] = {'baseline': found}
+            rows.append(entry)
+        e2e = _end_to_end(figures)
+        figures['target'] = {
+            'p99_ms_max': target_ms, 'p99_ms': e2e.get('p99_ms'),
+            'latency_met': bool(e2e.get('samples') and e2e['p99_ms'] <= target_ms),
+            'no_drop_met': figures['dropped'] == 0 and figures['frames']['published'] > 0}
+    rows += _image_copy_rows(settings)
+    names = stack_node_names(settings.stack_nodes, settings.stack_camera)
+    camera = ('camera node playing sim frames' if settings.stack_camera == 'node'
+              else 'sim camera')
+    return {
+        'title': f'stack over DDS on loopback: {camera} at {settings.stack_rate_hz:g} Hz, '
+                 f'{settings.stack_repeats} x {settings.stack_duration:g} s per variant '
+                 f'({", ".join(names)})',
+        'rows': rows, 'variants': results, 'model_p50_ms': model_p50,
+        'target': {'p99_ms_max': target_ms, 'rule': 'end-to-end p99 <= model p50 (ONNX fp32, '
+                   f'measured here) + {STACK_TARGET_MARGIN_MS:g} ms, and no published frame '
+                   'dropped'},
+    }
+
+
 SECTIONS = (
     ('model', model_section),
     ('localisation', localisation_section),
     ('topology_map', topology_map_section),
     ('interpreter', interpreter_section),
     ('replay', replay_section),
+    ('stack', stack_section),
 )
 
 
@@ -541,7 +1153,8 @@ def benchmark(settings, *, log=None):
             continue
         log(f'bench: {name} ...')
         t0 = time.perf_counter()
-        section = {'name': name, **fn(settings)}
+        takes_log = 'log' in inspect.signature(fn).parameters
+        section = {'name': name, **(fn(settings, log=log) if takes_log else fn(settings))}
         section['wall_s'] = time.perf_counter() - t0
         result['sections'].append(section)
     try:
@@ -558,6 +1171,9 @@ def _ratio_text(entry):
 
 
 def _reference_text(entry):
+    if 'target_ms' in entry:
+        met = entry.get('samples') and entry['p99_ms'] <= entry['target_ms']
+        return f'target p99 <= {entry["target_ms"]:.2f} ms: {"met" if met else "NOT met"}'
     if 'floor_ms' in entry:
         return f'floor {entry["floor_ms"]:.3f} ms ({entry["x_floor"]:.1f}x floor)'
     if 'budget_ms' in entry:
@@ -585,7 +1201,8 @@ def format_table(result):
         rows = section['rows']
         table = [[r['name'], f'{r["p50_ms"]:.3f}', f'{r["p99_ms"]:.3f}',
                   f'{r["p50_spread_ms"][0]:.3f}-{r["p50_spread_ms"][1]:.3f}',
-                  _ratio_text(r), _reference_text(r)] for r in rows]
+                  _ratio_text(r), _reference_text(r)] if r.get('samples') else
+                 [r['name'], '-', '-', '-', '', 'no frame made it'] for r in rows]
         widths = [max(len(h), *(len(t[i]) for t in table)) for i, h in enumerate(headers)]
         lines += ['', section['title'],
                   '  '.join(h.ljust(w) for h, w in zip(headers, widths)).rstrip(),
@@ -593,6 +1210,8 @@ def format_table(result):
         lines += ['  '.join(c.ljust(w) for c, w in zip(t, widths)).rstrip() for t in table]
         if section['name'] == 'model':
             lines += _model_notes(section)
+        if section['name'] == 'stack':
+            lines += _stack_notes(section)
     lines.append(f'\n{result["wall_s"]:.0f} s, {result["date"]}')
     return '\n'.join(lines)
 
@@ -620,6 +1239,34 @@ def _model_notes(section):
     ]
 
 
+def _stack_notes(section):
+    """Frame counts at every node, CPU per process and the verdicts, one block per variant."""
+    lines = [f'target: {section["target"]["rule"]}: model p50 {section["model_p50_ms"]:.2f} ms '
+             f'-> p99 <= {section["target"]["p99_ms_max"]:.2f} ms']
+    for key, v in section['variants'].items():
+        f, lost, ref = v['frames'], v['lost'], v['monet_refusals']
+        counts = ' -> '.join(f'{k} {f[k]}' + (f' (-{lost[k]})' if lost.get(k) else '')
+                             for k, _, _ in STACK_STAGES)
+        why = ', '.join(f'{k} {n}' for k, n in ref.items() if n) or 'none'
+        cpu = ', '.join(f'{n} {c:.2f}' if c is not None else f'{n} ?'
+                        for n, c in v['cpu_cores'].items())
+        busy = v['machine_busy_cores']
+        t = v['target']
+        lines += [
+            f'{key}: {v["label"]}',
+            f'    frames in {v["window_s"]:.0f} s: {counts}; dropped by the stack '
+            f'{v["dropped"]}' + (f' (sim did not render {v["not_rendered"]})'
+                                 if v['not_rendered'] else '') + f'; monet refused: {why}'
+            + (f'; {v["foreign"]} foreign stamps (another stack on domain ids '
+               f'{v["domain_ids"]}?)' if v['foreign'] else ''),
+            f'    CPU (cores): {cpu}; machine busy {busy:.2f} of {os.cpu_count()} cores, load '
+            f'{_load(v["loadavg"][0])} -> {_load(v["loadavg"][1])}' if busy is not None else
+            f'    CPU (cores): {cpu}',
+            f'    target: p99 {"met" if t["latency_met"] else "NOT met"}, no drop '
+            f'{"met" if t["no_drop_met"] else "NOT met"}']
+    return lines
+
+
 # ----- command line ----------------------------------------------------------------------------
 def add_arguments(parser):
     """Register the bench options."""
@@ -644,6 +1291,24 @@ def add_arguments(parser):
     parser.add_argument('--sections', nargs='+', metavar='NAME',
                         help=f'only these sections ({", ".join(n for n, _ in SECTIONS)})')
     parser.add_argument('--seed', type=int, default=0, help='simulator seed (default 0)')
+    parser.add_argument('--stack-duration', type=float, default=60.0, metavar='S',
+                        help='stack: seconds measured per variant and repeat (default 60)')
+    parser.add_argument('--stack-repeats', type=int, default=1, metavar='N',
+                        help='stack: runs of every variant, in rotating order (default 1)')
+    parser.add_argument('--stack-rate', type=float, default=30.0, metavar='HZ',
+                        help='stack: camera rate (default 30; with --stack-camera sim it must '
+                             'divide the sim physics rate, 120 Hz)')
+    parser.add_argument('--stack-camera', choices=STACK_CAMERAS, default='node',
+                        help='stack: node (the camera node plays frames the sim rendered '
+                             "beforehand; the car's own camera node, no rendering during the "
+                             'run) or sim (the sim renders them, as in up sim); default node')
+    parser.add_argument('--stack-variants', nargs='+', metavar='NAME',
+                        help='stack: only these variants '
+                             f'({", ".join(v.key for v in STACK_VARIANTS)})')
+    parser.add_argument('--stack-nodes', choices=STACK_NODE_SETS, default='minimal',
+                        help='stack: minimal (sim, topology_map, monet, serial_bridge; the sim '
+                             'publishes the true pose) or full (as up sim: pose and '
+                             'interpreter too); default minimal')
     parser.add_argument('--out', default=DEFAULT_OUT, metavar='FILE.json',
                         help=f'JSON results (default {DEFAULT_OUT})')
 
@@ -656,7 +1321,13 @@ def run(args):
                                  model=args.model, calibration=args.calibration,
                                  calibration_frames=args.calibration_frames,
                                  eval_frames=args.eval_frames, seed=args.seed,
-                                 sections=tuple(args.sections or ()))
+                                 sections=tuple(args.sections or ()),
+                                 stack_duration=args.stack_duration,
+                                 stack_repeats=args.stack_repeats,
+                                 stack_camera=args.stack_camera,
+                                 stack_rate_hz=args.stack_rate,
+                                 stack_variants=tuple(args.stack_variants or ()),
+                                 stack_nodes=args.stack_nodes)
         result = benchmark(settings, log=lambda text: print(text, file=sys.stderr, flush=True))
     except (ValueError, RuntimeError, OSError) as exc:
         # ShardError, QuantizeError, PolicyError, ReferenceError: one line naming the problem.

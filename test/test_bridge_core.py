@@ -126,6 +126,60 @@ def test_command_stall_goes_neutral_after_200_ms():
     assert core.reasons['stale'] >= 14
 
 
+def test_send_now_writes_a_new_command_at_once_and_the_ticks_go_on():
+    """send_now sends the model's command through the tick's checks; the schedule is unchanged.
+
+    Tagged commands come back in the Decision; anything but a model COMMAND (not armed, a
+    stale or bad command, a board not ARMED, an override) sends nothing from send_now.
+    """
+    core, link, clock = armed_core()
+    run_for(core, clock, 0.09)           # the schedule is running: 5 ticks, the next at 0.1 s
+    ticks, sent, due = core.counters['ticks'], len(link.sent), core.next_due()
+    assert clock.t < due - 0.005
+    clock.t = due - 0.005                # between two ticks
+    core.set_command(0.4, -0.2, stamp_age_s=0.01, tag=123)
+    d = core.send_now()
+    assert (d.sent, d.immediate, d.tag, d.source, d.reason) == (True, True, 123, 'model', 'ok')
+    assert link.sent[-1] == p.Command(400, -200) and len(link.sent) == sent + 1
+    assert core.counters['ticks'] == ticks and core.counters['immediate_frames'] == 1
+    # The fixed-rate ticks carry on, on their schedule, with the same command and its tag.
+    assert core.next_due() == due
+    decisions = run_for(core, clock, 0.1)
+    assert len(decisions) == 5 and core.counters['ticks'] == ticks + 5
+    assert abs(decisions[0].t - due) < 0.0011
+    assert all(d.tag == 123 and not d.immediate for d in decisions)
+    # Nothing but a model COMMAND goes out at once.
+    for bad in ((math.nan, 0.0, {}), (1.5, 0.0, {}), (0.1, 0.1, {'stamp_age_s': 5.0})):
+        core.set_command(bad[0], bad[1], tag=7, **bad[2])
+        assert core.send_now() is None
+    clock.t += 0.3                       # the last good command is now stale by arrival
+    assert core.send_now() is None
+    core.set_command(0.2, 0.2, tag=8)
+    core.set_override(0.0, 0.5)
+    assert core.send_now() is None       # the human has it: the tick sends the override
+    assert core.tick().source == 'override'
+    clock.t += 0.3
+    core.tick()                          # override released: the bridge disarms itself
+    core.set_command(0.2, 0.2, tag=9)
+    assert not core.armed and core.send_now() is None
+    core.arm()
+    link.board_status(Mode.DISARMED)
+    core.set_command(0.2, 0.2, tag=10)
+    assert core.send_now() is None       # armed, but the board is not ARMED yet: ARM is a tick's
+    assert core.counters['immediate_frames'] == 1
+    off, off_link, off_clock = armed_core(send_on_command=False)
+    off.set_command(0.4, 0.4)
+    assert off.send_now() is None and off_link.sent == []
+
+
+def test_dry_run_sends_nothing_at_once():
+    """A dry-run bridge has no port: send_now never sends (the ticks count the decisions)."""
+    core = BridgeCore(BridgeConfig(dry_run=True, arm_on_start=True), link=None,
+                      clock=FakeClock())
+    core.set_command(0.3, 0.3, tag=1)
+    assert core.send_now() is None and core.tick().tag == 1
+
+
 @pytest.mark.parametrize('steering,throttle,reason', [
     (float('nan'), 0.2, 'non_finite'), (0.2, float('inf'), 'non_finite'),
     (float('-inf'), 0.0, 'non_finite'), (None, 0.0, 'non_finite'),

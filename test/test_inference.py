@@ -78,6 +78,31 @@ def test_onnx_policy_matches_checkpoint(files):
         np.testing.assert_allclose(a.attention, b.attention, atol=1e-4)
 
 
+def test_io_binding_gives_the_plain_run_s_outputs_and_keeps_earlier_ones(files):
+    """Bound, preallocated buffers: the same outputs as session.run, returned as copies.
+
+    A later frame never changes what an earlier call returned; another input shape (batch 2)
+    gets buffers of its own.
+    """
+    _, _, onnx_path = files
+    plain = Policy.load(onnx_path, num_threads=1)
+    bound = Policy.load(onnx_path, num_threads=1, io_binding=True)
+    first = bound(*_inputs(0))
+    kept = first.action.copy(), first.latent_decision.copy(), first.attention.copy()
+    for seed in range(3):
+        a, b = plain(*_inputs(seed)), bound(*_inputs(seed))
+        np.testing.assert_array_equal(a.action, b.action)
+        np.testing.assert_array_equal(a.latent_decision, b.latent_decision)
+        np.testing.assert_array_equal(a.attention, b.attention)
+    np.testing.assert_array_equal(first.action, kept[0])
+    np.testing.assert_array_equal(first.latent_decision, kept[1])
+    np.testing.assert_array_equal(first.attention, kept[2])
+    images, maps = zip(*(plain.prepare(*_inputs(seed)) for seed in (4, 5)))
+    batch = np.concatenate(images), np.concatenate(maps)   # 2 x (1, C, H, W) -> (2, C, H, W)
+    for x, y in zip(plain._runner(*batch), bound._runner(*batch)):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_vitnet_has_no_latent_decision(tmp_path):
     """ViTNet's ONNX second output is z_c, which the Policy does not pass off as h_d."""
     cfg = ModelConfig(variant='vitnet', **TINY)

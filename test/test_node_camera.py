@@ -32,12 +32,14 @@ def test_image_folder_published_in_order_with_stamps(tmp_path):
     with Probe('camera_probe') as probe:
         probe.subscribe(Image, TOPIC, DEEP)
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
-        params = {'source': str(folder), 'rate_hz': 20.0, 'loop': True, 'frame_id': 'cam_test'}
+        params = {'source': str(folder), 'rate_hz': 20.0, 'loop': True, 'frame_id': 'cam_test',
+                  'trace_file': str(tmp_path / 'camera.trace')}
         with NodeProcess('camera', params=params) as node:
             msgs = probe.wait_for_messages(TOPIC, count=8, timeout=30.0)
             assert len(msgs) >= 8, node.output
             assert probe.wait_for(lambda: _status(probe) is not None, 10.0), node.output
             assert node.alive()
+            assert node.stop() == 0
     now_ns = probe.node.get_clock().now().nanoseconds
     values = []
     for m in msgs:
@@ -49,6 +51,10 @@ def test_image_folder_published_in_order_with_stamps(tmp_path):
     assert values == [levels[(start + k) % 3] for k in range(len(values))]
     stamps = [conv.stamp_to_ns(m.header.stamp) for m in msgs]
     assert all(b > a for a, b in zip(stamps, stamps[1:]))
+    # trace_file: every frame published is recorded under its stamp.
+    traced = [line.split() for line in (tmp_path / 'camera.trace').read_text().splitlines()]
+    assert {kind for kind, _, _ in traced} == {'publish'}
+    assert set(stamps) <= {int(stamp) for _, stamp, _ in traced}
     assert abs(now_ns - stamps[-1]) < 10e9
     gaps = np.diff(stamps) / 1e9
     assert 0.03 < float(np.median(gaps)) < 0.1   # about 1 / 20 Hz

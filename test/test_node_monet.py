@@ -209,20 +209,39 @@ def test_commands_match_the_policy_and_bad_frames_are_rejected(models):
         assert rig.counter('commands') >= 5 or rig.wait_counter('commands', 5)
 
 
-def test_onnx_backend_gives_the_same_command(models):
-    """The ONNX export run by the node gives the checkpoint's command within 1e-4."""
+@pytest.mark.parametrize('io_binding', [False, True])
+def test_onnx_backend_gives_the_same_command(models, tmp_path, io_binding):
+    """The ONNX export run by the node gives the checkpoint's command within 1e-4.
+
+    With I/O binding too; trace_file records each frame's arrival and its command under the
+    frame's stamp, and a stale frame as refused.
+    """
     policy = Policy.load(models['pt'])
+    trace = tmp_path / 'monet.trace'
     with Probe('monet_probe_onnx') as probe, NodeProcess('monet', params={
-            'model_path': str(models['onnx']), 'num_threads': 1,
-            'model_sha256': file_sha256(models['onnx'])}):
+            'model_path': str(models['onnx']), 'num_threads': 1, 'io_binding': io_binding,
+            'model_sha256': file_sha256(models['onnx']), 'trace_file': str(trace)}) as node:
         rig = Rig(probe)
-        for seed in (0, 1):
+        commanded = []
+        for seed in (0, 1, 2):
             stamp, cmd = rig.drive(_frame(seed), _map(seed))
             expected = policy(_frame(seed), _map(seed))
             steering, throttle, got_stamp = conv.msg_to_command(cmd)
             assert got_stamp == stamp
             assert steering == pytest.approx(expected.steering, abs=1e-4)
             assert throttle == pytest.approx(expected.throttle, abs=1e-4)
+            commanded.append(stamp)
+        stale = rig.now() - 5_000_000_000
+        rig.send_frame(_frame(3), stale)
+        assert rig.wait_counter('stale_frames', 1)
+        assert node.stop() == 0
+    events = {}
+    for line in trace.read_text().splitlines():
+        kind, stamp, t = line.split()
+        events.setdefault(kind, {}).setdefault(int(stamp), int(t))
+    assert set(commanded) <= set(events['command']) <= set(events['receive'])
+    assert all(events['command'][s] >= events['receive'][s] for s in commanded)
+    assert set(events['stale']) == {stale} and stale in events['receive']
 
 
 @pytest.mark.parametrize('kind', ['pt', 'onnx', 'bound_onnx'])

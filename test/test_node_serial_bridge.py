@@ -11,6 +11,7 @@ from std_msgs.msg import Bool, String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+from monet_ros.nodes import runner
 from monet_ros.vehicle.protocol import Command, command_to_us, Mode
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
 
@@ -116,13 +117,8 @@ def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
             assert va.wait_for(lambda v: v.output_us == _us(0.5, 0.2), 20.0), node.output
             rig.model.send(-1.0, 1.0)
             assert va.wait_for(lambda v: v.output_us == (1000, 2000), 5.0)
-            # One frame per tick at 50 Hz whether or not the command changes (loose bounds:
-            # the machine is shared; the exact schedule is BridgeCore's own test).
-            t0 = time.monotonic()
-            time.sleep(1.0)
-            t1 = time.monotonic()
-            frames = [t for t, _, _ in va.received() if t0 <= t <= t1]
-            assert 25 <= len(frames) <= 60, len(frames)
+            # Each new command is also written as it arrives (send_on_command, the default).
+            assert probe.wait_for(lambda: int(rig.diag('immediate_frames') or 0) > 0, 20.0)
 
             # Stall: the bridge itself sends neutral; the board stays armed (no watchdog trip).
             rig.model.pause()
@@ -130,6 +126,13 @@ def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
             assert va.wait_for(lambda v: v.output_us == NEUTRAL, 5.0)
             assert time.monotonic() - t0 >= 0.1
             assert va.mode is Mode.ARMED and va.counters()['watchdog_trips'] == 0
+            # With no command arriving, one frame per tick at 50 Hz all the same (loose bounds:
+            # the machine is shared; the exact schedule is BridgeCore's own test).
+            t0 = time.monotonic()
+            time.sleep(1.0)
+            t1 = time.monotonic()
+            frames = [t for t, _, _ in va.received() if t0 <= t <= t1]
+            assert 25 <= len(frames) <= 60, len(frames)
 
             # Non-finite and out-of-range commands: neutral while they keep coming, not clipped.
             for bad in ((math.nan, 0.3), (0.2, math.inf), (1.5, 0.0)):
@@ -206,6 +209,52 @@ def test_dry_run_never_opens_the_port(arduino):
             rig.close()
 
 
+def _read_trace(path):
+    """{event: {stamp_ns: [t_ns, ...]}} of a node's trace_file (nodes/trace.py)."""
+    events = {}
+    for line in path.read_text().splitlines():
+        kind, stamp, t = line.split()
+        events.setdefault(kind, {}).setdefault(int(stamp), []).append(int(t))
+    return events
+
+
+@pytest.mark.parametrize('send_on_command', [True, False])
+def test_trace_and_writing_a_new_command_at_once(arduino, tmp_path, send_on_command):
+    """trace_file records each command's arrival and every frame that carried it.
+
+    With send_on_command a new command is written as it arrives (``immediate_frames``), besides
+    the ticks; without it only the ticks write, one frame per tick while commands stream in.
+    """
+    va = arduino
+    trace = tmp_path / 'bridge.trace'
+    with Probe('bridge_probe_trace') as probe, NodeProcess('serial_bridge', params={
+            'port': va.port, 'arm_on_start': True, 'send_on_command': send_on_command,
+            'trace_file': str(trace), **FAST}) as node:
+        rig = Rig(probe)
+        try:
+            rig.model.send(0.4, 0.1)
+            assert va.wait_for(lambda v: v.output_us == _us(0.4, 0.1), 20.0), node.output
+            assert probe.wait_for(lambda: int(rig.diag('commands_in') or 0) > 25, 20.0)
+            if send_on_command:
+                assert probe.wait_for(lambda: int(rig.diag('immediate_frames') or 0) > 0, 20.0)
+            else:
+                t0 = time.monotonic()
+                time.sleep(1.0)
+                frames = [t for t, _, _ in va.received() if t0 <= t <= time.monotonic()]
+                assert 25 <= len(frames) <= 60, len(frames)
+                assert rig.diag('immediate_frames') == '0'
+
+        finally:
+            rig.close()
+        assert node.stop() == 0
+    events = _read_trace(trace)
+    received, written = events['receive'], events['write']
+    assert len(received) > 10 and written
+    # A frame carries a command that arrived before it, under that command's stamp.
+    assert set(written) <= set(received)
+    assert all(min(written[s]) >= min(received[s]) for s in written)
+
+
 @pytest.mark.parametrize('params, expect', [
     ({'port': '/dev/does-not-exist-monet', 'fail_if_absent': True}, '/dev/does-not-exist-monet'),
     ({'use_sim_time': True}, 'dry_run'),
@@ -219,6 +268,19 @@ def test_start_up_errors_are_one_line(params, expect):
         assert node.wait(timeout=30.0) == 1
     fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
     assert len(fatal) == 1 and expect in fatal[0] and 'Traceback' not in node.output, node.output
+
+
+def test_the_executor_is_chosen_by_environment():
+    """MONET_ROS_EXECUTOR: events (the default) or single; anything else stops with one line."""
+    assert runner.executor_name({}) == (runner.DEFAULT_EXECUTOR, False) == ('events', False)
+    assert runner.executor_name({'MONET_ROS_EXECUTOR': ' Single '}) == ('single', True)
+    with pytest.raises(ValueError, match='choose one of single, events'):
+        runner.executor_name({'MONET_ROS_EXECUTOR': 'multi'})
+    with NodeProcess('serial_bridge', params={'dry_run': True},
+                     env={'MONET_ROS_EXECUTOR': 'multi'}) as node:
+        assert node.wait(timeout=30.0) == 1
+    fatal = [line for line in node.output.splitlines() if line.startswith('[FATAL]')]
+    assert len(fatal) == 1 and 'MONET_ROS_EXECUTOR' in fatal[0], node.output
 
 
 def _commands(va, t0=-math.inf, t1=math.inf):

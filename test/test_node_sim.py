@@ -5,6 +5,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import NodeProcess, Probe
 from sensor_msgs.msg import Image, LaserScan
@@ -101,6 +102,27 @@ def test_sensors_match_the_true_pose_and_the_car_follows_commands():
     # 40 Hz scans, from the stamps (exact multiples of the physics step).
     scan_stamps = sorted(conv.stamp_to_ns(s.header.stamp) for s in scans)
     assert np.median(np.diff(scan_stamps)) == 25_000_000
+
+
+def test_trace_file_records_every_frame_due_and_published(tmp_path):
+    """trace_file: each camera frame due (its stamp) and each published one, at 30 Hz stamps."""
+    trace = tmp_path / 'sim.trace'
+    with Probe('sim_probe_trace') as probe:
+        _subscribe(probe)
+        with NodeProcess('sim', params={'camera_rate_hz': 30.0,
+                                        'trace_file': str(trace)}) as node:
+            assert probe.wait_for(lambda: len(probe.messages(IMAGE)) >= 10, 30.0), node.output
+            assert node.stop() == 0
+    events = {}
+    for line in trace.read_text().splitlines():
+        kind, stamp, t = line.split()
+        events.setdefault(kind, {})[int(stamp)] = int(t)
+    received = {conv.stamp_to_ns(m.header.stamp) for m in probe.messages(IMAGE)}
+    assert received <= set(events['publish']) <= set(events['due'])
+    assert all(events['publish'][s] >= events['due'][s] for s in events['publish'])
+    # Due every 4 physics steps of 1/120 s: 1/30 s apart by stamp.
+    due = sorted(events['due'])
+    assert np.median(np.diff(due)) == pytest.approx(1e9 / 30, abs=1)
 
 
 def test_invalid_and_stale_commands_drive_neutral():

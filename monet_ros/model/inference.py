@@ -86,17 +86,49 @@ class _TorchRunner:
 
 
 class _OnnxRunner:
-    """An ONNX Runtime session over a file written by ``training.export_onnx``."""
+    """An ONNX Runtime session over a file written by ``training.export_onnx``.
 
-    def __init__(self, session, has_planning):
+    With ``io_binding`` the inputs and outputs live in buffers allocated once (per input
+    shape) and bound to the session (``run_with_iobinding``), instead of a feed dict and fresh
+    output arrays per call; the outputs are returned as copies, so a later call never changes
+    what an earlier one returned. One runner serves one thread at a time.
+    """
+
+    def __init__(self, session, has_planning, *, io_binding=False):
         self.session = session
         self.has_planning = has_planning
+        self.io_binding = bool(io_binding)
+        self._bound = None   # (input shapes, input buffers, output buffers, binding)
 
     def __call__(self, image, topology_map):
-        action, second, attention = self.session.run(
-            None, {'image': image, 'topology_map': topology_map})
+        if self.io_binding:
+            action, second, attention = self._run_bound(image, topology_map)
+        else:
+            action, second, attention = self.session.run(
+                None, {'image': image, 'topology_map': topology_map})
         # vitnet's second output is z_c, which is not a latent decision.
         return action, second if self.has_planning else None, attention
+
+    def _run_bound(self, image, topology_map):
+        import onnxruntime
+        shapes = (image.shape, topology_map.shape)
+        if self._bound is None or self._bound[0] != shapes:
+            # The output shapes come from one plain run on these input shapes.
+            outputs = self.session.run(None, {'image': image, 'topology_map': topology_map})
+            inputs = [np.empty(a.shape, np.float32) for a in (image, topology_map)]
+            results = [np.empty(o.shape, np.float32) for o in outputs]
+            binding = self.session.io_binding()
+            for name, buffer in zip(INPUT_NAMES, inputs):
+                binding.bind_ortvalue_input(name, onnxruntime.OrtValue.ortvalue_from_numpy(buffer))
+            for node, buffer in zip(self.session.get_outputs(), results):
+                binding.bind_ortvalue_output(node.name,
+                                             onnxruntime.OrtValue.ortvalue_from_numpy(buffer))
+            self._bound = (shapes, inputs, results, binding)
+        _, inputs, results, binding = self._bound
+        np.copyto(inputs[0], image)
+        np.copyto(inputs[1], topology_map)
+        self.session.run_with_iobinding(binding)
+        return [r.copy() for r in results]
 
 
 def _resolve_backend(path, backend):
@@ -155,7 +187,7 @@ def _quantization_from_metadata(meta):
     return record if isinstance(record, dict) else None
 
 
-def _load_onnx(path, num_threads):
+def _load_onnx(path, num_threads, io_binding=False):
     import onnxruntime
     options = onnxruntime.SessionOptions()
     if num_threads > 0:
@@ -174,8 +206,8 @@ def _load_onnx(path, num_threads):
     if inputs != INPUT_NAMES or outputs != output_names(cfg):
         raise PolicyError(f'{path}: graph inputs {inputs} / outputs {outputs} are not those of '
                           f'export_onnx {INPUT_NAMES} / {output_names(cfg)}')
-    return (_OnnxRunner(session, cfg.has_planning), cfg, meta.get('checkpoint_sha256'),
-            _quantization_from_metadata(meta))
+    return (_OnnxRunner(session, cfg.has_planning, io_binding=io_binding), cfg,
+            meta.get('checkpoint_sha256'), _quantization_from_metadata(meta))
 
 
 # ----- TensorRT (Jetson) ------------------------------------------------------------------------
@@ -381,12 +413,15 @@ class Policy:
         self.preprocess_cfg = PreprocessConfig(output_size=model_cfg.image_size)
 
     @classmethod
-    def load(cls, path, *, expected_sha256=None, backend='auto', num_threads=0):
+    def load(cls, path, *, expected_sha256=None, backend='auto', num_threads=0,
+             io_binding=False):
         """Load a .pt checkpoint, an .onnx export or a TensorRT engine; PolicyError names the file.
 
         ``expected_sha256`` (hex) refuses a file of any other hash. ``backend`` 'auto' picks by
         suffix (.onnx: onnx, .engine/.plan: tensorrt, else torch). ``num_threads`` > 0 sets the
         CPU threads (0 leaves the library's default; TensorRT runs on the GPU and ignores it).
+        ``io_binding`` runs ONNX Runtime on preallocated, bound input and output buffers (the
+        other backends ignore it; TensorRT keeps its device buffers anyway).
         """
         path = pathlib.Path(path)
         backend = _resolve_backend(path, backend)
@@ -405,7 +440,7 @@ class Policy:
             runner, cfg = _load_torch(path, expected_sha256 or None, num_threads)
             source_sha, quantization = sha, None
         elif backend == 'onnx':
-            runner, cfg, source_sha, quantization = _load_onnx(path, num_threads)
+            runner, cfg, source_sha, quantization = _load_onnx(path, num_threads, io_binding)
         else:
             runner, cfg, source_sha, quantization = _load_tensorrt(path, trt)
         return cls(runner=runner, model_cfg=cfg, path=path, backend=backend, sha256=sha,

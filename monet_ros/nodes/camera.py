@@ -1,7 +1,9 @@
 """Camera node: a V4L2 device, video file or image folder -> /camera/image_raw (mono8).
 
 Capture runs in its own thread (monet_ros/sensors/capture.py); a timer publishes the newest frame
-at ``rate_hz``. Live frames are stamped when captured, file frames when published.
+at ``rate_hz``. Live frames are stamped when captured, file frames when published. With
+``trace_file`` each publication is recorded (nodes/trace.py: the camera end of monet-ros bench's
+per-hop latencies, on the car).
 """
 from dataclasses import dataclass, field
 import sys
@@ -15,6 +17,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.trace import Trace
 from monet_ros.sensors.capture import CaptureConfig, CaptureError, Grabber, open_source
 
 NODE_NAME = 'camera'
@@ -41,6 +44,8 @@ class CameraParams:
         'Resize to this height (0 = as captured; set with width)', range=(0, 8192)))
     device_fps: float = field(default=0.0, metadata=param(
         'Frame rate asked of a device (0 = its default)', range=(0.0, 1000.0)))
+    trace_file: str = field(default='', metadata=param(
+        'Append each published frame (stamp, time) to this file (monet-ros bench; empty: off)'))
 
 
 PARAMS = CameraParams
@@ -58,6 +63,11 @@ class CameraNode(Node):
             self._source = open_source(cfg)
         except (CaptureError, ParameterException, ValueError) as exc:
             raise StartupError(f'camera: {exc}') from None
+        try:
+            self._trace = Trace.open(p.trace_file, NODE_NAME)
+        except StartupError:
+            self._source.close()
+            raise
         self._diag = Diagnostics(self)
         self._diag.set('source', self._source.describe())
         self._pub = self.create_publisher(Image, TOPIC, qos.SENSOR)
@@ -93,13 +103,17 @@ class CameraNode(Node):
             return
         # A file frame "happens" when it is shown; a live frame when the sensor delivered it.
         stamp_ns = frame.stamp_ns if self._source.live else self._now_ns()
-        self._pub.publish(conv.numpy_to_image(frame.pixels, stamp_ns=stamp_ns,
-                                              frame_id=self.params.frame_id))
+        msg = conv.numpy_to_image(frame.pixels, stamp_ns=stamp_ns, frame_id=self.params.frame_id)
+        if self._trace is not None:
+            self._trace.event('publish', stamp_ns)
+        self._pub.publish(msg)
         self._diag.count('frames')
 
     def destroy_node(self):
         """Stop the capture thread (it closes the device or file), then the node."""
         self._grabber.stop()
+        if self._trace is not None:
+            self._trace.close()
         super().destroy_node()
 
 

@@ -12,6 +12,9 @@ publishes decisions only for a decoder fitted on that checkpoint.
 /monet/latent_decision carries the camera frame's stamp as a second layout dimension, label
 ``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``interpreter.stamp_dimension``); dim[0] and the
 data are as before.
+
+With ``trace_file`` the node records, per camera stamp, the frame's arrival, the command's
+publication and any refusal (nodes/trace.py, for monet-ros bench).
 """
 from dataclasses import dataclass, field
 import sys
@@ -33,6 +36,7 @@ from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.interpreter import MODEL_SHA_TOPIC, stamp_dimension
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.trace import Trace
 
 IMAGE_TOPIC = 'camera/image_raw'
 MAP_TOPIC = 'topology_map'
@@ -56,6 +60,9 @@ class MonetParams:
         'CPU threads of the runtime (0: the library default). One keeps up (ONNX ~3 ms/frame) '
         'and leaves the other cores to the sensors; more made the worker drop frames in bursts',
         range=(0, 64)))
+    io_binding: bool = field(default=False, metadata=param(
+        'ONNX Runtime on preallocated input and output buffers bound to the session '
+        '(run_with_iobinding) instead of a feed dict per frame; other backends ignore it'))
     map_tolerance_s: float = field(default=0.2, metadata=param(
         'Largest stamp gap between a frame and the topology map it is paired with',
         range=(0.001, 10.0)))
@@ -68,6 +75,9 @@ class MonetParams:
         'Publish the saliency map (mono8 at the model input size)'))
     frame_id: str = field(default='base_link', metadata=param(
         'frame_id of the published command'))
+    trace_file: str = field(default='', metadata=param(
+        "Append each frame's arrival, its command's publication and any refusal to this file "
+        '(monet-ros bench; empty: off)'))
 
 
 PARAMS = MonetParams
@@ -90,6 +100,12 @@ class MonetNode(Node):
         except ParameterException as exc:  # out of range, wrong type: one line, no traceback
             self.destroy_node()
             raise StartupError(f'monet: {exc}') from None
+        try:
+            self._trace = Trace.open(p.trace_file, 'monet')
+        except StartupError:
+            self.destroy_node()
+            raise
+        self._last_submitted_ns = None
         if not p.model_path:
             self.destroy_node()
             raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
@@ -101,7 +117,8 @@ class MonetNode(Node):
             raise StartupError(f'monet: model_path reference: {exc}') from None
         try:
             self.policy = Policy.load(p.model_path, expected_sha256=p.model_sha256 or None,
-                                      backend=p.backend, num_threads=p.num_threads)
+                                      backend=p.backend, num_threads=p.num_threads,
+                                      io_binding=p.io_binding)
         except PolicyError as exc:
             self.destroy_node()
             raise StartupError(str(exc)) from None
@@ -142,9 +159,18 @@ class MonetNode(Node):
     # ------------------------------------------------------------ callbacks (never block)
 
     def _on_image(self, msg):
+        trace = self._trace
+        if trace is not None:
+            stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+            trace.event('receive', stamp_ns)
         self.diag.count('frames_in')
         if self._worker.submit(msg):
             self.diag.count('frames_dropped')
+            if trace is not None and self._last_submitted_ns is not None:
+                # The frame replaced is the one submitted before this (callbacks are serial).
+                trace.event('superseded', self._last_submitted_ns)
+        if trace is not None:
+            self._last_submitted_ns = stamp_ns
 
     def _on_map(self, msg):
         self.diag.count('maps_in')
@@ -164,17 +190,23 @@ class MonetNode(Node):
         self.diag.count('inference_errors')
         self.diag.problem(f'inference failed: {type(exc).__name__}: {exc}', ERROR)
 
+    def _refused(self, kind, stamp_ns):
+        if self._trace is not None:
+            self._trace.event(kind, stamp_ns)
+
     def _process(self, msg):
         stamp_ns = conv.stamp_to_ns(msg.header.stamp)
         try:
             frame = conv.image_to_numpy(msg, encoding='mono8', height=self._raw_h,
                                         width=self._raw_w)
         except ValueError as exc:
+            self._refused('rejected', stamp_ns)
             self.diag.count('rejected_frames')
             self.diag.problem(f'{self._image_sub.topic_name}: {exc}')
             return
         age_ns = self.get_clock().now().nanoseconds - stamp_ns
         if abs(age_ns) > self._max_age_ns:
+            self._refused('stale', stamp_ns)
             self.diag.count('stale_frames')
             what = 'old' if age_ns > 0 else 'in the future'
             self.diag.problem(f'{self._image_sub.topic_name}: frame stamp is '
@@ -183,6 +215,7 @@ class MonetNode(Node):
             return
         match = self._maps.nearest(stamp_ns, self._tolerance_ns)
         if match is None:
+            self._refused('no_map', stamp_ns)
             self.diag.count('no_map')
             self.diag.problem(f'no topology map within {self.params.map_tolerance_s:g} s of '
                               f'the frame stamp ({len(self._maps)} maps buffered)')
@@ -193,13 +226,16 @@ class MonetNode(Node):
         inference_ms = (time.perf_counter() - t0) * 1e3
         if not conv.command_is_valid(out.steering, out.throttle):
             # Never clipped: a network that outputs NaN or |a| > 1 is broken, not saturated.
+            self._refused('invalid', stamp_ns)
             self.diag.count('invalid_commands')
             self.diag.problem(f'network produced an invalid command (steering {out.steering}, '
                               f'throttle {out.throttle}); nothing published', ERROR)
             return
-        self.command_pub.publish(conv.command_to_msg(out.steering, out.throttle,
-                                                     stamp_ns=stamp_ns,
-                                                     frame_id=self.params.frame_id))
+        command = conv.command_to_msg(out.steering, out.throttle, stamp_ns=stamp_ns,
+                                      frame_id=self.params.frame_id)
+        if self._trace is not None:
+            self._trace.event('command', stamp_ns)
+        self.command_pub.publish(command)
         if out.latent_decision is not None:
             latent = conv.float_array(out.latent_decision)
             latent.layout.dim.append(stamp_dimension(stamp_ns))
@@ -222,6 +258,10 @@ class MonetNode(Node):
         worker = getattr(self, '_worker', None)
         if worker is not None:
             worker.stop(timeout=5.0)
+        trace = getattr(self, '_trace', None)
+        if trace is not None:
+            trace.close()
+            self._trace = None
         return super().destroy_node()
 
 

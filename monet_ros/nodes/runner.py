@@ -1,4 +1,13 @@
-"""The one way every node process starts and stops (ros2/demos style main())."""
+"""The one way every node process starts and stops (ros2/demos style main()).
+
+The executor is chosen by the environment variable ``MONET_ROS_EXECUTOR`` (``EXECUTORS``):
+``events`` (the default) is rclpy.experimental.EventsExecutor (Jazzy), which waits in C++
+instead of rebuilding a wait set in Python for every callback; ``single`` is rclpy's
+SingleThreadedExecutor. monet-ros bench's stack section measured the events executor 1.25x
+faster from camera to serial port, at half the bridge's CPU (docs/performance.md). An rclpy
+without it falls back to ``single`` with a warning, unless ``events`` was asked for by name.
+"""
+import os
 import re
 import signal
 import sys
@@ -9,9 +18,50 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.task import Future
 
 # How often the spin loop looks whether SIGINT or SIGTERM asked it to stop, s.
 STOP_POLL_S = 0.1
+EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
+EXECUTORS = ('single', 'events')
+DEFAULT_EXECUTOR = 'events'
+
+
+def executor_name(env=None):
+    """Return (executor, whether named) from ``MONET_ROS_EXECUTOR`` (unset: DEFAULT_EXECUTOR).
+
+    Anything but one of EXECUTORS is a ValueError in one line.
+    """
+    name = (os.environ if env is None else env).get(EXECUTOR_ENV, '').strip().lower()
+    if not name:
+        return DEFAULT_EXECUTOR, False
+    if name not in EXECUTORS:
+        raise ValueError(f'{EXECUTOR_ENV}={name!r}: choose one of {", ".join(EXECUTORS)}')
+    return name, True
+
+
+def make_executor(name, named=True):
+    """Return (a new executor of kind ``name`` on the default context, the kind it is).
+
+    Without rclpy.experimental.EventsExecutor, ``events`` is a RuntimeError when it was
+    ``named``, else the SingleThreadedExecutor with a warning on stderr.
+    """
+    if name == 'events':
+        try:
+            from rclpy.experimental import EventsExecutor
+        except ImportError:
+            if named:
+                raise RuntimeError(f'{EXECUTOR_ENV}=events: this rclpy has no '
+                                   'rclpy.experimental.EventsExecutor') from None
+            print(f'[WARN] this rclpy has no rclpy.experimental.EventsExecutor: running the '
+                  f'SingleThreadedExecutor ({EXECUTOR_ENV}=single)', file=sys.stderr,
+                  flush=True)
+        else:
+            return EventsExecutor(), 'events'
+    from rclpy.executors import SingleThreadedExecutor
+    return SingleThreadedExecutor(), 'single'
+
+
 # rcl appends the C source location of each error (", at /project/src/parser.c:271").
 _C_LOCATION = re.compile(r',? at [^,]*\.c(pp)?:\d+')
 
@@ -32,6 +82,16 @@ def rcl_message(exc):
     text = _C_LOCATION.sub('', str(exc))
     text = text.replace('failed to initialize rcl: ', '')
     return ' '.join(text.split())
+
+
+def _spin_for(executor, kind, period_s):
+    """Run callbacks for about ``period_s``; return to let the caller look at its stop flag."""
+    if kind == 'events':
+        # EventsExecutor.spin_once returns after one callback (the next waits up to period_s
+        # again); waiting on a future that never completes runs every callback of the period.
+        executor.spin_until_future_complete(Future(), timeout_sec=period_s)
+    else:
+        executor.spin_once(timeout_sec=period_s)
 
 
 def spin_node(node_factory, args=None):
@@ -56,19 +116,39 @@ def spin_node(node_factory, args=None):
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, request_stop)
     try:
+        kind, named = executor_name()
+    except ValueError as exc:
+        print(f'[FATAL] {_node_name(node_factory)}: cannot start: {exc}', file=sys.stderr,
+              flush=True)
+        return 1
+    try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except _rclpy.RCLError as exc:
         # A missing or unparsable --params-file, a malformed -p: one line, not a traceback.
         print(f'[FATAL] {_node_name(node_factory)}: cannot start: {rcl_message(exc)}',
               file=sys.stderr, flush=True)
         return 1
+    try:
+        executor, kind = make_executor(kind, named)
+    except RuntimeError as exc:
+        print(f'[FATAL] {_node_name(node_factory)}: cannot start: {exc}', file=sys.stderr,
+              flush=True)
+        rclpy.try_shutdown()
+        return 1
     node = None
     try:
         node = node_factory()
-        executor = rclpy.get_global_executor()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=STOP_POLL_S)
+            try:
+                _spin_for(executor, kind, STOP_POLL_S)
+            except _rclpy.RCLError:
+                # A node that ends itself (replay at the end of its bag) shuts the context
+                # down from its own thread; the EventsExecutor may still run a timer queued
+                # before that, whose publish then fails. Only then is it a normal end.
+                if rclpy.ok():
+                    raise
+                break
         # Asked to stop: a node with last things to send (the serial bridge's DISARM) keeps
         # its callbacks running until it is done, before it is destroyed.
         finish = getattr(node, 'finish', None)

@@ -13,6 +13,11 @@ A command drives only while it is fresh by arrival (``command_timeout_s``) and b
 stamp (the camera frame's): stamped more than ``max_command_age_s`` in the past or the future
 of the node clock (sim time under use_sim_time) it drives neutral and is counted as
 ``stale_commands`` / ``future_commands`` in /diagnostics.
+
+With ``send_on_command`` (the default) a new command is written as it arrives
+(``BridgeCore.send_now``: the tick's own checks, a model COMMAND only) instead of waiting up to
+one tick period; the fixed-rate ticks go on as before. With ``trace_file`` the node records
+each command's arrival and every frame that carried it (nodes/trace.py, for monet-ros bench).
 """
 from dataclasses import dataclass, field
 import sys
@@ -29,6 +34,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.trace import Trace
 from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore, stamp_verdict
 from monet_ros.vehicle.link import LinkConfig, LinkError
 from monet_ros.vehicle.protocol import Mode
@@ -69,6 +75,9 @@ class SerialBridgeParams:
     rate_hz: float = field(default=50.0, metadata=param(
         'Frames per second sent to the board, whether or not the command changed',
         range=(1.0, 500.0)))
+    send_on_command: bool = field(default=True, metadata=param(
+        'Also write each new /monet/command at once, through the checks of a tick, instead of '
+        'at the next tick (up to 1/rate_hz later); the fixed-rate ticks go on'))
     command_timeout_s: float = field(default=0.2, metadata=param(
         'A /monet/command older than this is stale: neutral is sent', range=(0.01, 5.0)))
     max_command_age_s: float = field(default=0.5, metadata=param(
@@ -94,6 +103,9 @@ class SerialBridgeParams:
         'Exit at start-up when the port does not exist (else retry in the background)'))
     frame_id: str = field(default='base_link', metadata=param(
         'frame_id of the published /rc/command'))
+    trace_file: str = field(default='', metadata=param(
+        "Append each command's arrival and each frame that carried it to this file "
+        '(monet-ros bench; empty: off)'))
 
 
 PARAMS = SerialBridgeParams
@@ -108,6 +120,7 @@ def bridge_config(p, port=None):
         rate_hz=p.rate_hz, command_timeout_s=p.command_timeout_s,
         max_command_age_s=p.max_command_age_s, override_timeout_s=p.override_timeout_s,
         status_timeout_s=p.status_timeout_s, arm_on_start=p.arm_on_start, dry_run=p.dry_run,
+        send_on_command=p.send_on_command,
         link=LinkConfig(port=port or p.port, baudrate=p.baudrate,
                         hello_timeout_s=p.hello_timeout_s,
                         silence_timeout_s=p.silence_timeout_s,
@@ -124,6 +137,10 @@ class SerialBridgeNode(Node):
             self.params = p = declare_params(self, SerialBridgeParams)
         except ParameterException as exc:  # out of range, wrong type: one line, no traceback
             self._fail(f'serial_bridge: {exc}')
+        try:
+            self._trace = Trace.open(p.trace_file, 'serial_bridge')
+        except StartupError as exc:
+            self._fail(str(exc))
         sim_time = self.get_parameter('use_sim_time').value
         if sim_time and not p.dry_run:
             # Timeouts that follow /clock would stop, or stretch, when the clock pauses.
@@ -214,6 +231,8 @@ class SerialBridgeNode(Node):
     # ------------------------------------------------------------ inputs
 
     def _on_command(self, msg):
+        trace = self._trace
+        t_ns = time.monotonic_ns() if trace is not None else None
         steering, throttle, stamp_ns = conv.msg_to_command(msg)
         self.diag.count('commands_in')
         # The stamp is the camera frame's; the node clock is sim time under use_sim_time.
@@ -231,8 +250,11 @@ class SerialBridgeNode(Node):
             self.diag.count('invalid_commands')
             self.diag.problem(f'{self._command_sub.topic_name}: invalid command (steering '
                               f'{steering}, throttle {throttle}): neutral')
+        if trace is not None:
+            trace.event('receive', stamp_ns, t_ns)
         if self.core is not None:   # before the port is known, nothing could drive anyway
-            self.core.set_command(steering, throttle, stamp_age_s=stamp_age_s)
+            self.core.set_command(steering, throttle, stamp_age_s=stamp_age_s, tag=stamp_ns)
+            self._traced(self.core.send_now())
 
     def _on_override(self, msg):
         steering, throttle, _ = conv.msg_to_command(msg)
@@ -258,7 +280,13 @@ class SerialBridgeNode(Node):
 
     def _tick(self):
         if self.core is not None:
-            self.core.tick()
+            self._traced(self.core.tick())
+
+    def _traced(self, decision):
+        """Record a sent frame that carried a model command (trace_file only)."""
+        if (self._trace is not None and decision is not None and decision.sent
+                and decision.tag is not None):
+            self._trace.event('write', decision.tag)
 
     def _publish_status(self):
         mode = 'disconnected' if self.core is None else self.core.vehicle_mode()
@@ -327,6 +355,10 @@ class SerialBridgeNode(Node):
                 self.get_logger().warning(f'last frame not sent: {exc}')
             core.stop()
             self.core = None
+        trace = getattr(self, '_trace', None)
+        if trace is not None:
+            trace.close()
+            self._trace = None
         return super().destroy_node()
 
 

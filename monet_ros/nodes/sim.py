@@ -8,6 +8,8 @@ mode, the PWM of a virtual Arduino on a pty that the serial_bridge node drives.
 In scenario mode (parameter ``scenarios``) sim.scenario_runner runs scripted scenarios one after
 another: the start pose goes out on /initialpose, the goal on /route/goal, each outcome (judged
 by the offline evaluator's rules) on /sim/outcome, and at the end a summary on /sim/summary.
+With ``trace_file`` every camera frame due and every frame published is recorded (nodes/trace.py,
+the camera end of monet-ros bench's per-hop latencies).
 """
 from dataclasses import asdict, dataclass, field
 import json
@@ -31,6 +33,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.trace import Trace
 from monet_ros.sim.episode import EpisodeConfig
 from monet_ros.sim.judge import OUTCOMES
 from monet_ros.sim.realtime import CommandHold, NEUTRAL, RealtimeCar, StepClock
@@ -114,6 +117,9 @@ class SimParams:
     ack_timeout_s: float = field(default=5.0, metadata=param(
         'Scenario mode, exit_when_done: wait this long for subscribers to acknowledge the '
         'outcomes and summary before exiting', range=(0.0, 60.0)))
+    trace_file: str = field(default='', metadata=param(
+        'Append each camera frame due and each one published (stamp, time) to this file '
+        '(monet-ros bench; empty: off)'))
 
 
 PARAMS = SimParams
@@ -130,6 +136,7 @@ class SimNode(Node):
                                 lidar_hz=p.lidar_rate_hz)
         except (ParameterException, ValueError) as exc:
             raise StartupError(f'sim: parameter: {exc}') from None
+        self._trace = Trace.open(p.trace_file, NODE_NAME)
         self._runner = None
         self._car = self._build_car(p, cfg)
         self._lock = threading.Lock()
@@ -339,6 +346,8 @@ class SimNode(Node):
             self._diag.count('scans')
         if tick.frame_due and p.publish_camera:
             # The camera of this moment: a scenario reset swaps in the next world's camera.
+            if self._trace is not None:
+                self._trace.event('due', stamp_ns)
             if self._renderer.submit((self._car.camera, pose, stamp_ns)):
                 self._diag.count('dropped_frames')
         if tick.scan_due or tick.frame_due:
@@ -356,8 +365,10 @@ class SimNode(Node):
     def _render(self, item):
         camera, pose, stamp_ns = item
         pixels = camera.render(pose)
-        self._image_pub.publish(conv.numpy_to_image(pixels, stamp_ns=stamp_ns,
-                                                    frame_id=self.params.camera_frame_id))
+        msg = conv.numpy_to_image(pixels, stamp_ns=stamp_ns, frame_id=self.params.camera_frame_id)
+        if self._trace is not None:
+            self._trace.event('publish', stamp_ns)
+        self._image_pub.publish(msg)
         self._diag.count('frames')
         self._diag.set('render_ms', f'{1000.0 * self._renderer.last_duration_s:.1f}')
 
@@ -502,6 +513,8 @@ class SimNode(Node):
                 self._port_file.unlink()
             except OSError:
                 pass
+        if self._trace is not None:
+            self._trace.close()
         super().destroy_node()
 
 

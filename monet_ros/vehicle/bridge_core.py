@@ -4,6 +4,10 @@ The node feeds commands, the human override and arm requests in and calls ``poll
 ``run()`` in a thread); BridgeCore sends one frame per tick at a fixed rate through a link
 (SerialLink, or none at all in dry-run) and keeps what the board reports for /rc/command,
 /vehicle/mode and /diagnostics. The clock is injectable so every timeout is testable.
+
+``send_now()`` (the node calls it when a new command arrives, with ``send_on_command``) writes
+that command at once, through the same decision as a tick, instead of leaving it to wait for
+the next tick; it sends only a model COMMAND and never replaces the fixed-rate ticks.
 """
 from dataclasses import dataclass, field
 import math
@@ -38,6 +42,8 @@ class BridgeConfig:
     # frames older than its max_frame_age_s (0.5 s): a command may not outlive its frame's limit.
     max_command_age_s: float = 0.5
     arm_on_start: bool = False
+    # Write a new model command at once (``send_now``) besides the fixed-rate ticks.
+    send_on_command: bool = True
     # Never open a port: decisions are computed and counted, zero bytes are written (replay).
     dry_run: bool = False
     link: LinkConfig = field(default_factory=LinkConfig)
@@ -62,6 +68,10 @@ class Decision:
     reason: str  # one of REASONS
     sent: bool
     board_mode: Optional[Mode] = None  # the board's mode this decision relied on
+    # The ``tag`` given to set_command with the model command this frame carries (None when
+    # it carries none): the node tags a command with its camera stamp to trace it.
+    tag: object = None
+    immediate: bool = False  # sent by send_now, not by a tick
 
     @property
     def is_neutral(self):
@@ -91,6 +101,7 @@ class _Input:
     # Age of the command's header stamp when it arrived, s (negative: stamped in the future);
     # None: not judged by stamp.
     stamp_age_s: Optional[float] = None
+    tag: object = None
 
 
 def classify_values(steering, throttle):
@@ -156,7 +167,7 @@ class BridgeCore:
             'ticks': 0, 'ticks_skipped': 0, 'frames_sent': 0, 'send_failures': 0,
             'hellos': 0, 'status_rx': 0, 'override_ticks': 0, 'override_releases': 0,
             'rc_override_releases': 0,
-            'link_state_changes': 0,
+            'link_state_changes': 0, 'immediate_frames': 0,
         }
         self.actions = dict.fromkeys(('command', 'arm', 'disarm', 'heartbeat', 'none'), 0)
         self.reasons = dict.fromkeys(REASONS, 0)
@@ -200,16 +211,17 @@ class BridgeCore:
 
     # ------------------------------------------------------------ inputs
 
-    def set_command(self, steering, throttle, t=None, stamp_age_s=None):
+    def set_command(self, steering, throttle, t=None, stamp_age_s=None, tag=None):
         """Take the model command (normalised, + = left/forward) received at clock time ``t``.
 
         ``stamp_age_s`` is how old the command's header stamp was when it arrived (node clock
         minus stamp; negative if stamped in the future). The command then drives only while
         that age, advanced by the time since arrival, stays within ``max_command_age_s``.
+        ``tag`` comes back in the Decision of every frame that carries this command.
         """
         with self._lock:
             self._command = _Input(steering, throttle, self.clock() if t is None else t,
-                                   stamp_age_s)
+                                   stamp_age_s, tag)
 
     def stamp_verdict(self, stamp_age_s):
         """'ok', 'stale_stamp' or 'future_stamp' for a command whose stamp is this old, s."""
@@ -344,7 +356,21 @@ class BridgeCore:
 
     def tick(self):
         """Decide and send one frame now; return the Decision."""
-        now = self.clock()
+        return self._decide_and_send(self.clock(), immediate=False)
+
+    def send_now(self):
+        """Send the model's command now if a tick now would send it; return the Decision or None.
+
+        The decision is the tick's own (``_select``, ``_frame_for``: armed, fresh by arrival and
+        by stamp, valid values, board ARMED), so no check is skipped; anything but a model
+        COMMAND (neutral, ARM, DISARM, HEARTBEAT, an override) is left to the fixed-rate tick
+        and nothing is sent. Not counted as a tick (``immediate_frames`` counts these frames).
+        """
+        if not self.cfg.send_on_command:
+            return None
+        return self._decide_and_send(self.clock(), immediate=True)
+
+    def _decide_and_send(self, now, *, immediate):
         with self._lock:
             steering, throttle, source, reason = self._select(now)
             want_board_armed = self._armed or source == 'override' or self._override_active
@@ -373,11 +399,18 @@ class BridgeCore:
                 if action != 'command' and reason == 'ok':
                     steering, throttle, source = 0.0, 0.0, 'neutral'
                     reason = 'rc_override' if mode is Mode.RC_OVERRIDE else 'board_not_armed'
-            self.counters['ticks'] += 1
-            self.actions[action] += 1
-            self.reasons[reason] += 1
-            if source == 'override':
-                self.counters['override_ticks'] += 1
+            if immediate and not (source == 'model' and action == 'command'
+                                  and message is not None):
+                return None
+            tag = self._command.tag if source == 'model' and action == 'command' else None
+            if immediate:
+                self.counters['immediate_frames'] += 1
+            else:
+                self.counters['ticks'] += 1
+                self.actions[action] += 1
+                self.reasons[reason] += 1
+                if source == 'override':
+                    self.counters['override_ticks'] += 1
         # Written outside the lock: a slow write must not hold up frames arriving from the board.
         sent = message is not None and self.link.send(message)
         with self._lock:
@@ -386,7 +419,8 @@ class BridgeCore:
             elif message is not None:
                 self.counters['send_failures'] += 1
             decision = Decision(t=now, action=action, steering=steering, throttle=throttle,
-                                source=source, reason=reason, sent=bool(sent), board_mode=mode)
+                                source=source, reason=reason, sent=bool(sent), board_mode=mode,
+                                tag=tag, immediate=immediate)
             self.last_decision = decision
         return decision
 
