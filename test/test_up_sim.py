@@ -19,6 +19,7 @@ import time
 
 from geometry_msgs.msg import TwistStamped
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import Probe
 from std_msgs.msg import String
 
@@ -155,9 +156,12 @@ def test_up_sim_hybrid_drives_the_scenario_through_the_arbiter():
     """
     topics = {'/hybrid/command': TwistStamped, '/monet/command': TwistStamped,
               '/controller/command': TwistStamped}
+    # Deep reliable history (compatible with the command profile's depth 1), so a probe slowed
+    # by a loaded host keeps what it was sent rather than only the newest command.
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     with Probe('up_hybrid_probe') as probe:
         for topic, kind in topics.items():
-            probe.subscribe(kind, topic, qos.COMMAND)
+            probe.subscribe(kind, topic, deep)
         probe.subscribe(String, '/hybrid/source', qos.LATCHED)
         probe.subscribe(String, '/vehicle/mode', qos.LATCHED)
         probe.subscribe(String, '/sim/outcome', qos.DECISION)
@@ -184,14 +188,18 @@ def test_up_sim_hybrid_drives_the_scenario_through_the_arbiter():
     assert [o['outcome'] for o in outcomes] == ['success'], (outcomes, text[-4000:])
     # What the bridge drove is what a source sent, stamp and values (the one neutral command
     # of a switch to 'none' aside).
-    sent = {conv.stamp_to_ns(m.header.stamp): (m.twist.angular.z, m.twist.linear.x)
-            for topic in ('/monet/command', '/controller/command')
+    # A camera frame and a scan can share a stamp (15 Hz and 40 Hz meet every 0.2 s), so
+    # MoNet's and the controller's commands are told apart by stamp and values together.
+
+    def key(m):
+        return conv.stamp_to_ns(m.header.stamp), m.twist.angular.z, m.twist.linear.x
+    sent = {key(m) for topic in ('/monet/command', '/controller/command')
             for m in probe.messages(topic)}
     driven = [m for m in probe.messages('/hybrid/command')
               if (m.twist.angular.z, m.twist.linear.x) != (0.0, 0.0)]
-    matched = [m for m in driven if sent.get(conv.stamp_to_ns(m.header.stamp))
-               == (m.twist.angular.z, m.twist.linear.x)]
-    # The probe may miss a source message (depth 1) that the arbiter got: most, not all.
+    matched = [m for m in driven if key(m) in sent]
+    # The probe may still miss a source message the arbiter got (the publishers keep one
+    # command, depth 1, for resending): most, not all.
     assert driven and len(matched) >= 0.8 * len(driven), (len(matched), len(driven))
     switches = [m.data for m in probe.messages('/hybrid/source')]
     print(f'up sim --hybrid: {outcomes[0]["time_s"]:.2f} s, sources {switches}')
