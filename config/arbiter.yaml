@@ -30,10 +30,10 @@ arbiter:
     #   [0.0, 1.0]
     collision_probability: 0.4
     # Hand over when the decision is CA and the time to collision is below this, s [0.0, 60.0]
-    collision_ttc_s: 1.5
+    collision_ttc_s: 2.5
     # Hand over when the time to collision is below this whatever the decision, s (0: off) [0.0,
     #   60.0]
-    ttc_handover_s: 0.0
+    ttc_handover_s: 1.5
     # Hand back only while the time to collision is at least this, s (>= collision_ttc_s and
     #   ttc_handover_s) [0.0, 60.0]
     ttc_clear_s: 3.0

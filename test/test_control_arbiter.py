@@ -149,7 +149,9 @@ def test_hand_back_needs_low_entropy_a_clear_path_and_the_hold_time():
 
 
 def test_a_collision_decision_with_a_short_time_to_collision_hands_over():
-    drive = Drive()
+    # The CA rule alone, at 1.5 s (the TTC-alone rule, on by default, is tested on its own).
+    rules = ArbiterConfig(collision_ttc_s=1.5, ttc_handover_s=0.0)
+    drive = Drive(rules)
     drive.on_monet()
     # CA but the box is far: MoNet keeps driving.
     drive.ttc_value = 2.0
@@ -162,18 +164,18 @@ def test_a_collision_decision_with_a_short_time_to_collision_hands_over():
     assert result.text == ('controller: CA decision (P 0.70) and time to collision 1.00 s '
                            'below 1.5 s')
     # CA need not be the most probable class: P(CA) >= collision_probability is enough.
-    drive = Drive()
+    drive = Drive(rules)
     drive.on_monet()
     drive.ttc_value = 1.0
     near = {'ST': 0.5, 'LT': 0.05, 'RT': 0.03, 'CA': 0.42}
     assert drive.step(probabilities=near).reason == 'collision'
-    drive = Drive()
+    drive = Drive(rules)
     drive.on_monet()
     drive.ttc_value = 1.0
     assert drive.step(probabilities={'ST': 0.6, 'LT': 0.05, 'RT': 0.05, 'CA': 0.3}).source \
         == 'monet'
     # A decoder without the collision class: the rule cannot fire, nothing breaks.
-    drive = Drive(ArbiterConfig(collision_class='AV'))
+    drive = Drive(ArbiterConfig(collision_class='AV', ttc_handover_s=0.0))
     drive.on_monet()
     drive.ttc_value = 0.2
     assert drive.step(probabilities=BOX).source == 'monet'

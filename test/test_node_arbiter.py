@@ -31,7 +31,9 @@ MONET_STEERING, CONTROLLER_STEERING = 0.1, -0.2
 MONET_STAMP0, CONTROLLER_STAMP0 = 1_000_000_000, 5_000_000_000
 PARAMS = {'entropy_high_frames': 5, 'entropy_low_frames': 5, 'min_hold_s': 0.5,
           'monet_timeout_s': 1.0, 'decision_timeout_s': 1.0, 'controller_timeout_s': 1.0,
-          'ttc_timeout_s': 2.0, 'use_odometry': False}
+          'ttc_timeout_s': 2.0, 'use_odometry': False,
+          # The rules below as the test drives them: the CA rule at 1.5 s, no TTC-alone rule.
+          'collision_ttc_s': 1.5, 'ttc_handover_s': 0.0}
 COMMAND, SOURCE, DIAG = '/hybrid/command', '/hybrid/source', '/diagnostics'
 
 

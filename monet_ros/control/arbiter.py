@@ -49,10 +49,10 @@ class ArbiterConfig:
     collision_probability: float = field(default=0.4, metadata=_param(
         'The decision is CA when CA is the most probable class or its probability is at '
         'least this', (0.0, 1.0)))
-    collision_ttc_s: float = field(default=1.5, metadata=_param(
+    collision_ttc_s: float = field(default=2.5, metadata=_param(
         'Hand over when the decision is CA and the time to collision is below this, s',
         (0.0, 60.0)))
-    ttc_handover_s: float = field(default=0.0, metadata=_param(
+    ttc_handover_s: float = field(default=1.5, metadata=_param(
         'Hand over when the time to collision is below this whatever the decision, s '
         '(0: off)', (0.0, 60.0)))
     ttc_clear_s: float = field(default=3.0, metadata=_param(
