@@ -214,8 +214,12 @@ def test_commands_give_the_motion_hint_along_a_featureless_corridor(tmp_path):
             driven = drive(25)
             mode.publish(String(data='disarmed'))
             probe.wait_for(lambda: _status(probe)[0].get('vehicle_mode') == 'disarmed', 10.0)
-            drive(10)          # the modelled speed decays (0.3 s lag) ...
-            stopped = drive(15)   # ... then the car stands
+            drive(10)
+            # The modelled speed decays with the drive's 0.3 s lag: after 2 s more it is below
+            # 0.2% of what it was, whatever pace a loaded host gave the scans above, and the
+            # first scan after the wait takes the rest of the decay in one step.
+            time.sleep(2.0)
+            stopped = drive(15)   # the car stands
             probe.wait_for(lambda: int(_status(probe)[0].get('motion_commands', 0)) >= 40,
                            10.0)
             assert node.alive(), node.output
