@@ -111,6 +111,10 @@ def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
         'interpreter': {'decoder_path': str(refs['decoder.json'])},
         'serial_bridge': {'arm_on_start': True},
     }
+    if hybrid:
+        # --hybrid sets the bridge itself (bringup.HYBRID_LOCKED): the car is always driven
+        # through the bridge, which drives the arbiter's /hybrid/command.
+        del params['sim']['bridge']
     specs = {s.name: s for s in node_specs('sim', params=params, map_dir=maps, hybrid=hybrid)}
     topics = RECORD_TOPICS + (HYBRID_TOPICS if hybrid else ())
     record = NodeSpec(name='record', cmd=[
