@@ -52,6 +52,8 @@ import typing
 
 import numpy as np
 
+from monet_ros import bringup
+
 DEFAULT_OUT = 'out/bench/bench.json'
 SCHEMA = 'monet_ros.bench/1'
 SCAN_PERIOD_MS = 1000.0 / 40.0   # Hokuyo UST-20LX at 40 Hz
@@ -653,19 +655,6 @@ STACK_VARIANTS = (
 )
 
 
-def config_folder():
-    """Return the config/ folder: $MONET_ROS_CONFIG_DIR, the checkout, or the installed share."""
-    env = os.environ.get('MONET_ROS_CONFIG_DIR')
-    candidates = [pathlib.Path(env)] if env else []
-    candidates += [pathlib.Path(__file__).resolve().parents[1] / 'config',
-                   pathlib.Path(sys.prefix) / 'share' / 'monet_ros' / 'config']
-    for c in candidates:
-        if c.is_dir():
-            return c
-    raise FileNotFoundError('no monet_ros config folder (tried: '
-                            + ', '.join(str(c) for c in candidates) + ')')
-
-
 def read_trace(path):
     """Return {event: {stamp_ns: first t_ns}} of a trace file (monet_ros/nodes/trace.py).
 
@@ -795,14 +784,6 @@ def stack_figures(segments, *, window_s=STACK_WINDOW_S):
             'windows': windows_total, 'segments': len(segments)}
 
 
-def _param_text(value):
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if value == '':
-        return "''"
-    return str(value)
-
-
 class _Stack:
     """The stack's node processes: each in its own process group, all stopped on exit."""
 
@@ -816,7 +797,7 @@ class _Stack:
             for name in self.names:
                 cmd = [sys.executable, '-m', f'monet_ros.nodes.{name}', '--ros-args']
                 for key, value in self.params.get(name, {}).items():
-                    cmd += ['-p', f'{key}:={_param_text(value)}']
+                    cmd += ['-p', f'{key}:={bringup.param_text(value)}']
                 log = open(self.folder / f'{name}.log', 'w', encoding='utf-8')
                 self._logs.append(log)
                 self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log,
@@ -918,7 +899,7 @@ def run_stack(variant, settings, folder, *, log=None):
     log = log or (lambda text: None)
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    config = config_folder()
+    config = bringup.config_dir()
     names = stack_node_names(settings.stack_nodes, settings.stack_camera)
     maps = export_world(settings.stack_world, folder / 'maps', seed=settings.seed)
     camera = 'camera' if settings.stack_camera == 'node' else 'sim'
@@ -1006,7 +987,7 @@ def variant_figures(variant, runs, config=None):
         machine = sum(b[0] for b in busy) / sum(b[1] for b in busy) * (os.cpu_count() or 1)
     figures.update({
         'key': variant.key, 'label': variant.label, 'nodes': list(names),
-        'params': variant.params(), 'env': variant.env(config or config_folder()),
+        'params': variant.params(), 'env': variant.env(config or bringup.config_dir()),
         'domain_ids': [r['domain_id'] for r in runs],
         'cpu_cores': cpu,      # CPU seconds per second: 1.0 is one core busy all the time
         'machine_busy_cores': machine, 'loadavg': [runs[0]['loadavg'][0],

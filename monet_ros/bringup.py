@@ -555,11 +555,12 @@ class NodeSpec:
     finite: bool = False
 
 
-def _param_text(value):
+def param_text(value):
+    """Return ``value`` as the text of a ``-p key:=value`` ROS argument (YAML as rcl reads it)."""
     if isinstance(value, bool):
         return 'true' if value else 'false'
     if isinstance(value, (list, tuple)):
-        return '[' + ','.join(_param_text(v) for v in value) + ']'
+        return '[' + ','.join(param_text(v) for v in value) + ']'
     if value == '':
         return "''"     # `key:=` alone does not parse
     return str(value)
@@ -722,7 +723,7 @@ def node_specs(mode, *, params=None, overlay=None, python=sys.executable, cfg_di
                   if key not in overlay_keys.get(name, ())}
         values.update(params.get(name, {}))
         for key, value in values.items():
-            cmd += ['-p', f'{key}:={_param_text(value)}']
+            cmd += ['-p', f'{key}:={param_text(value)}']
         specs.append(NodeSpec(name=name, cmd=cmd, finite=name in FINITE_NODES))
     return specs
 

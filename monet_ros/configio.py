@@ -8,6 +8,15 @@ import typing
 import yaml
 
 
+def field_param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
+    """Return a core config field's metadata, which the node layer turns into a parameter.
+
+    The form nodes/params.py reads into a read-only ParameterDescriptor: a description and an
+    optional (low, high) range.
+    """
+    return {'description': description, 'range': range, 'read_only': True}
+
+
 class ConfigError(ValueError):
     """A configuration file or override that does not fit its dataclass."""
 

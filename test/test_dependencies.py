@@ -21,9 +21,9 @@ LAYERS = (
 )
 LAYER_OF = {name: k for k, names in enumerate(LAYERS) for name in names}
 # Top-layer peers that do call each other on purpose: the demo runs the stack (bringup), the
-# cli dispatches to every subcommand.
+# cli dispatches to every subcommand, the bench reads the config folder bringup finds.
 PEER_EDGES = {('demo', 'bringup'), ('cli', 'bringup'), ('cli', 'demo'), ('cli', 'study'),
-              ('cli', 'bench')}
+              ('cli', 'bench'), ('bench', 'bringup')}
 # The car's own nodes never import the simulator: a world reaches them as map files.
 CAR_NODES = ('pose', 'topology_map', 'monet', 'interpreter', 'serial_bridge', 'camera',
              'record', 'replay', 'controller', 'arbiter', 'foxglove_server')

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import math
 from typing import NamedTuple, Optional
 
+from monet_ros.configio import field_param as _param
 from monet_ros.control.obstacles import time_to_collision
 
 MONET, CONTROLLER, NONE = 'monet', 'controller', 'none'
@@ -21,11 +22,6 @@ SOURCES = (MONET, CONTROLLER, NONE)
 # Why the arbiter switched; each is counted (Arbiter.switch_counts).
 HANDOVER_REASONS = ('monet_stale', 'decision_stale', 'collision', 'ttc', 'entropy')
 REASONS = HANDOVER_REASONS + ('handback', 'controller_stale', 'monet_ready', 'unconfirmed')
-
-
-def _param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
-    # Field metadata in the form the node layer turns into a ParameterDescriptor.
-    return {'description': description, 'range': range, 'read_only': True}
 
 
 @dataclass

@@ -23,16 +23,12 @@ from typing import Optional
 
 import numpy as np
 
+from monet_ros.configio import field_param as _param
 from monet_ros.control import corridor
 from monet_ros.control.obstacles import free_distance
 from monet_ros.control.pure_pursuit import (curvature_to_steering, lookahead_distance,
                                             pursuit_curvature, RouteAnchor, RouteFrame)
 from monet_ros.navigation.road_graph import Route
-
-
-def _param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
-    # Field metadata in the form the node layer turns into a ParameterDescriptor.
-    return {'description': description, 'range': range, 'read_only': True}
 
 
 @dataclass

@@ -25,14 +25,11 @@ import time
 import numpy as np
 from scipy import ndimage
 
+from monet_ros.configio import field_param as _param
+
 # Cosine between the distance gradient and the beam above which an endpoint is on a wall's far
 # side. Slightly positive so beams grazing a wall still count.
 _BACK_FACE_COS = 0.3
-
-
-def _param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
-    # Field metadata in the form the node layer turns into a ParameterDescriptor.
-    return {'description': description, 'range': range, 'read_only': True}
 
 
 def wrap_angle(angle):

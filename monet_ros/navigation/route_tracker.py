@@ -12,12 +12,8 @@ from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
+from monet_ros.configio import field_param as _param
 from monet_ros.navigation.road_graph import Route
-
-
-def _param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
-    # Field metadata in the form the node layer turns into a ParameterDescriptor.
-    return {'description': description, 'range': range, 'read_only': True}
 
 
 @dataclass

@@ -22,6 +22,7 @@ import typing
 import cv2
 import numpy as np
 
+from monet_ros.configio import field_param as _param
 from monet_ros.navigation.road_graph import LOOKAHEAD_M
 
 # Fixed-point bits for OpenCV drawing: sub-pixel positions, so a rotated world renders the same.
@@ -30,11 +31,6 @@ _SCALE = float(1 << _SHIFT)
 _INTERPOLATION = {'linear': cv2.INTER_LINEAR, 'area': cv2.INTER_AREA,
                   'nearest': cv2.INTER_NEAREST}
 VIEW_ORIGINS = ('pose', 'anchor')
-
-
-def _param(description, range=None):  # noqa: A002 - same shape as nodes.params.param
-    # Field metadata in the form the node layer turns into a ParameterDescriptor.
-    return {'description': description, 'range': range, 'read_only': True}
 
 
 Rgb = typing.Tuple[int, int, int]
