@@ -325,6 +325,14 @@ def test_balanced_sampling_draws_every_task_equally_and_reproducibly(tmp_path):
     assert drawn == epoch_indices(True)  # same seed and epoch: the same draw (exact resume)
     assert drawn != epoch_indices(True, epoch=1)
     assert float(np.mean(tasks[epoch_indices(False)] == 4)) == pytest.approx(0.1)
+    weighted = Trainer(tiny_cfg('batch_size=10', 'max_steps=2', 'data.balance_tasks=true',
+                                'data.task_weights.CA=3'),
+                       train_set=data, val_set=data, out_dir=tmp_path / 'w')._balanced(0)
+    assert 0.65 < float(np.mean(tasks[weighted] == 4)) < 0.85  # 3:1, i.e. 0.75 of the draw
+    with pytest.raises(ValueError, match='needs data.balance_tasks'):
+        tiny_cfg('data.task_weights.CA=2')
+    with pytest.raises(ValueError, match='unknown task'):
+        tiny_cfg('data.balance_tasks=true', 'data.task_weights.XX=2')
     cfg = tiny_cfg('batch_size=8', 'max_steps=1', 'data.balance_tasks=true')
     with pytest.raises(TrainingError, match='task labels'):
         synthetic = SyntheticDataset(16, seed=0, image_size=64)

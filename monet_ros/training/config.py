@@ -10,6 +10,7 @@ from monet_ros import configio
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.losses import LossConfig
 from monet_ros.training.augment import AugmentConfig
+from monet_ros.training.samples import TASK_NAMES
 
 SCHEDULES = ('constant', 'linear', 'cosine')
 
@@ -70,10 +71,24 @@ class DataConfig:
     # CA, unknown) is drawn equally often. It reads the simulator's labels, and only to sample
     # (the losses never see them); car recordings have no labels, so it is off by default.
     balance_tasks: bool = False
+    # With balance_tasks: multiply a task's share of the balanced draw by this weight, e.g.
+    # {CA: 2} draws CA twice as often as each other task (names of samples.TASK_NAMES).
+    task_weights: dict = field(default_factory=dict)
 
     def __post_init__(self):
         if self.num_workers < 0:
             raise ValueError('data.num_workers must be >= 0')
+        unknown = sorted(set(self.task_weights) - set(TASK_NAMES))
+        if unknown:
+            raise ValueError(f'data.task_weights: unknown task(s) {unknown}, expected names of '
+                             f'{list(TASK_NAMES)}')
+        bad = {k: v for k, v in self.task_weights.items()
+               if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0}
+        if bad:
+            raise ValueError(f'data.task_weights must be positive numbers, got {bad}')
+        if self.task_weights and not self.balance_tasks:
+            raise ValueError('data.task_weights weights the balanced draw: it needs '
+                             'data.balance_tasks: true')
         if self.synthetic_train_size < 1 or self.synthetic_val_size < 1:
             raise ValueError('data.synthetic_train_size and synthetic_val_size must be >= 1')
 

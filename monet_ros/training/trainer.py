@@ -201,6 +201,8 @@ class Trainer:
     def _balanced(self, epoch):
         """Return this rank's indices of an epoch, drawn with equal weight per task label.
 
+        ``data.task_weights`` multiplies the share of the tasks it names.
+
         Seeded by (seed, epoch), so a resumed run draws the same samples; every rank draws the
         same global list and takes every W-th entry.
         """
@@ -211,6 +213,11 @@ class Trainer:
         tasks = np.asarray(tasks)
         labels, inverse, counts = np.unique(tasks, return_inverse=True, return_counts=True)
         weights = 1.0 / counts[inverse]
+        # data.task_weights scales a task's share; labels are ids into the names (-1 unknown).
+        names = getattr(self.train_set, 'task_names', None) or DEFAULT_TASK_NAMES
+        scale = np.array([self.cfg.data.task_weights.get(
+            names[int(t)] if 0 <= int(t) < len(names) else '', 1.0) for t in labels])
+        weights = weights * scale[inverse]
         rng = np.random.default_rng([self.cfg.seed, epoch, 7])
         total = len(self.sampler) * self.world_size
         drawn = rng.choice(len(tasks), size=total, replace=True, p=weights / weights.sum())
