@@ -8,7 +8,7 @@ import torch
 from monet_ros import configio
 from monet_ros.cli import main as cli_main
 from monet_ros.model.config import cnn_output_side, ModelConfig, VARIANTS
-from monet_ros.model.network import build_model, MoNetOutput
+from monet_ros.model.network import build_model, MoNetOutput, move_latent_mean
 from monet_ros.model.profile import benchmark, flops_per_frame, format_table
 
 # Tiny but complete: 96 -> 2x2 tokens, narrow layers; every test not about the paper size uses it.
@@ -134,6 +134,29 @@ def test_top_down_modulation_per_variant(variant):
         torch.testing.assert_close(z_c, model.control.fc(model.control.mlp_pre(out.z_p)))
     if variant == 'monet_iden':
         assert torch.equal(h, out.z_p)
+
+
+def test_moving_the_latent_mean_keeps_every_action_and_centres_h_d():
+    """h_d - m and FC bias + m: the same actions, h_d shifted by m; refused where it is not."""
+    torch.manual_seed(3)
+    cfg = tiny_cfg()
+    model = build_model(cfg).eval()
+    x = inputs(cfg, 6)
+    with torch.no_grad():
+        before = model(*x)
+        mean = before.latent_decision.mean(dim=0)
+        move_latent_mean(model, mean)
+        after = model(*x)
+    torch.testing.assert_close(after.action, before.action, rtol=0, atol=1e-6)
+    torch.testing.assert_close(after.latent_decision, before.latent_decision - mean)
+    torch.testing.assert_close(after.latent_decision.mean(dim=0), torch.zeros(cfg.latent_dim),
+                               rtol=0, atol=1e-6)
+    for bad in (dict(variant='monet_mul'), dict(variant='vitnet'), dict(variant='monet_iden'),
+                dict(latent_softmax=True)):
+        with pytest.raises(ValueError, match='additive|softmax'):
+            move_latent_mean(build_model(tiny_cfg(**bad)), mean)
+    with pytest.raises(ValueError, match='values'):
+        move_latent_mean(model, torch.zeros(cfg.latent_dim + 1))
 
 
 def test_latent_softmax_and_flatten_readout():

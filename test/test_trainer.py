@@ -301,6 +301,29 @@ def test_init_checkpoint_starts_from_weights_with_a_fresh_optimizer(tmp_path):
                 out_dir=tmp_path / 'c')
 
 
+def test_init_centre_latent_moves_the_h_d_mean_and_keeps_the_policy(tmp_path):
+    """init_centre_latent: the fine-tune starts from the same actions with h_d's mean moved."""
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    first = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2'), train_set=data,
+                    val_set=data, out_dir=tmp_path / 'a')
+    first.fit()
+    path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
+    tuned = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}',
+                             'init_centre_latent=16'),
+                    train_set=data, val_set=data, out_dir=tmp_path / 'b')
+    batch = next(iter(torch.utils.data.DataLoader(data, batch_size=16)))
+    with torch.no_grad():
+        old = first.model.eval()(batch['image'], batch['map'])
+        new = tuned.model.eval()(batch['image'], batch['map'])
+    torch.testing.assert_close(new.action, old.action, rtol=0, atol=1e-5)
+    torch.testing.assert_close(new.latent_decision.mean(dim=0),
+                               torch.zeros(new.latent_decision.shape[1]), rtol=0, atol=1e-5)
+    torch.testing.assert_close(torch.tensor(tuned.latent_mean_moved),
+                               old.latent_decision.mean(dim=0), rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match='init_checkpoint'):
+        tiny_cfg('init_centre_latent=16')
+
+
 def test_balanced_sampling_draws_every_task_equally_and_reproducibly(tmp_path):
     """data.balance_tasks: a 90/10 split of two tasks is drawn about 50/50, the same per seed."""
     from monet_ros.training.shards import ShardDataset

@@ -305,6 +305,34 @@ class MoNet(nn.Module):
         return groups
 
 
+# Variants whose control adds h_d to FC(x_pre): a constant in h_d is a bias of that FC.
+ADDITIVE_VARIANTS = ('monet', 'monet_nolgc')
+
+
+def move_latent_mean(model, mean):
+    """Move the vector ``mean`` (N_d,) out of h_d into control's FC bias; return the model.
+
+    With additive modulation x_mod = FC(x_pre) + h_d, subtracting ``mean`` from the planning
+    read-out's bias and adding it to FC's bias leaves every action unchanged (up to float
+    rounding) while h_d loses that constant: its cosine structure becomes that of its variation
+    around ``mean``. Refused where it would change the policy: multiplicative modulation, a
+    softmax on h_d, or no planning module (docs/model.md).
+    """
+    cfg = model.cfg
+    if cfg.variant not in ADDITIVE_VARIANTS or model.planning is None:
+        raise ValueError(f'moving the h_d mean needs additive modulation ({ADDITIVE_VARIANTS}), '
+                         f'not variant {cfg.variant!r}')
+    if cfg.latent_softmax:
+        raise ValueError('moving the h_d mean would change a softmax latent decision')
+    mean = torch.as_tensor(mean, dtype=model.planning.readout.bias.dtype).reshape(-1)
+    if mean.shape != model.planning.readout.bias.shape:
+        raise ValueError(f'mean must have {cfg.latent_dim} values, got {tuple(mean.shape)}')
+    with torch.no_grad():
+        model.planning.readout.bias.sub_(mean)
+        model.control.fc.bias.add_(mean)
+    return model
+
+
 def build_model(cfg: ModelConfig) -> MoNet:
     """Build the network that ``cfg`` describes (weights freshly initialised, train mode)."""
     return MoNet(cfg)

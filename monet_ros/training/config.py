@@ -133,6 +133,10 @@ class TrainConfig:
     # Fine-tuning: a checkpoint whose weights the model starts from (same model config); the
     # optimizer, schedule and step start fresh. Empty: the seeded initialisation.
     init_checkpoint: str = ''
+    # With init_checkpoint: the mean h_d over this many training frames (eval mode, spread over
+    # the split) is moved into control's FC bias (network.move_latent_mean: the policy is
+    # unchanged, h_d loses its constant). 0: off. Additive variants only (docs/model.md).
+    init_centre_latent: int = 0
 
     def __post_init__(self):
         for name in ('batch_size', 'max_steps', 'eval_every', 'checkpoint_every',
@@ -140,11 +144,15 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f'{name} must be a positive integer, got {value!r}')
-        for name in ('keep_checkpoints', 'max_val_batches', 'threads', 'stop_step'):
+        for name in ('keep_checkpoints', 'max_val_batches', 'threads', 'stop_step',
+                     'init_centre_latent'):
             if getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0')
         if self.precision not in PRECISIONS:
             raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
+        if self.init_centre_latent and not self.init_checkpoint:
+            raise ValueError('init_centre_latent moves the h_d mean of an init_checkpoint: set '
+                             'init_checkpoint too')
         if not 0 <= self.seed < 2 ** 32:
             raise ValueError(f'seed must be in [0, 2**32), got {self.seed}')
 

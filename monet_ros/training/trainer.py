@@ -110,12 +110,16 @@ class Trainer:
             raise TrainingError(f'batch_size {cfg.batch_size} is not divisible by the '
                                 f'{self.world_size} ranks')
         self.rank_batch = cfg.batch_size // self.world_size
+        self.latent_mean_moved = None  # the h_d mean moved into control (init_centre_latent)
         if model is None:
             from monet_ros.model.network import build_model
             seed_everything(cfg.seed)
             model = build_model(cfg.model)
             if cfg.init_checkpoint:
                 self._init_weights(model, cfg.init_checkpoint, cfg.model)
+                if cfg.init_centre_latent:
+                    self.latent_mean_moved = _move_latent_mean(model, train_set,
+                                                               cfg.init_centre_latent)
         self.model = model
         self.model_cfg = getattr(model, 'cfg', cfg.model)
         self.train_set = train_set
@@ -470,6 +474,35 @@ class Trainer:
             bar.close()
         self.sync_buffers()
         return row
+
+
+def _move_latent_mean(model, dataset, frames):
+    """Move the mean h_d of ``frames`` frames spread over ``dataset`` into control's bias.
+
+    Returns the moved vector as a list (it is logged and kept in the trainer). Eval mode, as
+    the car runs the network; the model is left in train mode for training.
+    """
+    import numpy as np
+    from torch.utils.data import DataLoader, Subset
+    from monet_ros.model.network import move_latent_mean
+
+    count = min(int(frames), len(dataset))
+    indices = np.linspace(0, len(dataset) - 1, count).astype(int).tolist()
+    total = None
+    model.eval()
+    with torch.no_grad():
+        for batch in DataLoader(Subset(dataset, indices), batch_size=64, shuffle=False):
+            h = model(batch['image'], batch['map']).latent_decision
+            if h is None:
+                raise TrainingError('init_centre_latent: this model has no latent decision')
+            total = h.sum(dim=0) if total is None else total + h.sum(dim=0)
+    mean = total / count
+    try:
+        move_latent_mean(model, mean)
+    except ValueError as exc:
+        raise TrainingError(f'init_centre_latent: {exc}') from None
+    model.train()
+    return mean.tolist()
 
 
 def _filled_model_cfg(stored, current):
