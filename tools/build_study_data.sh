@@ -4,6 +4,7 @@
 # frames of the held-out world for the task-specificity analysis (no run trains on them).
 # About 20 min on a 2-core CPU and 30 GB of bags. Usage: tools/build_study_data.sh [WORK_DIR]
 # (default data/study; finished steps are kept, so it can be rerun after an interruption).
+# CA_EXTRA=1 tools/build_study_data.sh also builds ds_ca (see the end of this script).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 WORK=${1:-data/study}
@@ -30,4 +31,16 @@ B="$WORK/bags"
 # Every held-out frame in the train split: nothing trains on it, the analysis reads it whole.
 [ -f "$WORK/ds_heldout/manifest.json" ] || $BIN/monet-ros build-dataset "$B/heldout_s9" \
     --out "$WORK/ds_heldout" --val-fraction 0 --hash stat --quiet
+# With CA_EXTRA=1: two more perturbed box recordings (new box layouts, seeds 10 and 8) and
+# ds_ca, all eight training recordings together: the data of the reference search's stage 2
+# (study/NOTES.md, "The reference recipe search"). About 15 more minutes and 10 GB.
+if [ "${CA_EXTRA:-0}" = 1 ]; then
+    collect env1b_s10 --world tools/reference_worlds/env1_boxes.yaml --minutes 12 --seed 10 \
+        -o expert.perturb_rate_hz=0.15
+    collect env2b_s8 --world tools/reference_worlds/env2_boxes.yaml --minutes 12 --seed 8 \
+        -o expert.perturb_rate_hz=0.15
+    [ -f "$WORK/ds_ca/manifest.json" ] || $BIN/monet-ros build-dataset "$B/env1_s1" \
+        "$B/env2_s2" "$B/env1b_s3" "$B/env2b_s4" "$B/env1b_s5" "$B/env2b_s6" "$B/env1b_s10" \
+        "$B/env2b_s8" --out "$WORK/ds_ca" --hash stat --quiet
+fi
 echo "study data in $WORK"
