@@ -283,13 +283,18 @@ def test_bf16_autocast_trains_and_keeps_fp32_weights(tmp_path):
         tiny_cfg('precision=fp8')
 
 
+def fitted_tiny_run(out_dir):
+    """Return (data, trainer, last.pt path) of a 2-step tiny run on synthetic data."""
+    data = SyntheticDataset(16, seed=0, image_size=64)
+    trainer = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2'), train_set=data,
+                      val_set=data, out_dir=out_dir)
+    trainer.fit()
+    return data, trainer, out_dir / 'checkpoints' / 'last.pt'
+
+
 def test_init_checkpoint_starts_from_weights_with_a_fresh_optimizer(tmp_path):
     """init_checkpoint copies the weights only: step 0, fresh Adam; a foreign config is refused."""
-    data = SyntheticDataset(16, seed=0, image_size=64)
-    first = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2'), train_set=data,
-                    val_set=data, out_dir=tmp_path / 'a')
-    first.fit()
-    path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
+    data, first, path = fitted_tiny_run(tmp_path / 'a')
     tuned = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}'),
                     train_set=data, val_set=data, out_dir=tmp_path / 'b')
     assert tuned.step == 0 and not tuned.optimizer.state
@@ -303,11 +308,7 @@ def test_init_checkpoint_starts_from_weights_with_a_fresh_optimizer(tmp_path):
 
 def test_init_centre_latent_moves_the_h_d_mean_and_keeps_the_policy(tmp_path):
     """init_centre_latent: the fine-tune starts from the same actions with h_d's mean moved."""
-    data = SyntheticDataset(16, seed=0, image_size=64)
-    first = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', 'eval_every=2'), train_set=data,
-                    val_set=data, out_dir=tmp_path / 'a')
-    first.fit()
-    path = tmp_path / 'a' / 'checkpoints' / 'last.pt'
+    data, first, path = fitted_tiny_run(tmp_path / 'a')
     tuned = Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={path}',
                              'init_centre_latent=16'),
                     train_set=data, val_set=data, out_dir=tmp_path / 'b')

@@ -33,6 +33,7 @@ def main(argv=None):
     from monet_ros.model.checkpoint import load_model
     from monet_ros.model.network import move_latent_mean
     from monet_ros.model.rsm import task_similarity
+    from monet_ros.study.report import lt_rt_gap
     from monet_ros.training.shards import ShardDataset
 
     model, _ = load_model(args.checkpoint)
@@ -48,12 +49,11 @@ def main(argv=None):
     print(f'{"h_d":<12} {"score":>7} {"LT/RT gap":>10}')
     for name, feats in (('as it is', before), ('mean moved', after)):
         r = task_similarity(feats['latent_decision'], feats['task'], held.task_names)
-        rows = list(r.classes)
-        gap = (float(np.abs(r.rsm[rows.index('LT')] - r.rsm[rows.index('RT')]).max())
-               if {'LT', 'RT'} <= set(rows) else float('nan'))
-        out[name] = {'score': r.score, 'lt_rt_gap': gap, 'classes': rows,
-                     'similarity': r.similarity.round(4).tolist()}
-        print(f'{name:<12} {r.score:7.4f} {gap:10.3f}')
+        entry = {'score': r.score, 'classes': list(r.classes),
+                 'similarity': r.similarity.round(4).tolist(), 'rsm': r.rsm.tolist()}
+        gap = lt_rt_gap(entry)  # the study report's measure (None without LT or RT frames)
+        out[name] = {**entry, 'lt_rt_gap': gap}
+        print(f'{name:<12} {r.score:7.4f} {float("nan") if gap is None else gap:10.3f}')
     print(f'mean norm {out["mean_norm"]:.3f}; largest action change '
           f'{out["max_action_change"]:.2e}')
     if args.out:
