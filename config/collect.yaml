@@ -15,6 +15,11 @@ pass_goal_m: 1.0     # re-plan (keeping the goals ahead) this far past each goal
 stall_s: 5.0         # a car that moved less than stall_m in stall_s gets a new route
 stall_m: 0.05
 restart_gap_s: 1.0   # sim time between a collision and the respawn
+# DAgger (docs/model.md): a .pt, an .onnx or `controller` drives, the expert labels /rc/command
+# (needs expert.perturb_rate_hz: 0); driver_mix legs out of 1 the expert drives itself.
+driver: null
+driver_mix: 0.0
+driver_threads: 1    # inference threads of a network driver (0 = torch's default)
 topics:
   camera: /camera/image_raw
   scan: /scan
@@ -23,6 +28,7 @@ topics:
   command: /rc/command
   task: /sim/task              # sim only: the task label per camera frame (evaluation)
   perturbing: /sim/perturbing  # sim only: true while the driver is pushed off its path
+  driven: /sim/driven_command  # sim only, with a driver: the command the car executed
 episode:
   # EpisodeConfig (sim/episode.py); 12 Hz camera = policy rate, like the car's IR stream.
   physics_hz: 120.0

@@ -177,11 +177,11 @@ def test_interrupted_collect_leaves_a_readable_bag(tmp_path, monkeypatch):
     calls = {'n': 0}
     original = col._Recording.frame
 
-    def failing(self, *args):
+    def failing(self, *args, **kwargs):
         calls['n'] += 1
         if calls['n'] > 5:
             raise KeyboardInterrupt
-        return original(self, *args)
+        return original(self, *args, **kwargs)
     monkeypatch.setattr(col._Recording, 'frame', failing)
     with pytest.raises(KeyboardInterrupt):
         col.collect(_cfg(2.0), tmp_path / 'bag')
@@ -189,6 +189,64 @@ def test_interrupted_collect_leaves_a_readable_bag(tmp_path, monkeypatch):
         assert bag.complete and bag.topics['/camera/image_raw'].count == 5
     data = yaml.safe_load((tmp_path / 'bag' / col.RECORDING_FILE).read_text())
     assert data['summary']['complete'] is False and data['summary']['frames'] == 5
+
+
+def _commands(path, topic):
+    return np.array([m.msg_to_command(m.deserialize(raw, m.TWIST_STAMPED))[:2]
+                     for _, _, raw in _messages(path, [topic])])
+
+
+class _Veering:
+    """A driver that always steers half left: the expert's labels must steer back right."""
+
+    def act(self, obs):
+        return 0.5, 0.35
+
+
+def test_dagger_driver_drives_and_the_expert_labels(tmp_path, monkeypatch):
+    """With a driver the car executes its commands; /rc/command holds the expert's."""
+    monkeypatch.setattr(col, '_driver_factory', lambda cfg: lambda car, seed: _Veering())
+    over = {'seed': 3, 'driver': 'controller',
+            'expert': {'perturb_rate_hz': 0.0, 'steering_noise_std': 0.0}}
+    summary = col.collect(_cfg(8.0, **over), tmp_path / 'dagger')
+    assert summary.driver_frames == summary.frames == 96
+    driven = _commands(tmp_path / 'dagger', '/sim/driven_command')
+    labels = _commands(tmp_path / 'dagger', '/rc/command')
+    assert driven.shape == labels.shape == (96, 2)
+    np.testing.assert_allclose(driven, [[0.5, 0.35]] * 96, atol=1e-6)
+    # The expert labels the state the veering driver left it in: the way back, to the right.
+    assert np.mean(labels[12:, 0]) < -0.3
+    # driver_mix 1: the expert drives every leg; executed and recorded commands agree.
+    summary = col.collect(_cfg(2.0, **over, driver_mix=1.0), tmp_path / 'expert')
+    assert summary.driver_frames == 0
+    np.testing.assert_array_equal(_commands(tmp_path / 'expert', '/sim/driven_command'),
+                                  _commands(tmp_path / 'expert', '/rc/command'))
+
+
+def test_dagger_with_the_reference_network(tmp_path):
+    """A checkpoint drives through the car's inference path; frames and counts add up."""
+    from monet_ros import reference
+    cfg = _cfg(2.0, seed=4, driver=str(reference.CHECKPOINT),
+               expert={'perturb_rate_hz': 0.0, 'steering_noise_std': 0.0})
+    summary = col.collect(cfg, tmp_path / 'bag')
+    assert summary.driver_frames == summary.frames == 24
+    with open_bag(tmp_path / 'bag') as bag:
+        assert bag.topics['/sim/driven_command'].count == 24
+    driven = _commands(tmp_path / 'bag', '/sim/driven_command')
+    assert np.all(np.isfinite(driven)) and np.all(np.abs(driven) <= 1)
+    data = yaml.safe_load((tmp_path / 'bag' / col.RECORDING_FILE).read_text())
+    assert data['config']['driver'] == str(reference.CHECKPOINT)
+
+
+def test_dagger_settings_are_checked():
+    """Perturbations with a driver, 'expert' as a driver and a mix outside [0, 1] are refused."""
+    with pytest.raises(ValueError, match='perturb_rate_hz: 0'):
+        col.load_collect_config(overrides={'driver': 'controller'})
+    with pytest.raises(ValueError, match='leave driver unset'):
+        col.load_collect_config(overrides={'driver': 'expert',
+                                           'expert': {'perturb_rate_hz': 0.0}})
+    with pytest.raises(ValueError, match='driver_mix'):
+        col.load_collect_config(overrides={'driver_mix': 1.5})
 
 
 def test_bad_settings_and_yaml_defaults():

@@ -10,6 +10,12 @@ Driving: from a random spawn the car follows a route chained through random goal
 never stops between goals; the expert adds its command noise and perturbations. A stalled car
 gets a fresh route from where it stands; after a collision it respawns ``restart_gap_s`` later
 (sim time runs on; the gap shows in the recording).
+
+DAgger (Ross et al. 2011, docs/model.md "DAgger recordings"): with ``driver`` set, a trained
+policy drives and the expert only labels. The command topic holds the expert's command at every
+frame, computed from the state the driver led the car into; what the car executed is recorded
+on ``topics.driven``. ``driver_mix`` is DAgger's beta: the share of route legs the expert drives
+itself.
 """
 from dataclasses import dataclass, field
 import pathlib
@@ -57,6 +63,8 @@ class CollectTopics:
     command: str = '/rc/command'
     task: str = '/sim/task'
     perturbing: str = '/sim/perturbing'
+    # Only with CollectConfig.driver: the command the car executed (the label is on `command`).
+    driven: str = '/sim/driven_command'
 
 
 @dataclass
@@ -83,6 +91,12 @@ class CollectConfig:
     stall_m: float = 0.05
     # Sim time between a collision and the respawn (the recording shows the gap).
     restart_gap_s: float = 1.0
+    # DAgger: a .pt checkpoint, an .onnx export or 'controller' drives; the expert labels.
+    driver: Optional[str] = None
+    # Share of route legs (and respawns) the expert drives instead (DAgger's beta).
+    driver_mix: float = 0.0
+    # Inference threads of a network driver (0 = torch's default).
+    driver_threads: int = 1
     topics: CollectTopics = field(default_factory=CollectTopics)
     episode: EpisodeConfig = field(default_factory=_default_episode)
     expert: ExpertConfig = field(default_factory=_default_expert)
@@ -97,6 +111,18 @@ class CollectConfig:
         for name in ('min_leg_m', 'stall_s', 'restart_gap_s', 'horizon_m'):
             if not getattr(self, name) > 0:
                 raise ValueError(f'{name} must be > 0, got {getattr(self, name)}')
+        if not 0.0 <= self.driver_mix <= 1.0:
+            raise ValueError(f'driver_mix must be in [0, 1], got {self.driver_mix}')
+        if self.driver_threads < 0:
+            raise ValueError(f'driver_threads must be >= 0, got {self.driver_threads}')
+        if self.driver is not None:
+            if self.driver == 'expert':
+                raise ValueError("driver: 'expert' is the default driver; leave driver unset")
+            if self.expert.perturb_rate_hz > 0:
+                # A perturbation lives in the expert's command: with another driver it would
+                # label a swerve the car never made.
+                raise ValueError('driver is set: the expert only labels, so its perturbations '
+                                 'would be false labels; set expert.perturb_rate_hz: 0')
 
 
 def load_collect_config(path=None, overrides=None):
@@ -215,6 +241,8 @@ class CollectSummary:
     collisions: int = 0
     stalls: int = 0
     perturbed_frames: int = 0
+    # Frames the driver drove (DAgger); the rest the expert drove.
+    driver_frames: int = 0
     tasks: dict = field(default_factory=dict)
     bag_bytes: int = 0
     complete: bool = False
@@ -223,20 +251,24 @@ class CollectSummary:
 class _Recording:
     """The bag and the message builders, one call per recorded item."""
 
-    def __init__(self, writer, topics):
+    def __init__(self, writer, topics, *, driven=False):
         self.w = writer
         self.t = topics
+        self.driven = bool(driven)
         self.bool_type = bagmsg.typestore().types[BOOL]
-        for name, msgtype, qos in ((topics.camera, bagmsg.IMAGE, 'sensor'),
-                                   (topics.scan, bagmsg.LASER_SCAN, 'sensor'),
-                                   (topics.pose, bagmsg.POSE_STAMPED, 'sensor'),
-                                   (topics.topology_map, bagmsg.IMAGE, 'sensor'),
-                                   (topics.command, bagmsg.TWIST_STAMPED, 'command'),
-                                   (topics.task, bagmsg.STRING, 'decision'),
-                                   (topics.perturbing, BOOL, 'decision')):
+        specs = [(topics.camera, bagmsg.IMAGE, 'sensor'),
+                 (topics.scan, bagmsg.LASER_SCAN, 'sensor'),
+                 (topics.pose, bagmsg.POSE_STAMPED, 'sensor'),
+                 (topics.topology_map, bagmsg.IMAGE, 'sensor'),
+                 (topics.command, bagmsg.TWIST_STAMPED, 'command'),
+                 (topics.task, bagmsg.STRING, 'decision'),
+                 (topics.perturbing, BOOL, 'decision')]
+        if self.driven:
+            specs.append((topics.driven, bagmsg.TWIST_STAMPED, 'command'))
+        for name, msgtype, qos in specs:
             writer.add_topic(name, msgtype, qos)
 
-    def frame(self, stamp, obs, steering, throttle, perturbing):
+    def frame(self, stamp, obs, steering, throttle, perturbing, driven=None):
         t, w = self.t, self.w
         w.write(t.camera, stamp, bagmsg.numpy_to_image(obs.camera, stamp_ns=stamp,
                                                        frame_id='camera'))
@@ -246,6 +278,8 @@ class _Recording:
         w.write(t.perturbing, stamp, self.bool_type(data=bool(perturbing)))
         # Stamped with the frame it was computed from: the command in effect from then on.
         w.write(t.command, stamp, bagmsg.command_to_msg(steering, throttle, stamp_ns=stamp))
+        if self.driven:
+            w.write(t.driven, stamp, bagmsg.command_to_msg(*driven, stamp_ns=stamp))
 
     def scan(self, stamp, scan, pose):
         t, w = self.t, self.w
@@ -278,7 +312,8 @@ def collect(cfg, out, *, log=None):
     started = time.monotonic()
     try:
         try:
-            _record(cfg, world, spawns, _Recording(writer, cfg.topics), summary, log, started)
+            rec = _Recording(writer, cfg.topics, driven=cfg.driver is not None)
+            _record(cfg, world, spawns, rec, summary, log, started)
         finally:
             # What was written is a valid recording even when the loop stopped early.
             writer.close()
@@ -307,6 +342,9 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             log(f'{summary.frames}/{total_frames} frames, '
                 f'{time.monotonic() - started:.0f} s wall')
 
+    driver_factory = _driver_factory(cfg)
+    # Its own stream: who drives each leg does not change the routes of the same seed.
+    mix_rng = np.random.default_rng([cfg.seed, 4])
     offset = 0
     pose = spawns[int(route_rng.integers(len(spawns)))]
     route = expert = state = None  # state: (speed, steering) kept across a re-plan
@@ -328,8 +366,12 @@ def _record(cfg, world, spawns, rec, summary, log, started):
         if state is not None:
             # Re-planning is not a stop: the car keeps its speed and steering.
             car.vehicle.speed, car.vehicle.steering_angle = state
+        driver = None
+        if driver_factory is not None and not mix_rng.random() < cfg.driver_mix:
+            driver = driver_factory(car, int(np.random.SeedSequence(
+                [cfg.seed, 5, plans]).generate_state(1)[0]))
         outcome = _drive(car, expert, rec, offset, total_frames, summary, cfg, tick,
-                         switch_s=chain.goal_s[0] + cfg.pass_goal_m)
+                         switch_s=chain.goal_s[0] + cfg.pass_goal_m, driver=driver)
         offset += car.stamp_ns
         summary.sim_s = offset / _NS
         summary.distance_m += float(car.distance)
@@ -351,8 +393,25 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             pose = car.pose
 
 
-def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s):
-    """Drive one route until the first goal is passed, a stall or collision, or time is up."""
+def _driver_factory(cfg):
+    """Return ``factory(car, seed) -> policy`` of ``cfg.driver``, or None for the expert."""
+    if cfg.driver is None:
+        return None
+    from monet_ros.sim.evaluate import controller_factory, load_policy, NetworkDriver
+    if cfg.driver == 'controller':
+        return controller_factory()
+    driver = NetworkDriver(load_policy(cfg.driver, num_threads=cfg.driver_threads))
+    # The network keeps no state between frames: one loaded copy drives every leg.
+    return lambda car, seed: driver
+
+
+def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s,
+           driver=None):
+    """Drive one route until the first goal is passed, a stall or collision, or time is up.
+
+    With ``driver`` (DAgger) the expert's command is recorded as the label and the driver's
+    is executed.
+    """
     hz = cfg.episode.control_hz
     stall_frames = max(1, int(round(cfg.stall_s * hz)))
     history = []
@@ -364,7 +423,11 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
     while summary.frames < total_frames:
         obs = car.observe()
         steering, throttle = expert.act(obs)
-        rec.frame(offset + obs.stamp_ns, obs, steering, throttle, expert.perturbing)
+        executed = (steering, throttle) if driver is None else driver.act(obs)
+        rec.frame(offset + obs.stamp_ns, obs, steering, throttle, expert.perturbing,
+                  driven=executed)
+        steering, throttle = executed
+        summary.driver_frames += int(driver is not None)
         summary.frames += 1
         summary.perturbed_frames += int(expert.perturbing)
         summary.tasks[obs.task] = summary.tasks.get(obs.task, 0) + 1
