@@ -6,8 +6,11 @@ action unchanged, so the second score says how much task structure the variation
 its constant already holds before any fine-tune (docs/model.md). The mean is taken over training
 frames, the score over the held-out world's frames, as ``monet-ros study`` takes them.
 
+``--write OUT.pt`` also saves the mean-moved network as a checkpoint without optimizer state
+(how tools/build_reference.sh ships its last stage): same actions, h_d centred on training frames.
+
 Usage: tools/probe_latent_mean.py CKPT [--data data/study/ds] [--heldout data/study/ds_heldout]
-       [--frames 3000] [--mean-frames 2000] [--out probe.json]
+       [--frames 3000] [--mean-frames 2000] [--out probe.json] [--write OUT.pt]
 """
 import argparse
 import json
@@ -27,10 +30,12 @@ def main(argv=None):
     parser.add_argument('--mean-frames', type=int, default=2000, help='training frames (2000)')
     parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--out', default=None, help='also write the figures as JSON here')
+    parser.add_argument('--write', default=None, metavar='OUT.pt',
+                        help='also save the mean-moved network here (no optimizer state)')
     args = parser.parse_args(argv)
 
     from monet_ros.interpret.features import extract_features
-    from monet_ros.model.checkpoint import load_model
+    from monet_ros.model.checkpoint import load_checkpoint, load_model, save_checkpoint
     from monet_ros.model.network import move_latent_mean
     from monet_ros.model.rsm import task_similarity
     from monet_ros.study.report import lt_rt_gap
@@ -59,6 +64,16 @@ def main(argv=None):
     if args.out:
         with open(args.out, 'w', encoding='utf-8') as f:
             json.dump(out, f, indent=1)
+    if args.write:
+        ckpt = load_checkpoint(args.checkpoint)
+        ckpt['model'] = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        for key in ('optimizer', 'scheduler', 'rng'):
+            ckpt[key] = None
+        # What moved after training (the trainer's own init_centre_latent move is in the weights).
+        ckpt['latent_mean_moved'] = {'frames': args.mean_frames, 'data': args.data,
+                                     'mean': mean.tolist()}
+        save_checkpoint(ckpt, args.write)
+        print(f'wrote {args.write}')
     return 0
 
 
