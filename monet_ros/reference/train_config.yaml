@@ -12,6 +12,7 @@ model:
   map_feature_dim: 64
   planning_token_dim: 64
   planning_readout: mean
+  planning_norm: token
   latent_dim: 16
   latent_softmax: false
   latent_temperature: 1.0
@@ -22,11 +23,12 @@ model:
   action_dim: 2
 loss:
   lambda_tau: 0.1
-  lambda_lgc: 0.0005
+  lambda_lgc: 0.25
   kappa: 0.5
-  pairing: neighbour
+  pairing: all
+  pair_features: centred
 optim:
-  lr: 0.0003
+  lr: 0.0001
   betas:
   - 0.9
   - 0.999
@@ -35,10 +37,10 @@ optim:
   grad_clip: 50.0
 schedule:
   kind: cosine
-  warmup_steps: 100
+  warmup_steps: 50
   final_factor: 0.1
 data:
-  source: data/ds_ref2
+  source: /work/main/data/study/ds_dagger2
   synthetic_train_size: 4096
   synthetic_val_size: 1024
   num_workers: 0
@@ -49,14 +51,21 @@ data:
     max_shift_px: 100
     steer_per_px: 0.004
     straight_threshold: 0.1
+  balance_tasks: true
+  task_weights:
+    CA: 3
 seed: 0
 batch_size: 32
-max_steps: 3500
+max_steps: 1500
+stop_step: 0
 eval_every: 250
 checkpoint_every: 250
-keep_checkpoints: 3
+keep_checkpoints: 6
 val_batch_size: 64
-max_val_batches: 24
+max_val_batches: 16
 log_every: 20
 quiet: true
-threads: 2
+threads: 1
+precision: bf16
+init_checkpoint: /work/main/data/study/reference_runs/dagger-stage3/monet-0/checkpoints/last.pt
+init_centre_latent: 2000
