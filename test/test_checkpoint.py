@@ -8,7 +8,8 @@ import torch
 
 from monet_ros.hashing import file_sha256
 from monet_ros.model.checkpoint import (CHECKPOINT_VERSION, CheckpointError, load_checkpoint,
-                                        load_model, make_checkpoint, save_checkpoint)
+                                        load_model, make_checkpoint, save_checkpoint,
+                                        strip_training_state)
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.network import build_model
 from monet_ros.training.export_onnx import example_inputs
@@ -50,6 +51,17 @@ def test_round_trip_rebuilds_the_same_model(tmp_path):
         assert torch.equal(model(image, topology_map).action,
                            loaded(image, topology_map).action)
     assert [p.name for p in tmp_path.iterdir()] == ['model.pt']  # no temp file left
+
+
+def test_stripped_checkpoint_keeps_the_weights_and_drops_the_training_state(tmp_path):
+    """strip_training_state: optimizer, scheduler and RNG gone; the same network loads."""
+    model, path = _saved(tmp_path)
+    ckpt = strip_training_state(load_checkpoint(path))
+    assert ckpt['optimizer'] is None and ckpt['scheduler'] is None and ckpt['rng'] is None
+    loaded, again = load_model(save_checkpoint(ckpt, tmp_path / 'shipped.pt'))
+    assert again['step'] == 7 and again['optimizer'] is None
+    for name, value in model.state_dict().items():
+        assert torch.equal(value, loaded.state_dict()[name]), name
 
 
 def test_sha256_helper_and_mismatch(tmp_path):

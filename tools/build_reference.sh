@@ -100,11 +100,8 @@ stage stage4 "$S/ds_dagger2" "$STAGE" 1500 3
 #    but bring LT and RT closer: row gap 0.058 -> 0.036. So the stage ships as it trained.)
 $BIN/python - "$STAGE" "$REF/monet_ref.pt" <<'PY'
 import sys
-from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint
-ckpt = load_checkpoint(sys.argv[1])
-for key in ('optimizer', 'scheduler', 'rng'):
-    ckpt[key] = None
-save_checkpoint(ckpt, sys.argv[2])
+from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint, strip_training_state
+save_checkpoint(strip_training_state(load_checkpoint(sys.argv[1])), sys.argv[2])
 PY
 $BIN/monet-ros export-onnx "$REF/monet_ref.pt" --out "$REF/monet_ref.onnx"
 

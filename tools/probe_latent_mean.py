@@ -35,7 +35,8 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     from monet_ros.interpret.features import extract_features
-    from monet_ros.model.checkpoint import load_checkpoint, load_model, save_checkpoint
+    from monet_ros.model.checkpoint import (load_checkpoint, load_model, save_checkpoint,
+                                            strip_training_state)
     from monet_ros.model.network import move_latent_mean
     from monet_ros.model.rsm import task_similarity
     from monet_ros.study.report import lt_rt_gap
@@ -67,8 +68,7 @@ def main(argv=None):
     if args.write:
         ckpt = load_checkpoint(args.checkpoint)
         ckpt['model'] = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
-        for key in ('optimizer', 'scheduler', 'rng'):
-            ckpt[key] = None
+        strip_training_state(ckpt)
         # What moved after training (the trainer's own init_centre_latent move is in the weights).
         ckpt['latent_mean_moved'] = {'frames': args.mean_frames, 'data': args.data,
                                      'mean': mean.tolist()}

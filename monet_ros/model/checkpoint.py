@@ -53,6 +53,16 @@ def make_checkpoint(*, model, model_cfg, train_cfg=None, optimizer=None, schedul
     return ckpt
 
 
+def strip_training_state(ckpt):
+    """Drop optimizer, scheduler and RNG state from ``ckpt`` (in place; returned): a file to ship.
+
+    Such a checkpoint still loads for inference and fine-tuning (init_checkpoint), not --resume.
+    """
+    for key in ('optimizer', 'scheduler', 'rng'):
+        ckpt[key] = None
+    return ckpt
+
+
 def save_checkpoint(ckpt, path):
     """Write ``ckpt`` to ``path`` atomically (temp file in the same folder, fsync, rename)."""
     path = pathlib.Path(path)

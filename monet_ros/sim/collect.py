@@ -397,12 +397,8 @@ def _driver_factory(cfg):
     """Return ``factory(car, seed) -> policy`` of ``cfg.driver``, or None for the expert."""
     if cfg.driver is None:
         return None
-    from monet_ros.sim.evaluate import controller_factory, load_policy, NetworkDriver
-    if cfg.driver == 'controller':
-        return controller_factory()
-    driver = NetworkDriver(load_policy(cfg.driver, num_threads=cfg.driver_threads))
-    # The network keeps no state between frames: one loaded copy drives every leg.
-    return lambda car, seed: driver
+    from monet_ros.sim.evaluate import policy_factory_for
+    return policy_factory_for(cfg.driver, num_threads=cfg.driver_threads)[0]
 
 
 def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s,

@@ -325,14 +325,17 @@ def load_policy(spec, *, num_threads=0):
     return Policy.load(path, num_threads=num_threads)
 
 
-def policy_factory_for(spec):
-    """Return (factory, name) for 'expert', 'controller', a .pt checkpoint or an .onnx path."""
+def policy_factory_for(spec, *, num_threads=0):
+    """Return (factory, name) for 'expert', 'controller', a .pt checkpoint or an .onnx path.
+
+    ``num_threads`` sets a network's inference threads (0: the runner's default).
+    """
     if spec == 'expert':
         from monet_ros.sim.expert import expert_factory
         return expert_factory(), 'expert'
     if spec == 'controller':
         return controller_factory(), 'controller'
-    driver = NetworkDriver(load_policy(spec))
+    driver = NetworkDriver(load_policy(spec, num_threads=num_threads))
     # The network is stateless across steps: one loaded copy serves every scenario.
     return (lambda car, seed: driver), str(spec)
 
