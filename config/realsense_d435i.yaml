@@ -6,7 +6,7 @@
 #
 # `up` does not start its own camera node: the driver publishes the camera, and every node's
 # camera/image_raw and camera/camera_info are remapped onto the stream named by up.camera_topic
-# below and the CameraInfo beside it (monet_ros/bringup.py, robot_setup). The same overlay with
+# below and the CameraInfo beside it (monet_ros/bringup/inputs.py, robot_setup). The same overlay with
 # `up replay BAG` picks that stream in a bag recorded on the car.
 #
 # Which stream: infra1, 848x480 mono8 at 30 Hz (recommended). The model was trained on the

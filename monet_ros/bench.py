@@ -647,7 +647,7 @@ MONET_REFUSALS = ('superseded', 'no_map', 'stale', 'rejected', 'invalid')
 # (as `monet-ros up sim`). Either way the sim drives the car from its virtual Arduino.
 STACK_CAMERAS = ('node', 'sim')
 # 'minimal' has the sim publish the true pose in place of the pose node; 'full' runs what
-# `monet-ros up sim` runs (monet_ros/bringup.py MODES), pose and interpreter included.
+# `monet-ros up sim` runs (monet_ros/bringup/stack.py MODES), pose and interpreter included.
 STACK_NODE_SETS = ('minimal', 'full')
 STACK_FRAMES = 30                # distinct frames the camera node plays, in a loop
 # monet_ros/nodes/runner.py reads the executor from this variable (EXECUTOR_ENV there).

@@ -28,7 +28,7 @@ SUBCOMMANDS = {
                       'Turn rosbag2 recordings into training shards (matched, time-block split)'),
     'evaluate': ('monet_ros.sim.evaluate',
                  'Closed-loop success rate per task (ST/SI/LT/RT/CA) on scripted scenarios'),
-    'up': ('monet_ros.bringup', 'Start the stack (robot, sim, replay BAG): a process per node'),
+    'up': ('monet_ros.bringup.up', 'Start the stack (robot, sim, replay BAG): a process per node'),
     'extract-features': ('monet_ros.interpret.features',
                          'Latent features of a checkpoint over a dataset split, with RSM scores'),
     'demo': ('monet_ros.demo', 'The main job: collect, evaluate, run the ROS stack closed loop'),

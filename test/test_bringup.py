@@ -430,7 +430,7 @@ def test_up_sim_keeps_map_files_only_as_long_as_the_run(capsys, monkeypatch):
         def run(self, timeout_s=None):
             seen['during'] = seen['map_file'].is_file()
             return 0
-    monkeypatch.setattr(bringup, 'Supervisor', FakeSupervisor)
+    monkeypatch.setattr(bringup.up, 'Supervisor', FakeSupervisor)
     assert cli.main(['up', 'sim']) == 0
     assert seen['existed'] and seen['during'] and seen['domain']
     assert not seen['map_file'].parent.exists()

@@ -598,7 +598,7 @@ def test_up_robot_runs_on_the_drivers_topics_through_the_shipped_overlays(capsys
     onto realsense-ros's infra1 stream and its CameraInfo.
     """
     from monet_ros import cli
-    root = pathlib.Path(bringup.__file__).resolve().parents[1] / 'config'
+    root = pathlib.Path(bringup.__file__).resolve().parents[2] / 'config'
     overlays = ['--overlay', str(root / 'realsense_d435i.yaml'),
                 '--overlay', str(root / 'hokuyo_ust20lx.yaml')]
     with tempfile.TemporaryDirectory() as scratch:

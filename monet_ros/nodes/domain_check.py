@@ -6,8 +6,8 @@ that publishes and subscribes nothing, and for up to S seconds of DDS discovery 
 of those names in namespace NS and for publishers of those topics there (relative names,
 resolved in NS). What it finds is printed as one JSON line, ``{"nodes": [...], "publishers":
 [...]}``, as soon as it finds anything (exit status 3); nothing found in S seconds is status 0,
-a domain it cannot join status 1 (one line on stderr). monet_ros/bringup.py runs it, as a process
-of its own, so that ``up`` itself stays free of ROS.
+a domain it cannot join status 1 (one line on stderr). monet_ros/bringup/domain.py runs it, as
+a process of its own, so that ``up`` itself stays free of ROS.
 """
 import argparse
 import json

@@ -21,7 +21,7 @@ Transforms: ``drop_transforms`` leaves chosen edges out of the recorded tf2_msgs
 topics (bags.replay.TransformFilter: the other transforms of a message play as recorded, a
 message left empty does not play), so that a car's map -> odom (its own localiser) and odom ->
 base_link (its wheel-odometry driver) do not fight the stack's pose node, which publishes both
-(``monet-ros up replay`` sets it; monet_ros/bringup.py, ``replay_setup``).
+(``monet-ros up replay`` sets it; monet_ros/bringup/replay_plan.py, ``replay_setup``).
 """
 from dataclasses import dataclass, field
 import importlib

@@ -6,9 +6,9 @@ namespace, nodes/diagnostics.py) and keeps, per node of those names in namespace
 ``hardware_id`` is the node's full name), its newest status (level, message, key/values), how
 many statuses it sent and whether any of them was below ERROR. On SIGTERM or SIGINT it prints
 all of that as one JSON line on stdout and exits 0; a domain it cannot join is one line on
-stderr and status 1. monet_ros/bringup.py starts it beside the nodes, as a process of its own
-(``up`` itself stays free of ROS), stops it after them and prints the summary from its line
-(``bringup.stack_summary``).
+stderr and status 1. monet_ros/bringup/summary.py starts it beside the nodes, as a process of
+its own (``up`` itself stays free of ROS), stops it after them and prints the summary from its
+line (``bringup.summary.node_summary``).
 """
 import argparse
 import json
