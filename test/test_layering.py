@@ -2,6 +2,10 @@
 import ast
 import pathlib
 
+# Dynamic imports (importlib.import_module, __import__) named by a constant: one resolver for
+# both architecture tests. A dynamic import of an unknown module is test_dependencies' error.
+from test_dependencies import imports_in
+
 PKG = pathlib.Path(__file__).resolve().parents[1] / 'monet_ros'
 NODE_LAYER = {'nodes'}
 
@@ -17,8 +21,9 @@ def _is_ros(module):
 
 
 def ros_imports(path):
-    """Return the ROS modules imported anywhere in the file at ``path``."""
-    tree = ast.parse(path.read_text(), filename=str(path))
+    """Return the ROS modules imported anywhere in the file at ``path``, dynamic ones last."""
+    source = path.read_text()
+    tree = ast.parse(source, filename=str(path))
     found = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
@@ -26,7 +31,8 @@ def ros_imports(path):
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             if _is_ros(node.module):
                 found.append(node.module)
-    return found
+    named = imports_in(source, path.stem, filename=str(path)).named
+    return found + [module for _, module in named if _is_ros(module)]
 
 
 def test_detector_sees_ros_imports(tmp_path):
@@ -37,10 +43,13 @@ def test_detector_sees_ros_imports(tmp_path):
                  'import builtin_interfaces.msg\nfrom launch_ros.actions import Node\n'
                  'import launch\nfrom ament_index_python.packages import get_package_prefix\n'
                  'import launcher_tool\n'
-                 'def f():\n    from std_msgs import msg\n')
+                 'def f():\n    from std_msgs import msg\n'
+                 'import importlib\nimportlib.import_module("rclpy.node")\n'
+                 '__import__(f"nav_msgs.{kind}")\nimportlib.import_module("tensorrt")\n')
     assert ros_imports(f) == ['rclpy', 'sensor_msgs.msg', 'rcl_interfaces.msg',
                               'builtin_interfaces.msg', 'launch_ros.actions', 'launch',
-                              'ament_index_python.packages', 'std_msgs']
+                              'ament_index_python.packages', 'std_msgs', 'rclpy.node',
+                              'nav_msgs....']
 
 
 def test_no_ros_outside_node_layer():
