@@ -1,116 +1,205 @@
 #!/usr/bin/env bash
 # Rebuild the shipped reference model and decoder (monet_ros/reference/) with the project's own
-# pipeline: collect expert drives in the simulator, build the dataset, train MoNet (3500 steps),
-# fine-tune it in four stages (LGC on centred pairs, box and DAgger data), export ONNX, extract
-# latent decisions on the validation split and fit the task decoder.
-# CPU only; on a 2-core machine the training steps dominate (about 1 s per step at batch 32):
-# about 5 hours in all, and about 90 GB of bags and shards. A rerun into the same WORK_DIR skips
-# every recording, data set and training stage that is already there.
-# Usage: tools/build_reference.sh [WORK_DIR]   (default: data/reference_build)
+# pipeline, in stages that each fit in one 3-hour session on a 2-core CPU and resume from what
+# is done (monet_ros/reference/README.md, "Lineage", has the recipe and what each stage makes).
+#
+# Usage: tools/build_reference.sh [-s SEED] [WORK_DIR] [STAGE ...]
+#   SEED      the training seed (default 0, the shipped model's); the recordings that no trained
+#             model drives are shared by every seed, the rest lives under WORK_DIR/seed<SEED>/
+#   WORK_DIR  default data/reference_build (bags and shards: about 45 GB at the peak, since each
+#             stage's shards are removed once the stage is done and no later one reads them)
+#   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 ship, or all (the default): each
+#             named stage runs its unfinished steps; a finished stage is skipped
+#
+# Every stage that ends writes WORK_DIR/seed<SEED>/done/<stage>.json: the wall time, the SHA-256
+# of the checkpoint it trained (or of the data it made) and of the one it started from, so the
+# lineage from recordings to the shipped files can be read back. `ship` copies into
+# monet_ros/reference/ only for seed 0 (another seed ships into WORK_DIR/seed<SEED>/reference/),
+# and the shipped checkpoint records the SHA-256 of the training checkpoint it was stripped from.
+#
+# Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
+# DAgger round 20 min, stage3 and stage4 30 min each, ship 10 min: about 5 hours.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+SEED=0
+if [ "${1:-}" = -s ]; then SEED=$2; shift 2; fi
 WORK=${1:-data/reference_build}
+[ $# -gt 0 ] && shift
+STAGES=("$@")
+[ ${#STAGES[@]} -eq 0 ] && STAGES=(all)
 BIN=.venv/bin
 REF=monet_ros/reference
-mkdir -p "$WORK" "$REF"
+B="$WORK/bags"           # recordings no model drives: shared by all seeds
+W="$WORK/seed$SEED"      # what this seed trains, drives and ships
+mkdir -p "$B" "$W/done"
 
+log() { echo "[build_reference seed $SEED $(date +%H:%M:%S)] $*"; }
+sha() { sha256sum "$1" | cut -d' ' -f1; }
+done_file() { echo "$W/done/$1.json"; }
+is_done() { [ -f "$(done_file "$1")" ]; }
+mark_done() {  # mark_done STAGE START_EPOCH PRODUCT_PATH [FROM_PATH]
+    local from=null product
+    product=$(sha "$3")
+    [ -n "${4:-}" ] && from="\"$(sha "$4")\""
+    printf '{"stage": "%s", "seed": %s, "wall_s": %s, "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s}\n' \
+        "$1" "$SEED" "$(( $(date +%s) - $2 ))" "$(date -u +%FT%TZ)" "$3" "$product" "$from" \
+        > "$(done_file "$1")"
+    log "$1 done: $3 sha256 $product"
+}
+wants() {  # wants STAGE: was it named (or all)?
+    local s
+    for s in "${STAGES[@]}"; do [ "$s" = all ] || [ "$s" = "$1" ] && return 0; done
+    return 1
+}
 collect() {  # collect OUT ARGS...: record once
     local out=$1; shift
     [ -f "$out/metadata.yaml" ] || $BIN/monet-ros collect --out "$out" --quiet "$@"
 }
+dataset() {  # dataset OUT BAG...: shards once
+    local out=$1; shift
+    [ -f "$out/manifest.json" ] || $BIN/monet-ros build-dataset "$@" --out "$out" --hash stat \
+        --quiet
+}
+need() {  # need STAGE: a later stage cannot start before an earlier one is done
+    is_done "$1" || { echo "build_reference: stage $1 is not done yet (run it first)" >&2
+                      exit 2; }
+}
 
-# 1. Data: 20 min of expert driving in each training world (never the held-out one).
-collect "$WORK/bags/env1_s1" --world env1 --minutes 20 --seed 1
-collect "$WORK/bags/env2_s2" --world env2 --minutes 20 --seed 2
-[ -f "$WORK/ds/manifest.json" ] || $BIN/monet-ros build-dataset "$WORK/bags/env1_s1" \
-    "$WORK/bags/env2_s2" --out "$WORK/ds" --hash stat --quiet
+# data: 20 min of expert driving in each training world, 12 min in each box world (seeds 3
+# and 4), and 12 min more in each with three times the perturbations (seeds 5, 6, 10, 8: the
+# expert labels the way back), 112 min in all (never a held-out or validation world: collect
+# refuses those); and 8 min of expert driving in `heldout`, whose frames only the h_d analysis
+# reads (ds_heldout, every frame in its train split, no run trains on it).
+if wants data && ! is_done data; then
+    t0=$(date +%s)
+    log "data: recording"
+    RW=tools/reference_worlds
+    collect "$B/env1_s1" --world env1 --minutes 20 --seed 1
+    collect "$B/env2_s2" --world env2 --minutes 20 --seed 2
+    collect "$B/env1b_s3" --world $RW/env1_boxes.yaml --minutes 12 --seed 3
+    collect "$B/env2b_s4" --world $RW/env2_boxes.yaml --minutes 12 --seed 4
+    for ws in env1:5 env2:6 env1:10 env2:8; do
+        collect "$B/${ws%:*}b_s${ws#*:}" --world "$RW/${ws%:*}_boxes.yaml" --minutes 12 \
+            --seed "${ws#*:}" -o expert.perturb_rate_hz=0.15
+    done
+    collect "$B/heldout_s9" --world heldout --minutes 8 --seed 9
+    dataset "$WORK/ds_heldout" "$B/heldout_s9" --val-fraction 0
+    mark_done data "$t0" "$WORK/ds_heldout/manifest.json"
+fi
+BASE_BAGS="$B/env1_s1 $B/env2_s2"
+BOX_BAGS="$BASE_BAGS $B/env1b_s3 $B/env2b_s4"
+STUDY_BAGS="$BOX_BAGS $B/env1b_s5 $B/env2b_s6"
+CA_BAGS="$STUDY_BAGS $B/env1b_s10 $B/env2b_s8"
 
-# 2. Train MoNet (paper architecture; a short CPU schedule instead of 650k steps at batch 512):
-#    2000 steps of a 3000-step cosine schedule on the first data set ...
-[ -f "$WORK/run/checkpoints/step_00002000.pt" ] || $BIN/monet-ros train \
-    --config config/train.yaml --data "$WORK/ds" --out "$WORK/run" --quiet \
-    -o batch_size=32 -o max_steps=3000 -o stop_step=2000 -o eval_every=250 \
-    -o checkpoint_every=250 -o val_batch_size=64 -o max_val_batches=24 \
-    -o schedule.kind=cosine -o schedule.warmup_steps=100 -o schedule.final_factor=0.1 \
-    -o threads=2 -o seed=0
-# ... then, because the first model drove every turn but hit every box (0/7 CA on heldout),
-#    12 more minutes per world with 14 boxes each, and 1500 more steps (schedule to 3500) on
-#    all four recordings.
-collect "$WORK/bags/env1b_s3" --world tools/reference_worlds/env1_boxes.yaml --minutes 12 --seed 3
-collect "$WORK/bags/env2b_s4" --world tools/reference_worlds/env2_boxes.yaml --minutes 12 --seed 4
-[ -f "$WORK/ds2/manifest.json" ] || $BIN/monet-ros build-dataset "$WORK/bags/env1_s1" \
-    "$WORK/bags/env2_s2" "$WORK/bags/env1b_s3" "$WORK/bags/env2b_s4" --out "$WORK/ds2" \
-    --hash stat --quiet
-if [ ! -f "$WORK/run2/checkpoints/last.pt" ]; then
-    mkdir -p "$WORK/run2" && cp "$WORK/run/metrics.csv" "$WORK/run2/"
-    $BIN/monet-ros train --data "$WORK/ds2" --out "$WORK/run2" --quiet \
-        --resume "$WORK/run/checkpoints/step_00002000.pt" -o max_steps=3500 -o stop_step=0
+# base: MoNet, paper architecture, on a short CPU schedule instead of 650k steps at batch 512:
+# 2000 steps of a 3000-step cosine schedule on the two expert drives; then (the first model
+# drove every turn but hit every box, CA 0/7 on heldout) 1500 more steps, the schedule
+# stretched to 3500, with the two box drives added.
+if wants base && ! is_done base; then
+    need data
+    t0=$(date +%s)
+    # shellcheck disable=SC2086  # the bag lists are meant to split into words
+    dataset "$W/ds_base" $BASE_BAGS
+    [ -f "$W/base/checkpoints/step_00002000.pt" ] || $BIN/monet-ros train \
+        --config config/train.yaml --data "$W/ds_base" --out "$W/base" --quiet \
+        -o batch_size=32 -o max_steps=3000 -o stop_step=2000 -o eval_every=250 \
+        -o checkpoint_every=250 -o val_batch_size=64 -o max_val_batches=24 \
+        -o schedule.kind=cosine -o schedule.warmup_steps=100 -o schedule.final_factor=0.1 \
+        -o threads=2 -o seed="$SEED"
+    # shellcheck disable=SC2086
+    dataset "$W/ds_box" $BOX_BAGS
+    if [ ! -f "$W/base2/checkpoints/last.pt" ]; then
+        mkdir -p "$W/base2" && cp "$W/base/metrics.csv" "$W/base2/"
+        $BIN/monet-ros train --data "$W/ds_box" --out "$W/base2" --quiet \
+            --resume "$W/base/checkpoints/step_00002000.pt" -o max_steps=3500 -o stop_step=0
+    fi
+    mark_done base "$t0" "$W/base2/checkpoints/last.pt"
+    rm -rf "$W/ds_base" "$W/ds_box"
 fi
 
-# 3. Fine-tune (issue 10; study/NOTES.md, "The reference recipe search"): the study's data,
-#    then four stages, each judged as the study judges its runs (held-out frames and the 35
-#    held-out scenarios; results under $WORK/results/<stage>/). Every stage first moves h_d's
-#    mean over 2000 training frames into control's bias (init_centre_latent: no action
-#    changes), then trains with LGC at 0.25 on all pairs labelled on batch-centred z_p and the
-#    tasks balanced, CA drawn more often. Stages 3 and 4 add DAgger drives: the previous
-#    stage drives the box worlds and the expert labels (docs/model.md, "DAgger recordings").
-#    About 3.5 more hours on this machine.
-CA_EXTRA=1 tools/build_study_data.sh "$WORK/study"
-S="$WORK/study"
-stage() {  # stage NAME DATA INIT STEPS CA_WEIGHT
-    local last="$WORK/stages/$1/monet-0/checkpoints/last.pt"
-    [ -f "$last" ] || $BIN/monet-ros study run --config study/reference/reference.yaml \
-        -o data="$2" -o heldout_data="$S/ds_heldout" -o train.init_checkpoint="$3" \
+# Fine-tunes (issue 10; study/NOTES.md, "The reference recipe search"), each judged as the study
+# judges its runs (results under $W/results/<stage>/). Every stage first moves h_d's mean over
+# 2000 training frames into control's bias (init_centre_latent: no action changes), then trains
+# with LGC at 0.25 on all pairs labelled on batch-centred z_p and the tasks balanced, CA drawn
+# more often.
+ft_stage() {  # ft_stage NAME PREVIOUS DATA STEPS CA_WEIGHT BAGS...
+    local name=$1 prev=$2 data=$3 steps=$4 ca=$5 from last t0
+    shift 5
+    wants "$name" && ! is_done "$name" || return 0
+    need "$prev"
+    t0=$(date +%s)
+    from=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$prev")")
+    dataset "$data" "$@"
+    last="$W/stages/$name/monet-$SEED/checkpoints/last.pt"
+    [ -f "$W/results/$name/monet-$SEED/result.json" ] || $BIN/monet-ros study run \
+        --config study/reference/reference.yaml -o "seeds=[$SEED]" \
+        -o data="$data" -o heldout_data="$WORK/ds_heldout" -o train.init_checkpoint="$from" \
         -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
         -o train.loss.pairing=all -o train.loss.pair_features=centred \
-        -o train.max_steps="$4" -o train.data.task_weights.CA="$5" -o train.eval_every=250 \
-        -o train.checkpoint_every=500 -o train.keep_checkpoints=2 \
-        -o results_dir="$WORK/results/$1" -o runs_dir="$WORK/stages/$1"
-    STAGE="$last"
+        -o train.max_steps="$steps" -o train.data.task_weights.CA="$ca" \
+        -o train.eval_every=250 -o train.checkpoint_every=500 -o train.keep_checkpoints=2 \
+        -o results_dir="$W/results/$name" -o runs_dir="$W/stages/$name"
+    mark_done "$name" "$t0" "$last" "$from"
+    rm -rf "$data"
 }
-dagger() {  # dagger DRIVER SEED1 SEED2: 12 min per box world, the expert labelling
-    local world seed
-    for world in env1_boxes:$2 env2_boxes:$3; do
+dagger() {  # dagger NAME STAGE SEED1 SEED2: the stage drives 12 min per box world, the expert labels
+    local name=$1 driver t0 world seed
+    wants "$name" && ! is_done "$name" || return 0
+    need "$2"
+    t0=$(date +%s)
+    driver=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$2")")
+    for world in env1_boxes:$3 env2_boxes:$4; do
         seed=${world#*:}; world=${world%:*}
-        collect "$S/bags/dagger_${world}_s$seed" --world "tools/reference_worlds/$world.yaml" \
-            --minutes 12 --seed "$seed" -o driver="$1" -o expert.perturb_rate_hz=0 \
+        collect "$W/bags/dagger_${world}_s$seed" --world "tools/reference_worlds/$world.yaml" \
+            --minutes 12 --seed "$seed" -o driver="$driver" -o expert.perturb_rate_hz=0 \
             -o expert.steering_noise_std=0 -o expert.throttle_noise_std=0
     done
+    mark_done "$name" "$t0" "$W/bags/dagger_${world}_s$seed/metadata.yaml" "$driver"
 }
-B="$S/bags"
-CA_BAGS="$B/env1_s1 $B/env2_s2 $B/env1b_s3 $B/env2b_s4 $B/env1b_s5 $B/env2b_s6"
-CA_BAGS="$CA_BAGS $B/env1b_s10 $B/env2b_s8"
-stage stage1 "$S/ds" "$WORK/run2/checkpoints/last.pt" 2500 2
-stage stage2 "$S/ds_ca" "$STAGE" 1500 3
-dagger "$STAGE" 21 22
-D1="$B/dagger_env1_boxes_s21 $B/dagger_env2_boxes_s22"
-# shellcheck disable=SC2086  # the bag lists are meant to split into words
-[ -f "$S/ds_dagger/manifest.json" ] || $BIN/monet-ros build-dataset $CA_BAGS $D1 \
-    --out "$S/ds_dagger" --hash stat --quiet
-stage stage3 "$S/ds_dagger" "$STAGE" 1500 3
-dagger "$STAGE" 23 24
-D2="$B/dagger_env1_boxes_s23 $B/dagger_env2_boxes_s24"
+# Stage 1: 2,500 steps, CA 2x, the study's data; stage 2: 1,500 steps, CA 3x, two more
+# perturbed box drives; stages 3 and 4: 1,500 steps, CA 3x, with DAgger drives of the stage
+# before (docs/model.md, "DAgger recordings").
+D1="$W/bags/dagger_env1_boxes_s21 $W/bags/dagger_env2_boxes_s22"
+D2="$W/bags/dagger_env1_boxes_s23 $W/bags/dagger_env2_boxes_s24"
 # shellcheck disable=SC2086
-[ -f "$S/ds_dagger2/manifest.json" ] || $BIN/monet-ros build-dataset $CA_BAGS $D1 $D2 \
-    --out "$S/ds_dagger2" --hash stat --quiet
-stage stage4 "$S/ds_dagger2" "$STAGE" 1500 3
+{
+    ft_stage stage1 base "$W/ds_stage1" 2500 2 $STUDY_BAGS
+    ft_stage stage2 stage1 "$W/ds_stage2" 1500 3 $CA_BAGS
+    dagger dagger1 stage2 21 22
+    ft_stage stage3 dagger1 "$W/ds_stage3" 1500 3 $CA_BAGS $D1
+    dagger dagger2 stage3 23 24
+    ft_stage stage4 dagger2 "$W/ds_stage4" 1500 3 $CA_BAGS $D1 $D2
+}
 
-# 4. Ship the last stage without optimizer state, and its ONNX export. (Moving h_d's mean once
-#    more, tools/probe_latent_mean.py --write, would lift the held-out score from 1.314 to 1.319
-#    but bring LT and RT closer: row gap 0.058 -> 0.036. So the stage ships as it trained.)
-$BIN/python - "$STAGE" "$REF/monet_ref.pt" <<'PY'
+# ship: the last stage without optimizer state (recording the SHA-256 of the checkpoint it was
+# stripped from), its ONNX export, and the decoder fitted on the latent decisions of 10,000
+# validation frames (evenly spread), bound to the shipped checkpoint.
+if wants ship && ! is_done ship; then
+    need stage4
+    t0=$(date +%s)
+    OUT=$REF
+    [ "$SEED" = 0 ] || OUT="$W/reference"
+    mkdir -p "$OUT"
+    LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file stage4)")
+    $BIN/python - "$LAST" "$OUT/monet_ref.pt" <<'PY'
 import sys
+from monet_ros.hashing import file_sha256
 from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint, strip_training_state
-save_checkpoint(strip_training_state(load_checkpoint(sys.argv[1])), sys.argv[2])
+ckpt = strip_training_state(load_checkpoint(sys.argv[1]))
+ckpt['source_checkpoint_sha256'] = file_sha256(sys.argv[1])
+save_checkpoint(ckpt, sys.argv[2])
 PY
-$BIN/monet-ros export-onnx "$REF/monet_ref.pt" --out "$REF/monet_ref.onnx"
-
-# 5. Decoder: latent decisions of 10,000 validation frames (evenly spread) with their labels.
-$BIN/monet-ros extract-features "$REF/monet_ref.pt" --data "$S/ds_dagger2" --split val \
-    --limit 10000 --out "$WORK/val_features.npz" --threads 2
-$BIN/monet-ros fit-decoder --features "$WORK/val_features.npz" --checkpoint "$REF/monet_ref.pt" \
-    --out "$REF/decoder.json" --seed 0
-cp "$WORK/stages/stage4/monet-0/metrics.csv" "$REF/metrics.csv"
-cp "$WORK/stages/stage4/monet-0/config.yaml" "$REF/train_config.yaml"
-(cd "$REF" && sha256sum monet_ref.pt monet_ref.onnx decoder.json > SHA256SUMS)
-cat "$REF/SHA256SUMS"
+    $BIN/monet-ros export-onnx "$OUT/monet_ref.pt" --out "$OUT/monet_ref.onnx"
+    # shellcheck disable=SC2086
+    dataset "$W/ds_stage4" $CA_BAGS $D1 $D2
+    $BIN/monet-ros extract-features "$OUT/monet_ref.pt" --data "$W/ds_stage4" --split val \
+        --limit 10000 --out "$W/val_features.npz" --threads 2
+    $BIN/monet-ros fit-decoder --features "$W/val_features.npz" \
+        --checkpoint "$OUT/monet_ref.pt" --out "$OUT/decoder.json" --seed 0
+    cp "$W/stages/stage4/monet-$SEED/metrics.csv" "$OUT/metrics.csv"
+    cp "$W/stages/stage4/monet-$SEED/config.yaml" "$OUT/train_config.yaml"
+    (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx decoder.json > SHA256SUMS)
+    cat "$OUT/SHA256SUMS"
+    mark_done ship "$t0" "$OUT/monet_ref.pt" "$LAST"
+    rm -rf "$W/ds_stage4"
+fi
