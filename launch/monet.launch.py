@@ -1,7 +1,11 @@
 """``ros2 launch monet_ros monet.launch.py mode:=sim|robot|replay [bag:=PATH] [namespace:=NS]``.
 
-The same node set as ``monet-ros up`` (monet_ros.bringup.MODES), one process per node, each with
-its config/<name>.yaml from the package share folder. Replay mode has no serial bridge.
+The same plan as ``monet-ros up`` (monet_ros.bringup.specs.stack_plan, read from the one stack
+description in bringup/stack.py): the same nodes, params files, mode settings, locked
+parameters, remaps and refusals, one process per node, each with its config/<name>.yaml from
+the package share folder. Replay mode has no serial bridge. overlay:=, camera_topic:=,
+scan_topic:=, odom_topic:= and goal:= are up's --overlay, --camera-topic, --scan-topic,
+--odom-topic and --goal.
 pose and topology_map read only map files: sim mode exports the sim's world (its config) into a
 temporary folder, as ``monet-ros up sim`` does, and so does replay for a ``monet-ros collect``
 bag; the folder is removed when the launch shuts down. map_file:= and graph_file:= are for
@@ -22,11 +26,14 @@ from launch.event_handlers import OnShutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from monet_ros.bringup import (BRIDGE_NODE, BRIDGE_REMAP, check_robot_maps, in_namespace,
-                               mode_nodes, MODE_PARAMS, MODES, namespaced_params_file,
-                               replay_setup, ros_namespace, sim_map_params)
+from monet_ros.bringup.params import TOPIC_OPTIONS
+from monet_ros.bringup.specs import stack_plan
+from monet_ros.bringup.stack import MODES
 
 _TRUE = ('true', '1', 'yes', 'on')
+# The launch arguments, each read once (generate_launch_description declares them).
+_ARGUMENTS = ('mode', 'bag', 'namespace', 'hybrid', 'foxglove', 'map_file', 'graph_file',
+              'overlay', 'camera_topic', 'scan_topic', 'odom_topic', 'goal')
 
 
 def _nodes(context):
@@ -43,88 +50,55 @@ def _nodes(context):
 
 
 def _mode_nodes(context, map_dir):
-    mode = LaunchConfiguration('mode').perform(context)
+    """Plan the mode as ``monet-ros up`` does (bringup.stack_plan): one Node action a node."""
+    arg = {name: LaunchConfiguration(name).perform(context) for name in _ARGUMENTS}
+    mode = arg['mode']
     if mode not in MODES:
         raise RuntimeError(f'mode:={mode} is not one of {sorted(MODES)}')
-    share = get_package_share_directory('monet_ros')
-    bag = LaunchConfiguration('bag').perform(context)
-    try:
-        namespace = ros_namespace(LaunchConfiguration('namespace').perform(context))
-    except ValueError as exc:
-        raise RuntimeError(str(exc).replace('--namespace', 'namespace:=', 1)) from None
-    # The mode's own safety settings, as `monet-ros up` applies them (bringup.MODE_PARAMS): in
-    # sim the bridge drives the sim's virtual Arduino on its pty, never a real port.
-    cfg_dir = os.path.join(share, 'config')
-    hybrid = LaunchConfiguration('hybrid').perform(context).strip().lower() in _TRUE
-    foxglove = LaunchConfiguration('foxglove').perform(context).strip().lower() in _TRUE
-    try:
-        names = mode_nodes(mode, hybrid=hybrid, foxglove=foxglove)
-    except ValueError as exc:
-        raise RuntimeError(str(exc).replace('--hybrid', 'hybrid:=true', 1)) from None
-    overrides = {node: dict(values) for node, values in MODE_PARAMS[mode].items()}
-    bridge = overrides.get('serial_bridge', {})
-    if bridge.get('port_topic'):
-        # The sim announces its port in its namespace; the bridge looks for it there.
-        bridge['port_topic'] = in_namespace(bridge['port_topic'], namespace)
-    given = {}
+    cfg_dir = os.path.join(get_package_share_directory('monet_ros'), 'config')
+    params = {}
     for node, key in (('pose', 'map_file'), ('topology_map', 'graph_file')):
-        value = LaunchConfiguration(key).perform(context)
-        if value:
-            given.setdefault(node, {})[key] = value
-    actions = []
-    if mode == 'sim':
-        # As `monet-ros up sim`: the car nodes run on the world the sim simulates, never on
-        # another map (bringup.LOCKED).
-        if given:
-            raise RuntimeError('mode:=sim exports the simulated world as the map and road graph '
-                               "(the sim's world, seed, obstacle_count); map_file:= and "
-                               'graph_file:= are for mode:=robot and mode:=replay')
-        try:
-            exported = sim_map_params(map_dir, cfg_dir=cfg_dir)
-        except ValueError as exc:
-            raise RuntimeError(str(exc)) from None
-        for node, values in exported.items():
-            overrides.setdefault(node, {}).update(values)
-    if mode == 'robot':
-        for node, values in given.items():
-            overrides.setdefault(node, {}).update(values)
-        try:
-            check_robot_maps(overrides, None, cfg_dir=cfg_dir)
-        except ValueError as exc:
-            raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
-    if mode == 'replay':
-        if not bag:
-            raise RuntimeError('mode:=replay needs bag:=PATH')
-        # The same plan as `monet-ros up replay BAG`: the bag's topics, /clock, use_sim_time,
-        # and the recorded world's map files for a collect bag.
-        try:
-            setup = replay_setup(bag, params=given, cfg_dir=cfg_dir, map_dir=map_dir,
-                                 namespace=namespace)
-        except ValueError as exc:
-            raise RuntimeError(f'{exc} (launch arguments map_file:=, graph_file:=)') from None
-        for line in setup.notes:
-            print(f'monet.launch.py: {line}')
-        names = mode_nodes(mode, foxglove=foxglove, nodes=setup.nodes)
-        for node, values in setup.params.items():
-            overrides.setdefault(node, {}).update(values)
-    for name in names:
-        config = os.path.join(cfg_dir, f'{name}.yaml')
-        if namespace is not None:
-            # A params file section names the node in full (/car1/camera): a copy under the
-            # namespace. The dicts below are written for the node's full name by launch_ros.
-            config = str(namespaced_params_file(config, namespace,
-                                                os.path.join(map_dir, 'params')))
-        parameters = [config]
-        if name in overrides:
-            parameters.append(overrides[name])
-        # hybrid: the bridge drives the arbiter's output (bringup.BRIDGE_REMAP), and pose takes
-        # its motion hint from that command too (docs/control.md).
-        remap = BRIDGE_REMAP[1].split(':=')
-        remappings = [tuple(remap)] if hybrid and name in (BRIDGE_NODE, 'pose') else []
-        actions.append(Node(package='monet_ros', executable=name, name=name, output='screen',
-                            namespace=namespace, parameters=parameters,
-                            remappings=remappings))
-    return actions
+        if arg[key]:
+            params.setdefault(node, {})[key] = arg[key]
+    topics = {key: arg[key] or None for key in TOPIC_OPTIONS}
+    try:
+        plan = stack_plan(mode, params=params, overlay=arg['overlay'].split() or None,
+                          bag=arg['bag'] or None, goal=_goal(arg['goal']),
+                          namespace=arg['namespace'], map_dir=map_dir,
+                          params_dir=os.path.join(map_dir, 'params'),
+                          hybrid=arg['hybrid'].strip().lower() in _TRUE,
+                          foxglove=arg['foxglove'].strip().lower() in _TRUE,
+                          cfg_dir=cfg_dir, **topics)
+    except ValueError as exc:
+        raise RuntimeError(_launch_words(str(exc))) from None
+    for line in plan.notes:
+        print(f'monet.launch.py: {line}')
+    return [Node(package='monet_ros', executable=node.name, name=node.name, output='screen',
+                 namespace=node.namespace, parameters=[*node.params_files, node.values],
+                 remappings=list(node.remaps), additional_env=dict(plan.env))
+            for node in plan.nodes]
+
+
+def _goal(text):
+    """``goal:=X,Y`` (replay) -> (x, y), or None when empty."""
+    if not text.strip():
+        return None
+    try:
+        x, y = (float(v) for v in text.split(','))
+    except ValueError:
+        raise RuntimeError(f'goal:={text}: expected X,Y in metres') from None
+    return x, y
+
+
+def _launch_words(text):
+    """Say a refusal in the launch file's words (name:=value) rather than up's (--name)."""
+    for option, argument in (('--hybrid', 'hybrid:=true'), ('--namespace', 'namespace:='),
+                             ('--camera-topic', 'camera_topic:='),
+                             ('--scan-topic', 'scan_topic:='), ('--odom-topic', 'odom_topic:='),
+                             ('--param ', ''), ('--overlay', 'overlay:='), ('--goal', 'goal:='),
+                             ('a BAG argument', 'bag:=PATH')):
+        text = text.replace(option, argument)
+    return text
 
 
 def generate_launch_description():
@@ -148,5 +122,19 @@ def generate_launch_description():
         DeclareLaunchArgument('graph_file', default_value='',
                               description="topology_map's road graph: a nav2_route GeoJSON "
                                           '(robot, replay)'),
+        DeclareLaunchArgument('overlay', default_value='',
+                              description='params files over config/<node>.yaml, separated by '
+                                          'spaces, a later one winning (e.g. the share '
+                                          "folder's config/realsense_d435i.yaml)"),
+        DeclareLaunchArgument('camera_topic', default_value='',
+                              description="robot: the camera driver's image topic; replay: "
+                                          "the bag's camera stream, when it has several"),
+        DeclareLaunchArgument('scan_topic', default_value='',
+                              description='robot, replay: the LaserScan topic, when not /scan'),
+        DeclareLaunchArgument('odom_topic', default_value='',
+                              description='robot, replay: wheel odometry for pose (none: '
+                                          'play none)'),
+        DeclareLaunchArgument('goal', default_value='',
+                              description='replay: X,Y route goal in metres'),
         OpaqueFunction(function=_nodes),
     ])

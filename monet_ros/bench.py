@@ -842,22 +842,20 @@ def stack_figures(segments, *, window_s=STACK_WINDOW_S):
 class _Stack:
     """The stack's node processes: each in its own process group, all stopped on exit."""
 
-    def __init__(self, names, params, env, folder):
-        self.names, self.params, self.env, self.folder = names, params, env, folder
+    def __init__(self, plans, env, folder):
+        self.plans, self.env, self.folder = plans, env, folder
+        self.names = tuple(plan.name for plan in plans)
         self.procs = {}
         self._logs = []
 
     def __enter__(self):
         try:
-            for name in self.names:
-                cmd = [sys.executable, '-m', f'monet_ros.nodes.{name}', '--ros-args']
-                for key, value in self.params.get(name, {}).items():
-                    cmd += ['-p', f'{key}:={bringup.param_text(value)}']
-                log = open(self.folder / f'{name}.log', 'w', encoding='utf-8')
+            for plan in self.plans:
+                log = open(self.folder / f'{plan.name}.log', 'w', encoding='utf-8')
                 self._logs.append(log)
-                self.procs[name] = subprocess.Popen(cmd, env=self.env, stdout=log,
-                                                    stderr=subprocess.STDOUT,
-                                                    start_new_session=True)
+                self.procs[plan.name] = subprocess.Popen(plan.command(), env=self.env,
+                                                         stdout=log, stderr=subprocess.STDOUT,
+                                                         start_new_session=True)
         except BaseException:
             self.stop()
             raise
@@ -949,24 +947,23 @@ def run_stack(variant, settings, folder, *, log=None):
     Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
     'nodes'}, the input of ``variant_figures``.
     """
-    from monet_ros.sim.cli_export_map import export_world
-    from monet_ros.sim.world import load_world
+    from monet_ros.bringup.specs import node_plans
     log = log or (lambda text: None)
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     config = bringup.config_dir()
     names = stack_node_names(settings.stack_nodes, settings.stack_camera)
-    maps = export_world(settings.stack_world, folder / 'maps', seed=settings.seed)
     camera = 'camera' if settings.stack_camera == 'node' else 'sim'
     trace = {'camera': folder / f'{camera}.trace', 'monet': folder / 'monet.trace',
              'serial_bridge': folder / 'serial_bridge.trace'}
+    # What `up sim` runs (bringup.specs.node_plans: config files, the sim's virtual Arduino on
+    # its pty, the sim world as map files, pose at the spawn), with the bench's traces; the
+    # camera node, when it plays the frames, is planned as the car runs it (robot mode).
     params = {
-        'sim': {'world': settings.stack_world, 'seed': settings.seed, 'bridge': True,
+        'sim': {'world': settings.stack_world, 'seed': settings.seed,
                 'publish_localization': 'pose' not in names},
-        'topology_map': {'graph_file': str(maps.graph_file)},
         'monet': {'trace_file': str(trace['monet'])},
-        'serial_bridge': {'port_topic': '/sim/serial_port', 'require_pty': True,
-                          'arm_on_start': True, 'trace_file': str(trace['serial_bridge'])},
+        'serial_bridge': {'trace_file': str(trace['serial_bridge'])},
     }
     if camera == 'camera':
         params['sim']['publish_camera'] = False
@@ -977,17 +974,20 @@ def run_stack(variant, settings, folder, *, log=None):
     else:
         params['sim'].update({'camera_rate_hz': settings.stack_rate_hz,
                               'trace_file': str(trace['camera'])})
-    if 'pose' in names:
-        x, y, yaw = (float(v) for v in load_world(settings.stack_world,
-                                                  seed=settings.seed).spawn_pose('start'))
-        params['pose'] = {'map_file': str(maps.map_file), 'use_initial_pose': True,
-                          'initial_x': x, 'initial_y': y, 'initial_yaw': yaw}
     for node, values in variant.params().items():
         params[node].update(values)
+    sim_params = {node: values for node, values in params.items() if node != 'camera'}
+    plans = node_plans('sim', params=sim_params, nodes=names, map_dir=folder / 'maps')
+    if camera == 'camera':
+        plans[1:1] = node_plans('robot', params={'camera': params['camera']},
+                                nodes=('camera',))
+    if tuple(plan.name for plan in plans) != names:
+        raise RuntimeError(f'bench: the stack description plans {[p.name for p in plans]} '
+                           f'for {names}')
     env = stack_environment(variant, config)
     log(f'bench: stack {variant.key}: {", ".join(names)} on ROS_DOMAIN_ID='
         f'{env["ROS_DOMAIN_ID"]}')
-    with _Stack(names, params, env, folder) as stack:
+    with _Stack(plans, env, folder) as stack:
         def check(when):
             ended = stack.ended()
             if ended is not None:

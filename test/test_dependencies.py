@@ -21,6 +21,8 @@ import pathlib
 
 import pytest
 
+from monet_ros.bringup import stack
+
 ROOT = 'monet_ros'
 PKG = pathlib.Path(__file__).resolve().parents[1] / ROOT
 # Bottom to top. Foundation modules (plain helpers with no project imports) sit below all.
@@ -40,8 +42,7 @@ LAYER_OF = {name: k for k, names in enumerate(LAYERS) for name in names}
 PEER_EDGES = {('demo', 'bringup'), ('cli', 'bringup'), ('cli', 'demo'), ('cli', 'study'),
               ('cli', 'bench'), ('cli', 'nodes'), ('bench', 'bringup')}
 # The car's own nodes never import the simulator: a world reaches them as map files.
-CAR_NODES = ('pose', 'topology_map', 'monet', 'interpreter', 'serial_bridge', 'camera',
-             'record', 'replay', 'controller', 'arbiter', 'foxglove_server')
+CAR_NODES = stack.CAR_NODES
 # Dynamic imports whose module the checker cannot tell statically:
 # (file, enclosing function, module-name expression) -> why it is not a hidden project edge.
 DYNAMIC_ALLOWED = {

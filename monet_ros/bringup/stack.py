@@ -28,6 +28,15 @@ FOXGLOVE_NODE = 'foxglove_server'
 # Every node `up` can start, in any mode and with any option.
 ALL_NODES = tuple(sorted({n for names in MODES.values() for n in names}
                          | set(HYBRID_NODES) | {FOXGLOVE_NODE}))
+# Nodes `up` never starts, run by hand (`ros2 run monet_ros record`).
+HAND_NODES = ('record',)
+# Every node of the package: each is monet_ros/nodes/<name>.py with a console script <name>
+# (setup.py; test_launch_plan.py checks the two agree).
+NODES = tuple(sorted(set(ALL_NODES) | set(HAND_NODES)))
+# The simulator's own nodes; every other node runs on the car and never imports the simulator
+# (test_dependencies.py).
+SIM_NODES = ('sim',)
+CAR_NODES = tuple(n for n in NODES if n not in SIM_NODES)
 
 
 def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None):

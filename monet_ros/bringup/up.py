@@ -70,15 +70,12 @@ import sys
 import tempfile
 
 from monet_ros.bringup.domain import look_for_stack, stack_found, take_domain
-from monet_ros.bringup.inputs import robot_setup
-from monet_ros.bringup.maps import check_robot_maps
 from monet_ros.bringup.namespaces import ros_namespace
-from monet_ros.bringup.params import parse_param, TOPIC_OPTIONS, UP_SECTION, up_settings
+from monet_ros.bringup.params import parse_param, TOPIC_OPTIONS
 from monet_ros.bringup.processes import (folder_reaper, release_reaper, ros_environment,
                                          stop_on_signals, stop_reason, stop_requested, StopSignal,
                                          Supervisor)
-from monet_ros.bringup.replay_plan import replay_setup
-from monet_ros.bringup.specs import node_specs
+from monet_ros.bringup.specs import NodeSpec, stack_plan
 from monet_ros.bringup.stack import mode_nodes, MODES
 from monet_ros.bringup.summary import finish_run, start_summary
 
@@ -205,36 +202,15 @@ def _checked_run(args, map_dir, temporary, params_dir, env, held):
             # domain is searched for any other stack while the map files are written.
             held['lock'] = take_domain(env, namespace)
             held['check'] = look_for_stack(env, namespace)
-        nodes, remaps, notes = None, [], []
         topics = {key: getattr(args, key, None) for key in TOPIC_OPTIONS}
-        if args.mode == 'replay':
-            if not args.bag:
-                raise ValueError('replay mode needs a BAG argument')
-            if not os.path.exists(args.bag):
-                raise ValueError(f'{args.bag}: no such bag')
-            setup = replay_setup(args.bag, goal=args.goal, params=params, overlay=args.overlay,
-                                 map_dir=map_dir, namespace=namespace, **topics)
-            params, nodes, notes = setup.params, setup.nodes, setup.notes
-            env.update(setup.env)
-        elif args.bag or args.goal:
-            raise ValueError(f'BAG and --goal only make sense in replay mode, not {args.mode}')
-        elif args.mode == 'robot':
-            setup = robot_setup(params, args.overlay, namespace=namespace, **topics)
-            params, nodes, remaps, notes = setup.params, setup.nodes, setup.remaps, setup.notes
-        else:
-            given = [TOPIC_OPTIONS[key] for key, value in topics.items() if value is not None]
-            given += [f"the overlay's {UP_SECTION}.{key}" for key in up_settings(args.overlay)]
-            if given:
-                raise ValueError(f'{", ".join(given)}: name the drivers\' topics (up robot) or '
-                                 f"the bag's (up replay); up {args.mode} runs its own")
-        for line in notes:
+        plan = stack_plan(args.mode, params=params, overlay=args.overlay, bag=args.bag,
+                          goal=args.goal, namespace=namespace, map_dir=map_dir,
+                          params_dir=params_dir, hybrid=hybrid, foxglove=foxglove, **topics)
+        env.update(plan.env)
+        for line in plan.notes:
             print(f'monet-ros up: {line}', file=sys.stderr if line.startswith('warning')
                   else sys.stdout, flush=True)
-        specs = node_specs(args.mode, params=params, overlay=args.overlay, nodes=nodes,
-                           map_dir=map_dir, namespace=namespace, params_dir=params_dir,
-                           hybrid=hybrid, foxglove=foxglove, remaps=remaps)
-        if args.mode == 'robot':
-            check_robot_maps(params, args.overlay)
+        specs = [NodeSpec(name=p.name, cmd=p.command(), finite=p.finite) for p in plan.nodes]
         if held.get('check') is not None:
             stack_found(held['check'], env, namespace)
         if stop_requested():
