@@ -33,7 +33,8 @@ from monet_ros.hashing import file_sha256
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.episode import EpisodeConfig, SimCar
 from monet_ros.sim.expert import Expert, ExpertConfig
-from monet_ros.sim.world import load_world, WORLDS_DIR
+from monet_ros.sim.world import (
+    COLLECT_ALLOWED_EVALUATION_WORLDS, EVALUATION_WORLDS, load_world, WorldError, WORLDS_DIR)
 
 RECORDING_FILE = 'collect.yaml'
 BOOL = 'std_msgs/msg/Bool'
@@ -302,6 +303,7 @@ def collect(cfg, out, *, log=None):
     out = pathlib.Path(out)
     world_seed = cfg.seed if cfg.world_seed is None else cfg.world_seed
     world = load_world(cfg.world, world_seed)
+    refuse_evaluation_world(cfg.world, world)
     spawns = [world.spawn_pose(name) for name in sorted(world.spawns)]
     if not spawns:
         raise RouteError(f'world {world.name!r} has no spawn poses')
@@ -441,14 +443,52 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
     return 'time'
 
 
-def _world_file(name_or_path):
+def _world_path(name_or_path):
     # As load_world resolves it: the recording names the exact description it was driven in.
     text = str(name_or_path)
     path = pathlib.Path(text)
     if not (text.endswith(('.yaml', '.yml')) or '/' in text):
         path = WORLDS_DIR / f'{text}.yaml'
+    return path
+
+
+def _world_file(name_or_path):
+    path = _world_path(name_or_path)
     return {'file': str(path.resolve()),
             'sha256': file_sha256(path)}
+
+
+def _layout(world):
+    """Return the corridors of a world as a set of (start, end, width), whatever their names."""
+    return {(tuple(round(float(v), 6) for v in c.start), tuple(round(float(v), 6) for v in c.end),
+             round(float(c.width), 6)) for c in world.description.corridors}
+
+
+def refuse_evaluation_world(name_or_path, world):
+    """Raise WorldError (one line) if ``world`` is an evaluation world collect must not record.
+
+    The evaluation worlds are world.EVALUATION_WORLDS less COLLECT_ALLOWED_EVALUATION_WORLDS
+    (heldout: held-out frames for the study's analysis, no run trains on them). A world is one
+    of them by name, by file, or by layout: a copy with another name or other boxes (as
+    tools/reference_worlds copies env1 and env2) is refused too.
+    """
+    path = _world_path(name_or_path).resolve()
+    layout = None
+    for name in EVALUATION_WORLDS:
+        if name in COLLECT_ALLOWED_EVALUATION_WORLDS:
+            continue
+        shipped = WORLDS_DIR / f'{name}.yaml'
+        same = world.name == name or path == shipped.resolve()
+        copy = False
+        if not same and shipped.exists():
+            layout = _layout(world) if layout is None else layout
+            copy = _layout(load_world(shipped)) == layout
+        if same or copy:
+            what = ('an evaluation world' if str(name_or_path) == name
+                    else f'{"a copy of " if copy else ""}the evaluation world {name!r}')
+            raise WorldError(f'world {str(name_or_path)!r} is {what} (EVALUATION_WORLDS in '
+                             f'monet_ros/sim/world.py), never recorded for training; collect '
+                             f'in env1, env2 or another training world')
 
 
 def write_recording_file(out, cfg, world, world_seed, summary):

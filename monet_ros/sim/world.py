@@ -45,6 +45,17 @@ from monet_ros.sim.geometry import BOX, Footprint, WALL
 WORLDS_DIR = pathlib.Path(__file__).resolve().parent / 'worlds'
 _TOL = 1e-6
 
+# The shipped worlds that are only ever driven to be judged, never to train: heldout and heldout2
+# (held-out test worlds: heldout2 is run once per candidate, at the end) and val1 (the validation
+# world recipe choices are tuned on). `monet-ros collect` refuses to record them (in any copy of
+# their layout) except those named in COLLECT_ALLOWED_EVALUATION_WORLDS, with the reason.
+EVALUATION_WORLDS = ('heldout', 'heldout2', 'val1')
+COLLECT_ALLOWED_EVALUATION_WORLDS = {
+    # tools/build_study_data.sh records it into ds_heldout: the held-out frames the study judges
+    # task specificity on; no run trains on them (study/study.yaml heldout_data).
+    'heldout': 'held-out frames for the task-specificity analysis only',
+}
+
 # The most cells an occupancy grid of a world may have: 2**24 (16.8 M cells, 16 MiB of int8, a
 # 204.8 m square at 0.05 m). The largest shipped world, env2 (88 x 35 m), is 1780 x 720 = 1.28 M
 # cells at 0.05 m, so the bound leaves it 13x room. What a grid costs downstream sets the limit:
