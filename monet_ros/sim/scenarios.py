@@ -216,8 +216,12 @@ def build_scenario(spec, base_world, *, where=None):
         x, y, yaw_deg = spec.start
         start = np.array([x, y, np.deg2rad(yaw_deg)], dtype=float)
     boxes = [_obstacle_box(ob) for ob in spec.obstacles]
+    # A scenario's boxes must lie in the corridors; the world's seeded boxes are in the way only
+    # where the scenario keeps them (otherwise a seed whose random box stands where a scenario
+    # places its own made that scenario unbuildable: 9 of heldout's seeds 0-39).
+    walls = base_world if spec.keep_world_boxes else with_boxes(base_world, [])
     for k, box in enumerate(boxes):
-        if not np.all(base_world.is_free(box.corners())):
+        if not np.all(walls.is_free(box.corners())):
             raise ScenarioError(f'{where}: obstacle {k} at ({box.x}, {box.y}) is not wholly '
                                 f'inside the corridors')
     world = with_boxes(base_world, (list(base_world.boxes) if spec.keep_world_boxes else [])
