@@ -12,7 +12,7 @@ import sys
 SUBCOMMANDS = {
     'bench-model': ('monet_ros.model.profile',
                     'Benchmark the MoNet variants: parameters, FLOPs, latency'),
-    'bench': ('monet_ros.bench',
+    'bench': ('monet_ros.bench.cli',
               'Time the onboard pieces (model backends incl. int8, localisation, map, decoder, '
               'replay) beside their baselines; table + JSON'),
     'fit-decoder': ('monet_ros.interpret.cli_fit_decoder',

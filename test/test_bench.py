@@ -70,7 +70,7 @@ def test_a_section_is_one_entry_in_sections(monkeypatch):
                          bench.row('b', 'b', runs['b'], ratios={'a': bench.ratio(runs['a'],
                                                                                  runs['b'])})]}
 
-    monkeypatch.setattr(bench, 'SECTIONS', bench.SECTIONS + (('other', other_section),))
+    monkeypatch.setattr(bench.cli, 'SECTIONS', bench.SECTIONS + (('other', other_section),))
     settings = bench.BenchSettings(repeats=3, frames=4, warmup=1, sections=('other',))
     result = bench.benchmark(settings)
     assert [s['name'] for s in result['sections']] == ['other']

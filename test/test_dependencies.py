@@ -50,7 +50,7 @@ DYNAMIC_ALLOWED = {
         'a SUBCOMMANDS module; test_cli_subcommands_follow_the_layering checks each',
     ('monet_ros/cli.py', 'main', 'args._module'):
         'the chosen SUBCOMMANDS module (set by build_parser); checked as above',
-    ('monet_ros/bench.py', 'versions', 'module'):
+    ('monet_ros/bench/harness.py', 'versions', 'module'):
         'third-party libraries (torch, onnxruntime, ...) from a literal tuple, for __version__',
     ('monet_ros/nodes/replay.py', 'message_class', "f'{parts[0]}.{parts[1]}'"):
         "a bag's ROS message package (pkg/msg/Name), never a monet_ros module",

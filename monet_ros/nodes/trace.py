@@ -3,7 +3,7 @@
 A node given a ``trace_file`` appends one line per event: ``<event> <stamp_ns> <t_ns>``, where
 ``stamp_ns`` is the camera frame's header stamp (the key that follows a frame from the camera
 to the serial write) and ``t_ns`` is ``time.monotonic_ns()``, CLOCK_MONOTONIC: one clock for
-every process on the machine. monet_ros/bench.py (``read_trace``) reads the files back.
+every process on the machine. monet_ros/bench/stack.py (``read_trace``) reads the files back.
 Events: sim/camera ``due``, ``publish``; monet ``receive``, ``command`` and the refusals
 (``stale``, ``no_map``, ``rejected``, ``invalid``); serial_bridge ``receive``, ``write``.
 

@@ -1,0 +1,564 @@
+"""The stack section: the real nodes over DDS on loopback, per variant of the levers.
+
+What runs is the one stack description (bringup.specs.node_plans, as ``up sim``); the
+nodes' traces give per-hop latencies and frame counts, /proc their CPU.
+"""
+import dataclasses
+import math
+import os
+import pathlib
+import random
+import signal
+import subprocess
+import tempfile
+import time
+import typing
+
+import numpy as np
+
+from monet_ros import bringup
+from monet_ros.bench.harness import interleaved, ratio, row, summarise
+
+
+# ----- the stack over DDS ----------------------------------------------------------------------
+# The hops a camera frame takes, by its stamp: (key, label, (role, event) from, (role, event) to);
+# the events are those of monet_ros/nodes/trace.py, the role 'camera' is the node that publishes
+# the frames (the camera node, or the sim).
+STACK_HOPS = (
+    ('render', 'camera: frame due -> publish (sim render)', ('camera', 'due'),
+     ('camera', 'publish')),
+    ('camera_to_monet', 'camera publish -> monet receive', ('camera', 'publish'),
+     ('monet', 'receive')),
+    ('monet_to_command', 'monet receive -> command publish', ('monet', 'receive'),
+     ('monet', 'command')),
+    ('command_to_serial', 'command publish -> serial write', ('monet', 'command'),
+     ('serial_bridge', 'write')),
+    ('end_to_end', 'camera publish -> serial write', ('camera', 'publish'),
+     ('serial_bridge', 'write')),
+)
+# Where a frame can be lost, in order: (key, what the count is, (role, event) that counts it).
+STACK_STAGES = (
+    ('due', 'camera frames due', ('camera', 'due')),
+    ('published', 'published by the camera', ('camera', 'publish')),
+    ('received', 'received by monet', ('monet', 'receive')),
+    ('commanded', 'command published by monet', ('monet', 'command')),
+    ('bridge_received', 'command received by the bridge', ('serial_bridge', 'receive')),
+    ('written', 'written to the serial port', ('serial_bridge', 'write')),
+)
+# monet's reasons for not commanding a frame it received (monet_ros/nodes/monet.py trace events).
+MONET_REFUSALS = ('superseded', 'no_map', 'stale', 'rejected', 'invalid')
+# Which frames: 'node' plays frames the sim rendered beforehand through the camera node (the
+# car's own node; the sim then renders nothing), 'sim' has the sim render and publish them
+# (as `monet-ros up sim`). Either way the sim drives the car from its virtual Arduino.
+STACK_CAMERAS = ('node', 'sim')
+# 'minimal' has the sim publish the true pose in place of the pose node; 'full' runs what
+# `monet-ros up sim` runs (monet_ros/bringup/stack.py MODES), pose and interpreter included.
+STACK_NODE_SETS = ('minimal', 'full')
+STACK_FRAMES = 30                # distinct frames the camera node plays, in a loop
+# monet_ros/nodes/runner.py reads the executor from this variable (EXECUTOR_ENV there).
+EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
+DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+# Fast DDS transports: builtin (UDPv4 + shared memory, Fast DDS's default) or a profile file.
+DDS_PROFILES = {'shm': 'fastdds_shm.xml', 'udp': 'fastdds_udp_loopback.xml'}
+STACK_TARGET_MARGIN_MS = 5.0     # issue 11: end-to-end p99 <= model p50 + 5 ms
+STACK_WINDOW_S = 10.0            # spreads are over windows of this length
+
+
+def stack_node_names(nodes='minimal', camera='node'):
+    """Return the nodes a stack run starts, in start order (sensors first, the bridge last)."""
+    names = ['sim'] + (['camera'] if camera == 'node' else [])
+    names += (['pose'] if nodes == 'full' else []) + ['topology_map', 'monet']
+    return tuple(names + (['interpreter'] if nodes == 'full' else []) + ['serial_bridge'])
+
+
+@dataclasses.dataclass(frozen=True)
+class StackVariant:
+    """One configuration of the stack: the four levers, None where the node's default holds."""
+
+    key: str
+    label: str
+    executor: typing.Optional[str] = 'single'        # 'single' or 'events'
+    send_on_command: typing.Optional[bool] = False   # the bridge writes a new command at once
+    io_binding: typing.Optional[bool] = False        # ONNX Runtime on bound buffers
+    dds: str = 'builtin'                             # 'builtin' or a key of DDS_PROFILES
+
+    def params(self):
+        """Return {node: {parameter: value}} this variant sets."""
+        out = {}
+        if self.send_on_command is not None:
+            out['serial_bridge'] = {'send_on_command': self.send_on_command}
+        if self.io_binding is not None:
+            out['monet'] = {'io_binding': self.io_binding}
+        return out
+
+    def env(self, config):
+        """Return {variable: value, or None to unset it} this variant sets for every node."""
+        profile = str(config / DDS_PROFILES[self.dds]) if self.dds != 'builtin' else None
+        return {EXECUTOR_ENV: self.executor, DDS_PROFILE_ENV: profile}
+
+
+# The baseline is the stack before issue 11's levers; each lever changes one thing; 'shipped'
+# runs the nodes' own defaults (the levers adopted).
+STACK_VARIANTS = (
+    StackVariant('baseline', 'baseline (single-threaded executor, tick-only bridge, feed '
+                             'dict, builtin DDS transports)'),
+    StackVariant('events_executor', 'rclpy EventsExecutor', executor='events'),
+    StackVariant('send_on_command', 'bridge writes a new command at once',
+                 send_on_command=True),
+    StackVariant('io_binding', 'ONNX Runtime I/O binding', io_binding=True),
+    StackVariant('shm', 'Fast DDS shared memory, 4 MiB segments (config/fastdds_shm.xml)',
+                 dds='shm'),
+    StackVariant('udp', 'Fast DDS UDP on loopback only (config/fastdds_udp_loopback.xml)',
+                 dds='udp'),
+    StackVariant('shipped', 'as shipped (node defaults)', executor=None, send_on_command=None,
+                 io_binding=None),
+)
+
+
+def read_trace(path):
+    """Return {event: {stamp_ns: first t_ns}} of a trace file (monet_ros/nodes/trace.py).
+
+    A missing file is empty; a malformed line is a ValueError naming the file and line, except
+    a last line without its newline (the node was killed while writing it), which is skipped.
+    """
+    events = {}
+    path = pathlib.Path(path)
+    if not path.is_file():
+        return events
+    with open(path, encoding='ascii') as f:
+        for n, line in enumerate(f, 1):
+            parts = line.split()
+            if not parts:
+                continue
+            try:
+                kind, stamp, t = parts[0], int(parts[1]), int(parts[2])
+            except (IndexError, ValueError):
+                if not line.endswith('\n'):
+                    break
+                raise ValueError(f'{path}:{n}: not a trace line: {line.strip()[:80]!r}') from None
+            first = events.setdefault(kind, {})
+            if stamp not in first or t < first[stamp]:
+                first[stamp] = t
+    return events
+
+
+def cpu_seconds(pid):
+    """Return the user + system CPU seconds of process ``pid`` (/proc/<pid>/stat), or None."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    # After the command name: state is field 3 of proc(5), utime 14 and stime 15.
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def machine_busy():
+    """Return (busy, total) jiffies of all CPUs from /proc/stat, or None."""
+    try:
+        with open('/proc/stat', encoding='ascii') as f:
+            values = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = values[3] + (values[4] if len(values) > 4 else 0)   # idle + iowait
+    total = sum(values[:8])                                   # guest time is inside user
+    return total - idle, total
+
+
+def _percentiles(values_ms):
+    a = np.asarray(values_ms, dtype=np.float64)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def stack_figures(segments, *, window_s=STACK_WINDOW_S):
+    """Per-hop latencies and per-stage frame counts of the frames due in each segment's window.
+
+    ``segments`` is [(traces, t0_ns, t1_ns)], ``traces`` {role: read_trace(...)} with the roles
+    of STACK_HOPS. A frame is keyed by its camera stamp and counts in the window its ``due``
+    time falls in (its publication where the camera has no ``due``: the camera node). Each hop
+    is a row (summarise's keys: p50/p99 over all its frames; spreads over windows of
+    ``window_s``; ``segment_p50_ms`` per segment); ``frames`` counts every stage, ``lost`` what
+    each stage lost, ``monet_refusals`` why monet commanded no frame it received, ``foreign``
+    stamps the camera never made (another stack on this domain id). ``dropped`` counts the
+    frames the stack lost (published, never written); ``not_rendered`` those the sim did not
+    render in time (due, never published): the stand-in camera's, not the stack's.
+    """
+    per_hop = {key: [] for key, *_ in STACK_HOPS}   # [(segment, window, ms)]
+    frames = dict.fromkeys((key for key, _, _ in STACK_STAGES), 0)
+    refusals = dict.fromkeys(MONET_REFUSALS, 0)
+    foreign = windows_total = 0
+    for k, (traces, t0_ns, t1_ns) in enumerate(segments):
+        def times(role, event, traces=traces, counting=True):
+            # A camera without 'due' (the camera node) counts a frame from its publication;
+            # its render hop has no samples.
+            if (counting and role == 'camera' and event == 'due'
+                    and 'due' not in traces.get('camera', {})):
+                event = 'publish'
+            return traces.get(role, {}).get(event, {})
+
+        due = {s: t for s, t in times('camera', 'due').items() if t0_ns <= t < t1_ns}
+        windows = max(1, int(round((t1_ns - t0_ns) / 1e9 / window_s)))
+        windows_total += windows
+        edges = np.linspace(t0_ns, t1_ns, windows + 1)
+        slot = {s: min(windows - 1, int(np.searchsorted(edges, t, side='right')) - 1)
+                for s, t in due.items()}
+        for key, _, (src_role, src_event), (dst_role, dst_event) in STACK_HOPS:
+            src = times(src_role, src_event, counting=False)
+            dst = times(dst_role, dst_event, counting=False)
+            per_hop[key] += [(k, slot[s], (dst[s] - src[s]) / 1e6) for s in due
+                             if s in src and s in dst]
+        for key, _, (role, event) in STACK_STAGES:
+            seen = times(role, event)
+            frames[key] += sum(1 for s in due if s in seen)
+        for kind in MONET_REFUSALS:
+            refusals[kind] += sum(1 for s in due if s in times('monet', kind))
+        made = set(times('camera', 'due')) | set(times('camera', 'publish'))
+        seen = set(times('monet', 'receive')) | set(times('serial_bridge', 'receive'))
+        foreign += len(seen - made)
+    rows = []
+    for key, label, _, _ in STACK_HOPS:
+        values = per_hop[key]
+        if not values:
+            rows.append({'key': key, 'name': label, 'samples': 0})
+            continue
+        p50, p99 = _percentiles([v for _, _, v in values])
+        groups = {}
+        for seg, win, v in values:
+            groups.setdefault((seg, win), []).append(v)
+        spread = [_percentiles(g) for g in groups.values()]
+        by_segment = [[v for seg, _, v in values if seg == k] for k in range(len(segments))]
+        rows.append({'key': key, 'name': label, 'p50_ms': p50, 'p99_ms': p99,
+                     'p50_spread_ms': [min(s[0] for s in spread), max(s[0] for s in spread)],
+                     'p99_spread_ms': [min(s[1] for s in spread), max(s[1] for s in spread)],
+                     'mean_ms': float(np.mean([v for _, _, v in values])),
+                     'max_ms': float(max(v for _, _, v in values)), 'samples': len(values),
+                     'windows': len(spread),
+                     'segment_p50_ms': [_percentiles(s)[0] if s else None
+                                        for s in by_segment]})
+    stages = [key for key, _, _ in STACK_STAGES]
+    lost = {b: frames[a] - frames[b] for a, b in zip(stages, stages[1:])}
+    return {'rows': rows, 'frames': frames, 'lost': lost, 'monet_refusals': refusals,
+            'dropped': frames['published'] - frames['written'],
+            'not_rendered': frames['due'] - frames['published'], 'foreign': foreign,
+            'window_s': sum((t1 - t0) / 1e9 for _, t0, t1 in segments),
+            'windows': windows_total, 'segments': len(segments)}
+
+
+class _Stack:
+    """The stack's node processes: each in its own process group, all stopped on exit."""
+
+    def __init__(self, plans, env, folder):
+        self.plans, self.env, self.folder = plans, env, folder
+        self.names = tuple(plan.name for plan in plans)
+        self.procs = {}
+        self._logs = []
+
+    def __enter__(self):
+        try:
+            for plan in self.plans:
+                log = open(self.folder / f'{plan.name}.log', 'w', encoding='utf-8')
+                self._logs.append(log)
+                self.procs[plan.name] = subprocess.Popen(plan.command(), env=self.env,
+                                                         stdout=log, stderr=subprocess.STDOUT,
+                                                         start_new_session=True)
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def ended(self):
+        """Return (name, exit status) of a node that has ended, or None."""
+        for name, proc in self.procs.items():
+            if proc.poll() is not None:
+                return name, proc.returncode
+        return None
+
+    def tail(self, name, lines=8):
+        """Return the last lines a node printed, indented."""
+        try:
+            text = (self.folder / f'{name}.log').read_text(encoding='utf-8', errors='replace')
+        except OSError:
+            return ''
+        return '\n'.join('    ' + line for line in text.splitlines()[-lines:])
+
+    def stop(self, timeout_s=10.0):
+        """SIGTERM every node (the bridge first: it disarms), then SIGKILL what is left."""
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                try:
+                    os.killpg(proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for proc in reversed(list(self.procs.values())):
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(proc.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                proc.wait(timeout=5.0)
+        for log in self._logs:
+            log.close()
+        self._logs = []
+
+
+def stack_environment(variant, config, domain_id=None):
+    """Return the nodes' environment: loopback DDS, a domain id of this run, the variant's."""
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    if domain_id is None:
+        taken = os.environ.get('ROS_DOMAIN_ID')
+        domain_id = random.SystemRandom().choice([d for d in range(10, 100)
+                                                  if str(d) != taken])
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['PYTHONUNBUFFERED'] = '1'
+    for key, value in variant.env(config).items():
+        if value is None:
+            env.pop(key, None)
+        else:
+            env[key] = value
+    return env
+
+
+def _camera_frames(settings, folder):
+    """Write STACK_FRAMES sim frames as PNG files for the camera node; return the folder."""
+    import cv2
+
+    from monet_ros.sim.realtime import RealtimeCar
+    from monet_ros.sim.world import load_world
+    world = load_world(settings.stack_world, seed=settings.seed)
+    car = RealtimeCar(world, start_pose=world.spawn_pose('start'), seed=settings.seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    for k in range(STACK_FRAMES):
+        for _ in range(4):
+            car.step(0.2 * math.sin(k / 5.0), 0.3)
+        if not cv2.imwrite(str(folder / f'frame_{k:03d}.png'), car.render(car.pose)):
+            raise OSError(f'cannot write {folder / f"frame_{k:03d}.png"}')
+    return folder
+
+
+def run_stack(variant, settings, folder, *, log=None):
+    """Run the stack once in ``variant`` for ``settings.stack_duration`` s; return the segment.
+
+    The nodes start with their traces in ``folder``; the window opens ``stack_settle_s`` after
+    the first command reached the serial port and lasts the duration; the nodes get
+    ``stack_grace_s`` more for the window's last frames, then all are stopped (also on failure).
+    Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
+    'nodes'}, the input of ``variant_figures``.
+    """
+    from monet_ros.bringup.specs import node_plans
+    log = log or (lambda text: None)
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    config = bringup.config_dir()
+    names = stack_node_names(settings.stack_nodes, settings.stack_camera)
+    camera = 'camera' if settings.stack_camera == 'node' else 'sim'
+    trace = {'camera': folder / f'{camera}.trace', 'monet': folder / 'monet.trace',
+             'serial_bridge': folder / 'serial_bridge.trace'}
+    # What `up sim` runs (bringup.specs.node_plans: config files, the sim's virtual Arduino on
+    # its pty, the sim world as map files, pose at the spawn), with the bench's traces; the
+    # camera node, when it plays the frames, is planned as the car runs it (robot mode).
+    params = {
+        'sim': {'world': settings.stack_world, 'seed': settings.seed,
+                'publish_localization': 'pose' not in names},
+        'monet': {'trace_file': str(trace['monet'])},
+        'serial_bridge': {'trace_file': str(trace['serial_bridge'])},
+    }
+    if camera == 'camera':
+        params['sim']['publish_camera'] = False
+        params['camera'] = {'source': str(_camera_frames(settings, folder / 'frames')),
+                            'kind': 'folder', 'loop': True,
+                            'rate_hz': settings.stack_rate_hz,
+                            'trace_file': str(trace['camera'])}
+    else:
+        params['sim'].update({'camera_rate_hz': settings.stack_rate_hz,
+                              'trace_file': str(trace['camera'])})
+    for node, values in variant.params().items():
+        params[node].update(values)
+    sim_params = {node: values for node, values in params.items() if node != 'camera'}
+    plans = node_plans('sim', params=sim_params, nodes=names, map_dir=folder / 'maps')
+    if camera == 'camera':
+        plans[1:1] = node_plans('robot', params={'camera': params['camera']},
+                                nodes=('camera',))
+    if tuple(plan.name for plan in plans) != names:
+        raise RuntimeError(f'bench: the stack description plans {[p.name for p in plans]} '
+                           f'for {names}')
+    env = stack_environment(variant, config)
+    log(f'bench: stack {variant.key}: {", ".join(names)} on ROS_DOMAIN_ID='
+        f'{env["ROS_DOMAIN_ID"]}')
+    with _Stack(plans, env, folder) as stack:
+        def check(when):
+            ended = stack.ended()
+            if ended is not None:
+                raise RuntimeError(f'stack {variant.key}: node {ended[0]} exited with status '
+                                   f'{ended[1]} {when}:\n' + stack.tail(ended[0]))
+
+        deadline = time.monotonic() + settings.stack_start_timeout_s
+        while not read_trace(trace['serial_bridge']).get('write'):
+            check('before the first command was written')
+            if time.monotonic() > deadline:
+                raise RuntimeError(
+                    f'stack {variant.key}: no command reached the serial port within '
+                    f'{settings.stack_start_timeout_s:g} s; the nodes said:\n'
+                    + '\n'.join(f'  {n}:\n{stack.tail(n, 4)}' for n in names))
+            time.sleep(0.2)
+        time.sleep(settings.stack_settle_s)
+        pids = {name: proc.pid for name, proc in stack.procs.items()}
+        cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        busy0, load0 = machine_busy(), os.getloadavg()
+        t0 = time.monotonic_ns()
+        end = time.monotonic() + settings.stack_duration
+        while time.monotonic() < end:
+            check('during the measurement')
+            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
+        t1 = time.monotonic_ns()
+        cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+        busy1, load1 = machine_busy(), os.getloadavg()
+        time.sleep(settings.stack_grace_s)
+        check('after the measurement')
+    cpu = {name: (cpu1[name] - cpu0[name]) if None not in (cpu0[name], cpu1[name]) else None
+           for name in names}
+    busy = ([busy1[0] - busy0[0], busy1[1] - busy0[1]]
+            if busy0 is not None and busy1 is not None else None)
+    return {'traces': {role: read_trace(path) for role, path in trace.items()},
+            't0_ns': t0, 't1_ns': t1, 'cpu_s': cpu, 'wall_s': (t1 - t0) / 1e9, 'busy': busy,
+            'loadavg': [list(load0), list(load1)], 'domain_id': int(env['ROS_DOMAIN_ID']),
+            'nodes': list(names)}
+
+
+def variant_figures(variant, runs, config=None):
+    """Return the JSON-safe figures of one variant from its ``run_stack`` results."""
+    figures = stack_figures([(r['traces'], r['t0_ns'], r['t1_ns']) for r in runs])
+    wall = sum(r['wall_s'] for r in runs)
+    names = runs[0]['nodes']
+    cpu = {}
+    for name in names:
+        values = [r['cpu_s'].get(name) for r in runs]
+        cpu[name] = None if None in values else sum(values) / wall
+    busy = [r['busy'] for r in runs]
+    machine = None
+    if None not in busy and sum(b[1] for b in busy) > 0:
+        machine = sum(b[0] for b in busy) / sum(b[1] for b in busy) * (os.cpu_count() or 1)
+    figures.update({
+        'key': variant.key, 'label': variant.label, 'nodes': list(names),
+        'params': variant.params(), 'env': variant.env(config or bringup.config_dir()),
+        'domain_ids': [r['domain_id'] for r in runs],
+        'cpu_cores': cpu,      # CPU seconds per second: 1.0 is one core busy all the time
+        'machine_busy_cores': machine, 'loadavg': [runs[0]['loadavg'][0],
+                                                   runs[-1]['loadavg'][1]],
+    })
+    return figures
+
+
+def _image_copy_rows(settings):
+    """Time the monet node's frame read (a validated copy) against a view of the same bytes."""
+    from monet_ros.bags import messages as bagmsg
+    from monet_ros.training.cli_export import sim_frames
+    frames = [f for f, _ in sim_frames(4, worlds=('heldout',), seed=settings.seed)]
+    msgs = [bagmsg.numpy_to_image(f, stamp_ns=k, frame_id='camera') for k, f in enumerate(frames)]
+
+    def view(i):
+        msg = msgs[i % len(msgs)]
+        # The zero-copy read: the same bytes as (H, step) rows, no copy.
+        return np.asarray(msg.data, dtype=np.uint8).reshape(msg.height, msg.step)[:, :msg.width]
+
+    runs = interleaved({
+        'copy': lambda i: bagmsg.image_to_numpy(msgs[i % len(msgs)], encoding='mono8',
+                                                height=480, width=640),
+        'view': view}, settings)
+    return [row('image_copy', 'frame read: image_to_numpy, validated copy (as now)',
+                runs['copy']),
+            row('image_view', 'frame read: a view of msg.data (zero-copy)', runs['view'],
+                ratios={'image_copy': ratio(runs['copy'], runs['view'])})]
+
+
+def _model_p50_ms(settings):
+    """Return the shipped ONNX fp32 model's p50 per frame here, now (the target's base)."""
+    from monet_ros import reference
+    from monet_ros.model.inference import Policy
+    from monet_ros.training.cli_export import sim_frames
+    policy = Policy.load(reference.verify(['monet_ref.onnx'])['monet_ref.onnx'],
+                         num_threads=settings.threads)
+    prepared = [policy.prepare(f, m) for f, m in sim_frames(4, worlds=('heldout',),
+                                                            seed=settings.seed)]
+    runs = interleaved({'fp32': lambda i: policy.run_prepared(*prepared[i % len(prepared)])},
+                       settings)
+    return summarise(runs['fp32'])['p50_ms']
+
+
+def _end_to_end(figures):
+    return next(r for r in figures['rows'] if r['key'] == 'end_to_end')
+
+
+def _baseline_ratio(base, figures):
+    """Baseline end-to-end p50 / this variant's: pooled, and its spread over the repeats.
+
+    Each repeat runs every variant once, back to back, so a repeat's pair shares the load of
+    its minutes; with one repeat the spread is that of the window p50s instead.
+    """
+    b, r = _end_to_end(base), _end_to_end(figures)
+    if not (b.get('samples') and r.get('samples')):
+        return None
+    pairs = [x / y for x, y in zip(b['segment_p50_ms'], r['segment_p50_ms'])
+             if x is not None and y]
+    if len(pairs) > 1:
+        spread = [min(pairs), max(pairs)]
+    else:
+        spread = [b['p50_spread_ms'][0] / r['p50_spread_ms'][1],
+                  b['p50_spread_ms'][1] / r['p50_spread_ms'][0]]
+    return {'median': b['p50_ms'] / r['p50_ms'], 'spread': spread}
+
+
+def stack_section(settings, *, log=None):
+    """Run the stack over DDS in each variant: hop latencies, drops, CPU, levers by baseline."""
+    known = {v.key: v for v in STACK_VARIANTS}
+    variants = [known[k] for k in (list(settings.stack_variants) or list(known))]
+    model_p50 = _model_p50_ms(settings)
+    target_ms = model_p50 + STACK_TARGET_MARGIN_MS
+    runs = {v.key: [] for v in variants}
+    with tempfile.TemporaryDirectory(prefix='monet_bench_stack_') as tmp:
+        for k in range(settings.stack_repeats):
+            # The order rotates per repeat: no variant always runs first, or last.
+            shift = k % len(variants)
+            for variant in variants[shift:] + variants[:shift]:
+                runs[variant.key].append(run_stack(
+                    variant, settings, pathlib.Path(tmp) / f'{variant.key}_{k}', log=log))
+    results = {v.key: variant_figures(v, runs[v.key]) for v in variants}
+    rows = []
+    base = results.get('baseline')
+    for key, figures in results.items():
+        for r in figures['rows']:
+            if r['key'] == 'render' and not r.get('samples'):
+                continue    # the camera node renders nothing
+            entry = dict(r, key=f'{key}.{r["key"]}', name=f'{key}: {r["name"]}')
+            if r['key'] == 'end_to_end':
+                entry['target_ms'] = target_ms
+                if base is not None and key != 'baseline':
+                    found = _baseline_ratio(base, figures)
+                    if found is not None:
+                        entry['ratios'] = {'baseline': found}
+            rows.append(entry)
+        e2e = _end_to_end(figures)
+        figures['target'] = {
+            'p99_ms_max': target_ms, 'p99_ms': e2e.get('p99_ms'),
+            'latency_met': bool(e2e.get('samples') and e2e['p99_ms'] <= target_ms),
+            'no_drop_met': figures['dropped'] == 0 and figures['frames']['published'] > 0}
+    rows += _image_copy_rows(settings)
+    names = stack_node_names(settings.stack_nodes, settings.stack_camera)
+    camera = ('camera node playing sim frames' if settings.stack_camera == 'node'
+              else 'sim camera')
+    return {
+        'title': f'stack over DDS on loopback: {camera} at {settings.stack_rate_hz:g} Hz, '
+                 f'{settings.stack_repeats} x {settings.stack_duration:g} s per variant '
+                 f'({", ".join(names)})',
+        'rows': rows, 'variants': results, 'model_p50_ms': model_p50,
+        'target': {'p99_ms_max': target_ms, 'rule': 'end-to-end p99 <= model p50 (ONNX fp32, '
+                   f'measured here) + {STACK_TARGET_MARGIN_MS:g} ms, and no published frame '
+                   'dropped'},
+    }
