@@ -98,6 +98,15 @@ class CollectConfig:
     driver_mix: float = 0.0
     # Inference threads of a network driver (0 = torch's default).
     driver_threads: int = 1
+    # Spawns close before boxes (issue 22, docs/model.md "Box spawns"): this share of the
+    # spawns puts the car box_spawn_min_m..box_spawn_max_m before a random box, in its
+    # corridor, facing it, anywhere across the corridor; the others use the world's named spawns.
+    box_spawn_share: float = 0.0
+    box_spawn_min_m: float = 0.8
+    box_spawn_max_m: float = 3.0
+    # Each drive ends after this much sim time and the car spawns again (0: only after a
+    # collision), so that box spawns recur however well the driver drives.
+    respawn_every_s: float = 0.0
     topics: CollectTopics = field(default_factory=CollectTopics)
     episode: EpisodeConfig = field(default_factory=_default_episode)
     expert: ExpertConfig = field(default_factory=_default_expert)
@@ -114,6 +123,13 @@ class CollectConfig:
                 raise ValueError(f'{name} must be > 0, got {getattr(self, name)}')
         if not 0.0 <= self.driver_mix <= 1.0:
             raise ValueError(f'driver_mix must be in [0, 1], got {self.driver_mix}')
+        if not 0.0 <= self.box_spawn_share <= 1.0:
+            raise ValueError(f'box_spawn_share must be in [0, 1], got {self.box_spawn_share}')
+        if not 0.0 < self.box_spawn_min_m <= self.box_spawn_max_m:
+            raise ValueError('box_spawn_min_m and box_spawn_max_m must satisfy 0 < min <= max, '
+                             f'got {self.box_spawn_min_m} and {self.box_spawn_max_m}')
+        if self.respawn_every_s < 0:
+            raise ValueError(f'respawn_every_s must be >= 0, got {self.respawn_every_s}')
         if self.driver_threads < 0:
             raise ValueError(f'driver_threads must be >= 0, got {self.driver_threads}')
         if self.driver is not None:
@@ -241,6 +257,9 @@ class CollectSummary:
     goals: int = 0
     collisions: int = 0
     stalls: int = 0
+    # Spawns before a box (box_spawn_share) and drives ended by respawn_every_s.
+    box_spawns: int = 0
+    respawns: int = 0
     perturbed_frames: int = 0
     # Frames the driver drove (DAgger); the rest the expert drove.
     driver_frames: int = 0
@@ -348,7 +367,19 @@ def _record(cfg, world, spawns, rec, summary, log, started):
     # Its own stream: who drives each leg does not change the routes of the same seed.
     mix_rng = np.random.default_rng([cfg.seed, 4])
     offset = 0
-    pose = spawns[int(route_rng.integers(len(spawns)))]
+    # Box spawns draw from a stream of their own: without them the routes are as they were.
+    spawn_rng = np.random.default_rng([cfg.seed, 6])
+
+    def spawn():
+        if cfg.box_spawn_share > 0 and spawn_rng.random() < cfg.box_spawn_share:
+            pose = box_spawn(world, spawn_rng, cfg.box_spawn_min_m, cfg.box_spawn_max_m)
+            if pose is not None:
+                summary.box_spawns += 1
+                return pose
+        return spawns[int(route_rng.integers(len(spawns)))]
+    every = int(round(cfg.respawn_every_s * hz))
+    pose = spawn()
+    respawn_frame = summary.frames + every if every else None
     route = expert = state = None  # state: (speed, steering) kept across a re-plan
     plans = 0
     while summary.frames < total_frames:
@@ -359,6 +390,7 @@ def _record(cfg, world, spawns, rec, summary, log, started):
                 # Nowhere to go from here (stalled facing a wall): start over at a spawn.
                 pose = spawns[int(route_rng.integers(len(spawns)))]
                 route = chain.start(pose)
+                respawn_frame = summary.frames + every if every else None
         car = SimCar(world, route, start_pose=pose, cfg=cfg.episode,
                      seed=int(np.random.SeedSequence([cfg.seed, 2, plans]).generate_state(1)[0]))
         plans += 1
@@ -373,17 +405,21 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             driver = driver_factory(car, int(np.random.SeedSequence(
                 [cfg.seed, 5, plans]).generate_state(1)[0]))
         outcome = _drive(car, expert, rec, offset, total_frames, summary, cfg, tick,
-                         switch_s=chain.goal_s[0] + cfg.pass_goal_m, driver=driver)
+                         switch_s=chain.goal_s[0] + cfg.pass_goal_m, driver=driver,
+                         respawn_frame=respawn_frame)
         offset += car.stamp_ns
         summary.sim_s = offset / _NS
         summary.distance_m += float(car.distance)
         state = None
-        if outcome == 'collision':
-            summary.collisions += 1
+        if outcome in ('collision', 'respawn'):
+            summary.collisions += int(outcome == 'collision')
+            summary.respawns += int(outcome == 'respawn')
             offset += int(round(cfg.restart_gap_s * _NS))
-            pose = spawns[int(route_rng.integers(len(spawns)))]
+            pose = spawn()
+            respawn_frame = summary.frames + every if every else None
             route = expert = None
-            log(f'collision at t={summary.sim_s:.1f} s; respawning')
+            if outcome == 'collision':
+                log(f'collision at t={summary.sim_s:.1f} s; respawning')
         elif outcome == 'switch':
             summary.goals += 1
             route = chain.advance(route, car.progress.s)
@@ -395,6 +431,49 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             pose = car.pose
 
 
+def box_spawn(world, rng, min_m, max_m, *, tries=30):
+    """Return a pose min_m..max_m before a random box of ``world``, facing it; None if none fits.
+
+    The box's corridor is the one whose centre line it stands nearest; the car stands on that
+    line's direction, at a random distance before the box and a random offset across the
+    corridor (0.3 m from each wall), facing along the corridor towards it (yaw within about
+    6 deg), clear of walls and boxes.
+    """
+    boxes = world.boxes
+    corridors = world.description.corridors
+    if not boxes or not corridors:
+        return None
+    for _ in range(tries):
+        box = boxes[int(rng.integers(len(boxes)))]
+        centre = np.array([box.x, box.y])
+        best = None
+        for c in corridors:
+            a, b = np.asarray(c.start, dtype=float), np.asarray(c.end, dtype=float)
+            length = float(np.hypot(*(b - a)))
+            if length <= 0:
+                continue
+            u = (b - a) / length
+            along = float((centre - a) @ u)
+            rel = centre - a
+            across = float(u[0] * rel[1] - u[1] * rel[0])
+            if -0.5 <= along <= length + 0.5 and abs(across) <= c.width / 2:
+                if best is None or abs(across) < best[0]:
+                    best = (abs(across), a, u, along, float(c.width))
+        if best is None:
+            continue
+        _, a, u, along, width = best
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        d = float(rng.uniform(min_m, max_m))
+        lateral = float(rng.uniform(-1.0, 1.0)) * max(0.0, width / 2 - 0.3)
+        normal = np.array([-u[1], u[0]])
+        xy = a + u * (along - sign * d) + normal * lateral
+        yaw = float(np.arctan2(sign * u[1], sign * u[0]) + rng.normal(0.0, 0.05))
+        pose = np.array([xy[0], xy[1], yaw])
+        if world.is_free(xy[None, :])[0] and not world.collides(pose):
+            return pose
+    return None
+
+
 def _driver_factory(cfg):
     """Return ``factory(car, seed) -> policy`` of ``cfg.driver``, or None for the expert."""
     if cfg.driver is None:
@@ -404,11 +483,11 @@ def _driver_factory(cfg):
 
 
 def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s,
-           driver=None):
+           driver=None, respawn_frame=None):
     """Drive one route until the first goal is passed, a stall or collision, or time is up.
 
     With ``driver`` (DAgger) the expert's command is recorded as the label and the driver's
-    is executed.
+    is executed. At frame ``respawn_frame`` the drive ends ('respawn': respawn_every_s).
     """
     hz = cfg.episode.control_hz
     stall_frames = max(1, int(round(cfg.stall_s * hz)))
@@ -432,6 +511,8 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
         tick()
         if car.step(steering, throttle, on_scan=on_scan):
             return 'collision'
+        if respawn_frame is not None and summary.frames >= respawn_frame:
+            return 'respawn'
         # Only a goal with another after it: at the last one the car stops (then stalls).
         if car.progress.s > switch_s and car.route.length - car.progress.s > 1.0:
             return 'switch'

@@ -1,0 +1,59 @@
+"""Box spawns (issue 22): collect can start the car close before a box, facing it."""
+import numpy as np
+import pytest
+
+from monet_ros.sim.collect import box_spawn, collect, CollectConfig
+from monet_ros.sim.world import load_world
+
+BOX_WORLD = 'tools/reference_worlds/env1_boxes.yaml'
+
+
+def _ahead(world, pose):
+    """Distances along the car's heading to the boxes it faces (within 1.5 m across)."""
+    heading = np.array([np.cos(pose[2]), np.sin(pose[2])])
+    out = []
+    for box in world.boxes:
+        rel = np.array([box.x, box.y]) - pose[:2]
+        along = rel @ heading
+        if along > 0 and abs(heading[0] * rel[1] - heading[1] * rel[0]) < 1.5:
+            out.append(along)
+    return out
+
+
+def test_a_box_spawn_faces_a_box_at_the_chosen_distance():
+    """Every spawn is clear, in a corridor, and has a box 0.8-3 m ahead (box centre).
+
+    Along the car's heading, which is within a few degrees of the corridor's: 0.75 m, not 0.8.
+    """
+    world = load_world(BOX_WORLD, 3)
+    rng = np.random.default_rng(0)
+    poses = [box_spawn(world, rng, 0.8, 3.0) for _ in range(40)]
+    assert all(p is not None for p in poses)
+    for pose in poses:
+        assert world.is_free(pose[None, :2])[0] and not world.collides(pose)
+        assert any(0.75 <= d <= 3.0 + 0.35 for d in _ahead(world, pose)), pose
+
+
+def test_a_world_without_boxes_has_no_box_spawn():
+    """No box, no box spawn: collect falls back to the named spawns."""
+    world = load_world('heldout', 0)
+    from monet_ros.sim.scenarios import with_boxes
+    assert box_spawn(with_boxes(world, []), np.random.default_rng(0), 0.8, 3.0) is None
+
+
+def test_box_spawns_and_respawns_recur_in_a_recording(tmp_path):
+    """share 1 and respawn_every_s 4: a box spawn every drive, most frames avoidance."""
+    cfg = CollectConfig(world=BOX_WORLD, seed=3, minutes=0.25, box_spawn_share=1.0,
+                        respawn_every_s=4.0, fsync=False)
+    summary = collect(cfg, tmp_path / 'bag')
+    assert summary.box_spawns >= 3 and summary.respawns >= 2
+    assert summary.tasks.get('CA', 0) > summary.frames / 2, summary.tasks
+
+
+@pytest.mark.parametrize('bad', [{'box_spawn_share': 1.5}, {'box_spawn_min_m': 0.0},
+                                 {'box_spawn_min_m': 3.0, 'box_spawn_max_m': 1.0},
+                                 {'respawn_every_s': -1.0}])
+def test_bad_box_spawn_settings_are_refused(bad):
+    """Out-of-range settings are a ValueError naming the field."""
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        CollectConfig(**bad)
