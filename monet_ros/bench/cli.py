@@ -1,5 +1,4 @@
-"""``monet-ros bench``: the sections, the run that writes the JSON, the command line.
-"""
+"""``monet-ros bench``: the sections, the run that writes the JSON, the command line."""
 import dataclasses
 import datetime
 import inspect

@@ -1,5 +1,4 @@
-"""The replay section: reading and decoding a recorded MCAP bag, per message and vs real time.
-"""
+"""The replay section: reading and decoding a recorded MCAP bag, per message and vs real time."""
 import dataclasses
 import math
 import pathlib
@@ -7,7 +6,11 @@ import tempfile
 
 import numpy as np
 
+from monet_ros import topics
 from monet_ros.bench.harness import interleaved, row, summarise
+
+# The bag's topics, as the stack records them in the root namespace.
+CAMERA, SCAN = topics.absolute(topics.CAMERA), topics.absolute(topics.SCAN)
 
 
 def replay_section(settings):
@@ -24,17 +27,17 @@ def replay_section(settings):
         writer = BagWriter(path, config=WriterConfig(storage='mcap', fsync=False))
         writer.open()
         try:
-            writer.add_topic('/camera/image_raw', bagmsg.IMAGE, 'sensor')
-            writer.add_topic('/scan', bagmsg.LASER_SCAN, 'sensor')
+            writer.add_topic(CAMERA, bagmsg.IMAGE, topics.QOS[topics.CAMERA])
+            writer.add_topic(SCAN, bagmsg.LASER_SCAN, topics.QOS[topics.SCAN])
             events = sorted([(int(k * 1e9 / 15), 'cam', k) for k in range(int(15 * seconds))]
                             + [(int(k * 1e9 / 40), 'scan', k)
                                for k in range(int(40 * seconds))])
             for stamp, kind, k in events:
                 if kind == 'cam':
-                    writer.write('/camera/image_raw', stamp, bagmsg.numpy_to_image(
+                    writer.write(CAMERA, stamp, bagmsg.numpy_to_image(
                         frames[k % len(frames)][0], stamp_ns=stamp, frame_id='camera'))
                 else:
-                    writer.write('/scan', stamp, bagmsg.scan_to_msg(
+                    writer.write(SCAN, stamp, bagmsg.scan_to_msg(
                         rng.uniform(0.5, 10.0, 1081), angle_min=-2.356,
                         angle_increment=math.radians(0.25), range_min=0.02, range_max=20.0,
                         stamp_ns=stamp))
@@ -48,7 +51,7 @@ def replay_section(settings):
             bag = open_bag(path)
             for msg in bag.messages():
                 decoded = msg.decode()
-                if msg.topic == '/camera/image_raw':
+                if msg.topic == CAMERA:
                     with_pixels += bagmsg.image_to_numpy(decoded).size
             return with_pixels
 

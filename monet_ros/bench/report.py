@@ -1,5 +1,4 @@
-"""The bench result as a table, with the notes that say what each figure is beside.
-"""
+"""The bench result as a table, with the notes that say what each figure is beside."""
 import os
 
 

@@ -1,5 +1,4 @@
-"""What a bench run measures: ``BenchSettings``, checked when made.
-"""
+"""What a bench run measures: ``BenchSettings``, checked when made."""
 import dataclasses
 
 
