@@ -3,18 +3,21 @@
 # pipeline, in stages that each fit in one 3-hour session on a 2-core CPU and resume from what
 # is done (monet_ros/reference/README.md, "Lineage", has the recipe and what each stage makes).
 #
-# Usage: tools/build_reference.sh [-s SEED] [WORK_DIR] [STAGE ...]
+# Usage: tools/build_reference.sh [-m MODEL] [-s SEED] [WORK_DIR] [STAGE ...]
+#   MODEL     the model variant (default monet; any of the study's, e.g. vitnet): the same recipe,
+#             data and budget, so the study's MoNet and ViTNet rows come from the shipped recipe
 #   SEED      the training seed (default 0, the shipped model's); the recordings that no trained
-#             model drives are shared by every seed, the rest lives under WORK_DIR/seed<SEED>/
+#             model drives are shared by every model and seed, the rest lives under
+#             WORK_DIR/seed<SEED>/ (monet) or WORK_DIR/<MODEL>-seed<SEED>/
 #   WORK_DIR  default data/reference_build (bags and shards: about 45 GB at the peak, since each
 #             stage's shards are removed once the stage is done and no later one reads them)
 #   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 ship, or all (the default): each
 #             named stage runs its unfinished steps; a finished stage is skipped
 #
-# Every stage that ends writes WORK_DIR/seed<SEED>/done/<stage>.json: the wall time, the SHA-256
+# Every stage that ends writes <that folder>/done/<stage>.json: the wall time, the SHA-256
 # of the checkpoint it trained (or of the data it made) and of the one it started from, so the
 # lineage from recordings to the shipped files can be read back. `ship` copies into
-# monet_ros/reference/ only for seed 0 (another seed ships into WORK_DIR/seed<SEED>/reference/),
+# monet_ros/reference/ only for monet seed 0 (any other into <that folder>/reference/),
 # and the shipped checkpoint records the SHA-256 of the training checkpoint it was stripped from.
 #
 # Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
@@ -22,18 +25,31 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEED=0
-if [ "${1:-}" = -s ]; then SEED=$2; shift 2; fi
+MODEL=monet
+while [ "${1:-}" = -s ] || [ "${1:-}" = -m ]; do
+    if [ "$1" = -s ]; then SEED=$2; else MODEL=$2; fi
+    shift 2
+done
 WORK=${1:-data/reference_build}
 [ $# -gt 0 ] && shift
 STAGES=("$@")
 [ ${#STAGES[@]} -eq 0 ] && STAGES=(all)
 BIN=.venv/bin
 REF=monet_ros/reference
+# The fine-tunes ran in bf16 autocast on a CPU with native bf16 (AVX-512 BF16 / AMX). Where the
+# CPU has none, torch's bf16 convolutions are emulated: 52x slower than fp32 on this 2-core AMD
+# EPYC (AVX2; a 2x1x128x128 two-layer conv, 2.34 s against 0.045 s), so the stages train in fp32
+# there. PRECISION=bf16|fp32 overrides; every stage's done file records what it used.
+if [ -z "${PRECISION:-}" ]; then
+    PRECISION=fp32
+    grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo 2>/dev/null && PRECISION=bf16
+fi
 B="$WORK/bags"           # recordings no model drives: shared by all seeds
-W="$WORK/seed$SEED"      # what this seed trains, drives and ships
+W="$WORK/seed$SEED"      # what this model and seed train, drive and ship
+[ "$MODEL" = monet ] || W="$WORK/$MODEL-seed$SEED"
 mkdir -p "$B" "$W/done"
 
-log() { echo "[build_reference seed $SEED $(date +%H:%M:%S)] $*"; }
+log() { echo "[build_reference $MODEL seed $SEED $(date +%H:%M:%S)] $*"; }
 sha() { sha256sum "$1" | cut -d' ' -f1; }
 done_file() { echo "$W/done/$1.json"; }
 is_done() { [ -f "$(done_file "$1")" ]; }
@@ -41,8 +57,9 @@ mark_done() {  # mark_done STAGE START_EPOCH PRODUCT_PATH [FROM_PATH]
     local from=null product
     product=$(sha "$3")
     [ -n "${4:-}" ] && from="\"$(sha "$4")\""
-    printf '{"stage": "%s", "seed": %s, "wall_s": %s, "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s}\n' \
-        "$1" "$SEED" "$(( $(date +%s) - $2 ))" "$(date -u +%FT%TZ)" "$3" "$product" "$from" \
+    printf '{"stage": "%s", "model": "%s", "seed": %s, "precision": "%s", "wall_s": %s,\n "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s}\n' \
+        "$1" "$MODEL" "$SEED" "$PRECISION" "$(( $(date +%s) - $2 ))" "$(date -u +%FT%TZ)" "$3" \
+        "$product" "$from" \
         > "$(done_file "$1")"
     log "$1 done: $3 sha256 $product"
 }
@@ -105,7 +122,7 @@ if wants base && ! is_done base; then
         -o batch_size=32 -o max_steps=3000 -o stop_step=2000 -o eval_every=250 \
         -o checkpoint_every=250 -o val_batch_size=64 -o max_val_batches=24 \
         -o schedule.kind=cosine -o schedule.warmup_steps=100 -o schedule.final_factor=0.1 \
-        -o threads=2 -o seed="$SEED"
+        -o threads=2 -o seed="$SEED" -o model.variant="$MODEL"
     # shellcheck disable=SC2086
     dataset "$W/ds_box" $BOX_BAGS
     if [ ! -f "$W/base2/checkpoints/last.pt" ]; then
@@ -130,13 +147,14 @@ ft_stage() {  # ft_stage NAME PREVIOUS DATA STEPS CA_WEIGHT BAGS...
     t0=$(date +%s)
     from=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$prev")")
     dataset "$data" "$@"
-    last="$W/stages/$name/monet-$SEED/checkpoints/last.pt"
-    [ -f "$W/results/$name/monet-$SEED/result.json" ] || $BIN/monet-ros study run \
-        --config study/reference/reference.yaml -o "seeds=[$SEED]" \
+    last="$W/stages/$name/$MODEL-$SEED/checkpoints/last.pt"
+    [ -f "$W/results/$name/$MODEL-$SEED/result.json" ] || $BIN/monet-ros study run \
+        --config study/reference/reference.yaml -o "seeds=[$SEED]" -o "models=[$MODEL]" \
         -o data="$data" -o heldout_data="$WORK/ds_heldout" -o train.init_checkpoint="$from" \
         -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
         -o train.loss.pairing=all -o train.loss.pair_features=centred \
         -o train.max_steps="$steps" -o train.data.task_weights.CA="$ca" \
+        -o train.precision="$PRECISION" \
         -o train.eval_every=250 -o train.checkpoint_every=500 -o train.keep_checkpoints=2 \
         -o results_dir="$W/results/$name" -o runs_dir="$W/stages/$name"
     mark_done "$name" "$t0" "$last" "$from"
@@ -178,7 +196,7 @@ if wants ship && ! is_done ship; then
     need stage4
     t0=$(date +%s)
     OUT=$REF
-    [ "$SEED" = 0 ] || OUT="$W/reference"
+    [ "$MODEL/$SEED" = monet/0 ] || OUT="$W/reference"
     mkdir -p "$OUT"
     LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file stage4)")
     $BIN/python - "$LAST" "$OUT/monet_ref.pt" <<'PY'
@@ -196,8 +214,8 @@ PY
         --limit 10000 --out "$W/val_features.npz" --threads 2
     $BIN/monet-ros fit-decoder --features "$W/val_features.npz" \
         --checkpoint "$OUT/monet_ref.pt" --out "$OUT/decoder.json" --seed 0
-    cp "$W/stages/stage4/monet-$SEED/metrics.csv" "$OUT/metrics.csv"
-    cp "$W/stages/stage4/monet-$SEED/config.yaml" "$OUT/train_config.yaml"
+    cp "$W/stages/stage4/$MODEL-$SEED/metrics.csv" "$OUT/metrics.csv"
+    cp "$W/stages/stage4/$MODEL-$SEED/config.yaml" "$OUT/train_config.yaml"
     (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx decoder.json > SHA256SUMS)
     cat "$OUT/SHA256SUMS"
     mark_done ship "$t0" "$OUT/monet_ref.pt" "$LAST"
