@@ -17,6 +17,20 @@ def field_param(description, range=None):  # noqa: A002 - same shape as nodes.pa
     return {'description': description, 'range': range, 'read_only': True}
 
 
+def field_internal(why):
+    """Return the metadata of a core config field that no node declares as a parameter.
+
+    ``why`` says what sets it instead (a nested config the node declares on its own, a constant
+    nobody tunes). nodes/params.py and config/<node>.yaml leave such a field out.
+    """
+    return {'parameter': False, 'why': why}
+
+
+def parameter_fields(cls):
+    """Return the fields of dataclass ``cls`` that a node declares (all but field_internal's)."""
+    return tuple(f for f in dataclasses.fields(cls) if f.metadata.get('parameter', True))
+
+
 class ConfigError(ValueError):
     """A configuration file or override that does not fit its dataclass."""
 

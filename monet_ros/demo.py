@@ -21,14 +21,16 @@ import shutil
 import sys
 import time
 
+from monet_ros import topics
+
 # Scenarios run through the ROS stack: one per task keeps the demo within its time budget.
 STACK_SCENARIOS = ('st_link_narrow', 'si_fourway_north', 'lt_fourway_to_west',
                    'rt_fourway_to_east', 'ca_east_wide')
-RECORD_TOPICS = ('/camera/image_raw', '/monet/command', '/monet/saliency',
-                 '/monet/decision/probabilities', '/monet/decision/entropy',
-                 '/monet/decision/label', '/sim/outcome', '/sim/ground_truth_pose',
-                 '/localization/pose', '/vehicle/mode')
-HYBRID_TOPICS = ('/hybrid/command', '/hybrid/source', '/controller/command')
+RECORD_TOPICS = tuple(topics.absolute(name) for name in (
+    topics.CAMERA, topics.COMMAND, topics.SALIENCY, topics.PROBABILITIES, topics.ENTROPY,
+    topics.LABEL, topics.SIM_OUTCOME, topics.SIM_TRUTH, topics.POSE, topics.VEHICLE_MODE))
+HYBRID_TOPICS = tuple(topics.absolute(name) for name in (
+    topics.HYBRID_COMMAND, topics.HYBRID_SOURCE, topics.CONTROLLER_COMMAND))
 
 
 def add_arguments(parser):
@@ -116,10 +118,10 @@ def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
         # through the bridge, which drives the arbiter's /hybrid/command.
         del params['sim']['bridge']
     specs = {s.name: s for s in node_specs('sim', params=params, map_dir=maps, hybrid=hybrid)}
-    topics = RECORD_TOPICS + (HYBRID_TOPICS if hybrid else ())
+    recorded = RECORD_TOPICS + (HYBRID_TOPICS if hybrid else ())
     record = NodeSpec(name='record', cmd=[
         sys.executable, '-m', 'monet_ros.nodes.record', '--ros-args',
-        '-p', f'output:={bag}', '-p', f'topics:={",".join(topics)}'])
+        '-p', f'output:={bag}', '-p', f'topics:={",".join(recorded)}'])
     sup = Supervisor([specs['sim'], record])
     sup.start()
     # The bridge can only open the virtual Arduino once the sim has created it.
@@ -180,7 +182,8 @@ def run(args):
         except RuntimeError as exc:
             print(f'monet-ros demo: {exc}', file=sys.stderr)
             return 1
-        stack = write_report(bag, out / 'hybrid', topics={'command': '/hybrid/command'},
+        stack = write_report(bag, out / 'hybrid',
+                             topics={'command': topics.absolute(topics.HYBRID_COMMAND)},
                              title='The hybrid on the held-out world (ROS stack, shaded: '
                                    'the controller drives)')
         report['hybrid'] = {k: stack[k] for k in ('success_per_task', 'command_latency',

@@ -17,12 +17,14 @@ Any other message type is refused by name (``PoseSourceError``).
 """
 import math
 
+from monet_ros import topics
+
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 POSE_WITH_COVARIANCE_STAMPED = 'geometry_msgs/msg/PoseWithCovarianceStamped'
 ODOMETRY = 'nav_msgs/msg/Odometry'
 TF_MESSAGE = 'tf2_msgs/msg/TFMessage'
 POSE_TYPES = (POSE_STAMPED, POSE_WITH_COVARIANCE_STAMPED, ODOMETRY, TF_MESSAGE)
-STATIC_TF_TOPIC = '/tf_static'
+STATIC_TF_TOPIC = topics.TF_STATIC
 _NS = 1_000_000_000
 
 

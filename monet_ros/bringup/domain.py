@@ -12,6 +12,7 @@ import subprocess
 import sys
 import tempfile
 
+from monet_ros import topics
 from monet_ros.bringup.processes import spawn
 from monet_ros.bringup.stack import ALL_NODES
 
@@ -71,7 +72,7 @@ def take_domain(env, namespace=None):
 # command topic (nodes/serial_bridge.py).
 DOMAIN_CHECK_S = 2.0
 # The topics of the stack that a second stack must not share.
-STACK_TOPICS = ('monet/command', 'hybrid/command')
+STACK_TOPICS = (topics.COMMAND, topics.HYBRID_COMMAND)
 
 
 def look_for_stack(env, namespace=None, wait_s=DOMAIN_CHECK_S):

@@ -7,6 +7,7 @@ the stack's topics.
 """
 import dataclasses
 
+from monet_ros import topics as stack_topics
 from monet_ros.bringup.namespaces import in_namespace, ros_namespace
 from monet_ros.bringup.params import (effective_parameters, overlays, read_overlay, TOPIC_OPTIONS,
                                       up_settings)
@@ -23,17 +24,17 @@ def bag_frame_bytes(bag, topics, camera):
 # The stack's camera inputs as a bag recorded in the root namespace names them (absolute); the
 # monet node subscribes camera/image_raw or, with image_transport 'compressed',
 # camera/image_raw/compressed, and camera/camera_info (nodes/camera_feed.py).
-CAMERA_COMPRESSED = CAMERA + '/compressed'
-CAMERA_INFO = '/camera/camera_info'
-TF, TF_STATIC = '/tf', '/tf_static'
+CAMERA_COMPRESSED = stack_topics.absolute(stack_topics.CAMERA_COMPRESSED)
+CAMERA_INFO = stack_topics.absolute(stack_topics.CAMERA_INFO)
+TF, TF_STATIC = stack_topics.TF, stack_topics.TF_STATIC
 # The bag's message types up replay looks for, as rosbag2 stores them.
 IMAGE_TYPE, COMPRESSED_TYPE = 'sensor_msgs/msg/Image', 'sensor_msgs/msg/CompressedImage'
 CAMERA_INFO_TYPE, SCAN_TYPE = 'sensor_msgs/msg/CameraInfo', 'sensor_msgs/msg/LaserScan'
 ODOMETRY_TYPE, TF_TYPE = 'nav_msgs/msg/Odometry', 'tf2_msgs/msg/TFMessage'
 # Image and Odometry topics the stack publishes itself, which a recording of a running stack
 # holds beside its inputs (in any namespace): never the camera or the wheel odometry.
-STACK_IMAGES = ('topology_map', 'monet/saliency', 'monet/live_view')
-STACK_ODOMETRY = ('localization/odometry',)
+STACK_IMAGES = (stack_topics.MAP, stack_topics.SALIENCY, stack_topics.LIVE_VIEW)
+STACK_ODOMETRY = (stack_topics.ODOMETRY,)
 
 
 # --odom-topic NONE: play no wheel odometry (pose predicts without it).

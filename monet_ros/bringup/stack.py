@@ -6,6 +6,7 @@ may change (``LOCKED``, ``HYBRID_LOCKED``). ``monet-ros up`` (up.py), the launch
 (launch/monet.launch.py) and the bench's stack runner (bench/stack.py) all start what is
 described here, through ``specs.node_plans``.
 """
+from monet_ros import topics
 
 
 # The nodes of each mode, in start order (sensors first, the car link last).
@@ -22,7 +23,7 @@ MODES = {
 HYBRID_NODES = ('controller', 'arbiter')
 HYBRID_MODES = ('sim', 'robot')
 BRIDGE_NODE = 'serial_bridge'
-BRIDGE_REMAP = ('-r', 'monet/command:=hybrid/command')
+BRIDGE_REMAP = ('-r', f'{topics.COMMAND}:={topics.HYBRID_COMMAND}')
 # `up --foxglove`: the Foxglove WebSocket server, after the stack's nodes.
 FOXGLOVE_NODE = 'foxglove_server'
 # Every node `up` can start, in any mode and with any option.
@@ -67,7 +68,7 @@ def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None):
 # bridge opens that, and only a pseudo-terminal, so `up sim` can never drive a real board. It
 # is armed from the start (the board is virtual). robot: the bridge opens config's `port`, never
 # a port some topic announces.
-SIM_PORT_TOPIC = '/sim/serial_port'
+SIM_PORT_TOPIC = topics.absolute(topics.SIM_PORT)
 MODE_PARAMS = {
     'sim': {'sim': {'bridge': True},
             'serial_bridge': {'port_topic': SIM_PORT_TOPIC, 'require_pty': True,
@@ -111,8 +112,13 @@ ROS_PARAMETERS = frozenset({'use_sim_time'})
 
 
 # The stack's topics as a bag recorded in the root namespace names them (absolute).
-CAMERA, SCAN, POSE, MAP = '/camera/image_raw', '/scan', '/localization/pose', '/topology_map'
-INITIAL_POSE, GOAL, LATENT = '/initialpose', '/route/goal', '/monet/latent_decision'
+CAMERA = topics.absolute(topics.CAMERA)
+SCAN = topics.absolute(topics.SCAN)
+POSE = topics.absolute(topics.POSE)
+MAP = topics.absolute(topics.MAP)
+INITIAL_POSE = topics.absolute(topics.INITIAL_POSE)
+GOAL = topics.absolute(topics.GOAL)
+LATENT = topics.absolute(topics.LATENT)
 
 
 # Nodes whose normal exit ends the run without it being a failure: replay at the end of a bag,

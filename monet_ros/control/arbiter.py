@@ -16,6 +16,7 @@ from typing import NamedTuple, Optional
 
 from monet_ros.configio import field_param as _param
 from monet_ros.control.obstacles import time_to_collision
+from monet_ros.vehicle.command import command_is_valid
 
 MONET, CONTROLLER, NONE = 'monet', 'controller', 'none'
 SOURCES = (MONET, CONTROLLER, NONE)
@@ -158,13 +159,9 @@ class Arbitration(NamedTuple):
     switched: bool        # whether this update changed the source
 
 
-def command_is_valid(command):
-    """Whether both values are finite numbers in [-1, 1] (an invalid command is never driven)."""
-    try:
-        return all(math.isfinite(v) and -1.0 <= v <= 1.0
-                   for v in (float(command.steering), float(command.throttle)))
-    except (TypeError, ValueError):
-        return False
+def _valid(command):
+    """Whether a Command may drive, by the one command-validity rule (vehicle/command.py)."""
+    return command_is_valid(command.steering, command.throttle)
 
 
 def _age(timed, now_s):
@@ -232,7 +229,7 @@ class Arbiter:
         """Return (reason, text) of the first hand-over rule that holds, or None."""
         cfg = self.config
         why = self._stale('MoNet command', monet, now_s, cfg.monet_timeout_s,
-                          monet is None or command_is_valid(monet.value))
+                          monet is None or _valid(monet.value))
         if why:
             return 'monet_stale', why
         why = (self._stale('MoNet decision (probabilities)', probabilities, now_s,
@@ -298,7 +295,7 @@ class Arbiter:
         trigger = self._trigger(now_s, monet, probabilities, entropy, ttc)
         controller_down = self._stale('controller command', controller, now_s,
                                       cfg.controller_timeout_s,
-                                      controller is None or command_is_valid(controller.value))
+                                      controller is None or _valid(controller.value))
         confident, confidence = (False, None) if trigger else self._confident(now_s, ttc)
         target, reason, why = self.source, None, None
         if self.source == MONET:

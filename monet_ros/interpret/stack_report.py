@@ -9,19 +9,20 @@ import json
 
 import numpy as np
 
+from monet_ros import topics as stack_topics
 from monet_ros.bags import messages as m
 from monet_ros.bags.reader import open_bag
 
-TOPICS = {
-    'camera': '/camera/image_raw',
-    'command': '/monet/command',
-    'saliency': '/monet/saliency',
-    'probabilities': '/monet/decision/probabilities',
-    'entropy': '/monet/decision/entropy',
-    'outcome': '/sim/outcome',
+TOPICS = {role: stack_topics.absolute(name) for role, name in {
+    'camera': stack_topics.CAMERA,
+    'command': stack_topics.COMMAND,
+    'saliency': stack_topics.SALIENCY,
+    'probabilities': stack_topics.PROBABILITIES,
+    'entropy': stack_topics.ENTROPY,
+    'outcome': stack_topics.SIM_OUTCOME,
     # A hybrid run (up sim --hybrid, docs/hybrid.md): the arbiter's choice and what it drove.
-    'source': '/hybrid/source',
-}
+    'source': stack_topics.HYBRID_SOURCE,
+}.items()}
 
 
 @dataclasses.dataclass

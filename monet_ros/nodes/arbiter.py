@@ -35,6 +35,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float32, Float32MultiArray, String
 
+from monet_ros import topics
 from monet_ros.control.arbiter import (Arbiter, ArbiterConfig, Command, command_ttc, NONE,
                                        REASONS, SOURCES, Timed, TtcConfig)
 from monet_ros.nodes import conversions as conv
@@ -46,14 +47,14 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'arbiter'
-MONET_TOPIC = 'monet/command'
-CONTROLLER_TOPIC = 'controller/command'
-PROBABILITIES_TOPIC = 'monet/decision/probabilities'
-ENTROPY_TOPIC = 'monet/decision/entropy'
-SCAN_TOPIC = 'scan'
-ODOMETRY_TOPIC = 'localization/odometry'
-COMMAND_TOPIC = 'hybrid/command'
-SOURCE_TOPIC = 'hybrid/source'
+MONET_TOPIC = topics.COMMAND
+CONTROLLER_TOPIC = topics.CONTROLLER_COMMAND
+PROBABILITIES_TOPIC = topics.PROBABILITIES
+ENTROPY_TOPIC = topics.ENTROPY
+SCAN_TOPIC = topics.SCAN
+ODOMETRY_TOPIC = topics.ODOMETRY
+COMMAND_TOPIC = topics.HYBRID_COMMAND
+SOURCE_TOPIC = topics.HYBRID_SOURCE
 
 
 @dataclass

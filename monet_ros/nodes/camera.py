@@ -12,6 +12,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from monet_ros import topics
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics
@@ -21,34 +22,23 @@ from monet_ros.nodes.trace import Trace
 from monet_ros.sensors.capture import CaptureConfig, CaptureError, Grabber, open_source
 
 NODE_NAME = 'camera'
-TOPIC = 'camera/image_raw'
+TOPIC = topics.CAMERA
 
 
 @dataclass
 class CameraParams:
-    """The camera node's parameters (config/camera.yaml holds the same defaults)."""
+    """The camera node's own parameters (the source and its shape are CaptureConfig's)."""
 
-    source: str = field(default='0', metadata=param(
-        'Device index or /dev/videoN, a video file, or a folder of images'))
-    kind: str = field(default='auto', metadata=param(
-        'auto, device, video or folder (auto: a number or /dev/* is a device)'))
     rate_hz: float = field(default=15.0, metadata=param(
         'Publish rate; a live camera publishes its newest frame at this rate', range=(0.1, 240.0)))
     frame_id: str = field(default='camera', metadata=param('header.frame_id of the images'))
-    loop: bool = field(default=False, metadata=param('Files: start again at the end'))
     wait_for_subscriber: bool = field(default=False, metadata=param(
         'Files: hold the first frame until a subscriber is matched (none is published unseen)'))
-    width: int = field(default=0, metadata=param(
-        'Resize to this width (0 = as captured; set with height)', range=(0, 8192)))
-    height: int = field(default=0, metadata=param(
-        'Resize to this height (0 = as captured; set with width)', range=(0, 8192)))
-    device_fps: float = field(default=0.0, metadata=param(
-        'Frame rate asked of a device (0 = its default)', range=(0.0, 1000.0)))
     trace_file: str = field(default='', metadata=param(
         'Append each published frame (stamp, time) to this file (monet-ros bench; empty: off)'))
 
 
-PARAMS = CameraParams
+PARAMS = (CameraParams, CaptureConfig)
 
 
 class CameraNode(Node):
@@ -58,9 +48,7 @@ class CameraNode(Node):
         super().__init__(NODE_NAME)
         try:
             self.params = p = declare_params(self, CameraParams)
-            cfg = CaptureConfig(source=p.source, kind=p.kind, loop=p.loop, width=p.width,
-                                height=p.height, device_fps=p.device_fps)
-            self._source = open_source(cfg)
+            self._source = open_source(declare_params(self, CaptureConfig))
         except (CaptureError, ParameterException, ValueError) as exc:
             raise StartupError(f'camera: {exc}') from None
         try:

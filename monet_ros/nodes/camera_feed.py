@@ -18,13 +18,14 @@ which image_transport and remap take it), or refused (the node reports verdicts 
 """
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
+from monet_ros import topics
 from monet_ros.nodes import qos
 from monet_ros.nodes.input_watch import type_name
 from monet_ros.sensors import camera_input
 
-IMAGE_TOPIC = 'camera/image_raw'
+IMAGE_TOPIC = topics.CAMERA
 TRANSPORTS = ('raw', 'compressed')
-DEFAULT_CAMERA_INFO_TOPIC = 'camera/camera_info'
+DEFAULT_CAMERA_INFO_TOPIC = topics.CAMERA_INFO
 
 
 class CameraFeed:
@@ -44,13 +45,13 @@ class CameraFeed:
         self._views_logged = set()
         # What a frame of the other image type needs, for the wrong-type line.
         if transport == 'compressed':
-            msg_type, topic = CompressedImage, IMAGE_TOPIC + '/compressed'
+            msg_type, topic = CompressedImage, topics.CAMERA_COMPRESSED
             hints = {type_name(Image): "set image_transport to 'raw' (and remap "
                                        f'{IMAGE_TOPIC} to this topic)'}
         else:
             msg_type, topic = Image, IMAGE_TOPIC
             hints = {type_name(CompressedImage): "set image_transport to 'compressed' and "
-                                                 f'remap {IMAGE_TOPIC}/compressed to this topic'}
+                                                 f'remap {topics.CAMERA_COMPRESSED} to this topic'}
         # The watched input the node reports verdicts on (accepted/refused), or None.
         self.input = None
         if inputs is None:

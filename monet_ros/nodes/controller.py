@@ -33,6 +33,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import LaserScan
 
+from monet_ros import topics
 from monet_ros.control.controller import Controller, ControllerConfig
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -43,11 +44,11 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'controller'
-POSE_TOPIC = 'localization/pose'
-ODOMETRY_TOPIC = 'localization/odometry'
-SCAN_TOPIC = 'scan'
-PATH_TOPIC = 'route/path'
-COMMAND_TOPIC = 'controller/command'
+POSE_TOPIC = topics.POSE
+ODOMETRY_TOPIC = topics.ODOMETRY
+SCAN_TOPIC = topics.SCAN
+PATH_TOPIC = topics.PATH
+COMMAND_TOPIC = topics.CONTROLLER_COMMAND
 
 # Every key is registered at start-up, so /diagnostics shows zeros rather than nothing.
 _COUNTERS = ('scans', 'commands', 'stops_published', 'obstacle_stops', 'avoiding',

@@ -8,25 +8,37 @@ readers are duck-typed and serve rclpy messages as they are.
 import array
 import functools
 import importlib
-import math
 
 from monet_ros.bags import messages as bagmsg
 # Re-exported readers: the nodes read messages with the bags' validated code.
 from monet_ros.bags.messages import (  # noqa: F401
     float_array_values, image_to_numpy, msg_to_command, msg_to_pose, msg_to_scan)
 from monet_ros.bags.messages import time_to_ns as stamp_to_ns  # noqa: F401
+# The one command-validity rule (real, finite, in [-1, 1]), the bridge's and the arbiter's too.
+from monet_ros.vehicle.command import command_is_valid  # noqa: F401
 
 
 @functools.lru_cache(maxsize=None)
-def rclpy_class(name):
-    """Return the rclpy message class of ``pkg/msg/Name`` (e.g. 'sensor_msgs/msg/Image')."""
-    package, kind, cls = name.split('/')
-    return getattr(importlib.import_module(f'{package}.{kind}'), cls)
+def message_class(msgtype):
+    """Return the rclpy message class of a type name 'pkg/msg/Name' (e.g. 'sensor_msgs/msg/Image').
+
+    The node layer's one lookup: the message builders (``RCLPY``), and replay and record for a
+    bag's or the graph's type names. A name of another form, or a type that is not installed,
+    is a ValueError.
+    """
+    parts = str(msgtype).split('/')
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f'{msgtype!r} is not a pkg/msg/Name type name')
+    package, kind, name = parts
+    try:
+        return getattr(importlib.import_module(f'{package}.{kind}'), name)
+    except (ImportError, AttributeError):
+        raise ValueError(f'message type {msgtype} is not installed') from None
 
 
 # uint8[] takes bytes, float32[] an array.array('f'): both without a per-element Python loop.
 RCLPY = bagmsg.MessageTypes(
-    rclpy_class, uint8_array=lambda a: a.tobytes(),
+    message_class, uint8_array=lambda a: a.tobytes(),
     float32_array=lambda a: array.array('f', a.astype('float32', copy=False).tobytes()))
 
 
@@ -45,11 +57,6 @@ def command_to_msg(steering, throttle, *, stamp_ns, frame_id='base_link'):
     """Build a command TwistStamped: angular.z = steering (+ left), linear.x = throttle."""
     return bagmsg.command_to_msg(steering, throttle, stamp_ns=int(stamp_ns), frame_id=frame_id,
                                  types=RCLPY)
-
-
-def command_is_valid(steering, throttle):
-    """Whether both values are finite and inside [-1, 1] (invalid commands are never clipped)."""
-    return all(math.isfinite(v) and -1.0 <= v <= 1.0 for v in (steering, throttle))
 
 
 def float_array(values, labels=None):

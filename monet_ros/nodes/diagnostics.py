@@ -3,6 +3,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from monet_ros import topics
 from monet_ros.nodes import qos
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
@@ -16,7 +17,7 @@ class Diagnostics:
         self._name = name or node.get_name()
         # Absolute in every namespace, as ROS has it (one /diagnostics for the aggregator);
         # hardware_id, the node's fully qualified name, tells two cars' nodes apart.
-        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
+        self._pub = node.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DIAGNOSTICS)
         self._counts = {}
         self._values = {}
         self._level = OK

@@ -46,13 +46,14 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Float32, Float32MultiArray, String
 
+from monet_ros import topics
 from monet_ros.interpret.live_view import parse_source
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics
-from monet_ros.nodes.interpreter import stamp_of
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.stamps import stamp_of
 
 NODE_NAME = 'foxglove_server'
 FOXGLOVE_SDK = 'foxglove-sdk==0.30.3'
@@ -92,17 +93,17 @@ SCHEMAS = {
                                'steering': _NUMBER, 'throttle': _NUMBER}},
 }
 # (ROS topic, message type, QoS, kind): kind is an image, the scan, or a JSON schema's key.
-TOPICS = (
-    ('camera/image_raw', Image, qos.SENSOR, 'image'),
-    ('monet/live_view', Image, qos.SENSOR, 'image'),
-    ('monet/decision/probabilities', Float32MultiArray, qos.DECISION, 'probabilities'),
-    ('monet/decision/entropy', Float32, qos.DECISION, 'entropy'),
-    ('monet/decision/label', String, qos.DECISION, 'label'),
-    ('hybrid/source', String, qos.LATCHED, 'source'),
-    ('monet/command', TwistStamped, qos.COMMAND, 'command'),
-    ('hybrid/command', TwistStamped, qos.COMMAND, 'command'),
-    ('scan', LaserScan, qos.SENSOR, 'scan'),
-)
+TOPICS = tuple(
+    (topic, msg_type, qos.of(topic), kind) for topic, msg_type, kind in (
+        (topics.CAMERA, Image, 'image'),
+        (topics.LIVE_VIEW, Image, 'image'),
+        (topics.PROBABILITIES, Float32MultiArray, 'probabilities'),
+        (topics.ENTROPY, Float32, 'entropy'),
+        (topics.LABEL, String, 'label'),
+        (topics.HYBRID_SOURCE, String, 'source'),
+        (topics.COMMAND, TwistStamped, 'command'),
+        (topics.HYBRID_COMMAND, TwistStamped, 'command'),
+        (topics.SCAN, LaserScan, 'scan')))
 
 
 @dataclass

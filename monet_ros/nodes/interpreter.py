@@ -11,7 +11,7 @@ decisions are dropped (``unbound_latents``), and for another model they are refu
 ERROR diagnostic (``refused_latents``). ``checkpoint_sha256`` checks the file at start-up too.
 
 Stamps: a latent decision carries its camera frame's stamp as an extra layout dimension after
-the first, label ``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``stamp_dimension``). The outputs
+the first, label ``stamp=<sec>.<nanosec, 9 digits>``, size 0 (nodes/stamps.py). The outputs
 keep it: /monet/decision/probabilities has the class names in dim[0] and the same stamp
 dimension in dim[1]; /monet/decision/stamped (std_msgs/String, JSON) carries stamp, label,
 entropy and probabilities of each decision together, for subscribers that need Float32 entropy
@@ -42,9 +42,9 @@ import time
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
-from std_msgs.msg import Float32, Float32MultiArray, MultiArrayDimension, String
+from std_msgs.msg import Float32, Float32MultiArray, String
 
-from monet_ros import reference
+from monet_ros import reference, topics
 from monet_ros.handoff import LatestWorker
 from monet_ros.interpret.decoder import DecoderError, load_decoder
 from monet_ros.interpret.live_view import LivePairing, LiveView, parse_source
@@ -56,17 +56,18 @@ from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.input_watch import InputWatch
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.stamps import stamp_dimension, stamp_label, stamp_of, STAMP_PREFIX
 
-LATENT_TOPIC = 'monet/latent_decision'
-PROBABILITIES_TOPIC = 'monet/decision/probabilities'
-ENTROPY_TOPIC = 'monet/decision/entropy'
-LABEL_TOPIC = 'monet/decision/label'
-CLASSES_TOPIC = 'monet/decision/classes'
-STAMPED_TOPIC = 'monet/decision/stamped'
-MODEL_SHA_TOPIC = 'monet/model_sha256'
-SALIENCY_TOPIC = 'monet/saliency'
-SOURCE_TOPIC = 'hybrid/source'
-LIVE_VIEW_TOPIC = 'monet/live_view'
+LATENT_TOPIC = topics.LATENT
+PROBABILITIES_TOPIC = topics.PROBABILITIES
+ENTROPY_TOPIC = topics.ENTROPY
+LABEL_TOPIC = topics.LABEL
+CLASSES_TOPIC = topics.CLASSES
+STAMPED_TOPIC = topics.STAMPED
+MODEL_SHA_TOPIC = topics.MODEL_SHA256
+SALIENCY_TOPIC = topics.SALIENCY
+SOURCE_TOPIC = topics.HYBRID_SOURCE
+LIVE_VIEW_TOPIC = topics.LIVE_VIEW
 # How long a decision waits for the camera frame and saliency map of its stamp (the monet node
 # publishes the saliency just after the latent decision), and how often that is checked.
 LIVE_VIEW_WAIT_S = 0.1
@@ -75,7 +76,6 @@ LIVE_VIEW_POLL_S = 0.02
 LIVE_VIEW_BUFFER = 30
 _LIVE_COUNTERS = ('live_views', 'live_view_dropped', 'live_view_inexact', 'live_view_frames_in',
                   'live_view_saliency_in', 'live_view_errors')
-STAMP_PREFIX = 'stamp='
 # The only feature this node is fed; a decoder fitted on z_p or z_c belongs elsewhere.
 FEATURE = 'latent_decision'
 
@@ -108,29 +108,6 @@ class InterpreterParams:
 
 
 PARAMS = InterpreterParams
-
-
-def stamp_label(stamp_ns):
-    """Return the layout label ``stamp=<sec>.<nanosec, 9 digits>`` of a stamp in nanoseconds."""
-    stamp_ns = int(stamp_ns)
-    return f'{STAMP_PREFIX}{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}'
-
-
-def stamp_dimension(stamp_ns):
-    """Return the size-0 MultiArrayDimension that carries a frame stamp in an array's layout."""
-    return MultiArrayDimension(label=stamp_label(stamp_ns), size=0, stride=0)
-
-
-def stamp_of(msg):
-    """Return the stamp (ns) a Float32MultiArray carries in its layout, or None."""
-    for dim in msg.layout.dim[1:]:
-        if dim.label.startswith(STAMP_PREFIX) and dim.size == 0:
-            sec, _, nanosec = dim.label[len(STAMP_PREFIX):].partition('.')
-            try:
-                return int(sec) * 1_000_000_000 + int(nanosec.ljust(9, '0')[:9])
-            except ValueError:
-                return None
-    return None
 
 
 class InterpreterNode(Node):

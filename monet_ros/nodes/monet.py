@@ -10,7 +10,7 @@ is bound to); an export without that record announces its own file hash. The int
 publishes decisions only for a decoder fitted on that checkpoint.
 
 /monet/latent_decision carries the camera frame's stamp as a second layout dimension, label
-``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``interpreter.stamp_dimension``); dim[0] and the
+``stamp=<sec>.<nanosec, 9 digits>``, size 0 (``stamps.stamp_dimension``); dim[0] and the
 data are as before.
 
 When the node clock jumps back (/clock of a looped replay) the buffered topology maps are
@@ -47,7 +47,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 
-from monet_ros import reference
+from monet_ros import reference, topics
 from monet_ros.handoff import LatestWorker
 from monet_ros.interpret.saliency import saliency_mono8
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
@@ -57,16 +57,17 @@ from monet_ros.nodes.camera_feed import CameraFeed, DEFAULT_CAMERA_INFO_TOPIC
 from monet_ros.nodes.clock_jump import ClockJumpWatch
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.input_watch import InputWatch
-from monet_ros.nodes.interpreter import MODEL_SHA_TOPIC, stamp_dimension
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.stamps import stamp_dimension
 from monet_ros.nodes.trace import Trace
 from monet_ros.sensors import camera_input
 
-MAP_TOPIC = 'topology_map'
-COMMAND_TOPIC = 'monet/command'
-LATENT_TOPIC = 'monet/latent_decision'
-SALIENCY_TOPIC = 'monet/saliency'
+MAP_TOPIC = topics.MAP
+COMMAND_TOPIC = topics.COMMAND
+LATENT_TOPIC = topics.LATENT
+SALIENCY_TOPIC = topics.SALIENCY
+MODEL_SHA_TOPIC = topics.MODEL_SHA256
 
 
 @dataclass

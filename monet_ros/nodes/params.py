@@ -26,6 +26,7 @@ import typing
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.parameter import Parameter
 
+from monet_ros.configio import parameter_fields
 from monet_ros.nodes.runner import StartupError
 
 # Parameters rclpy declares itself, or by prefix (QoS overrides), that a node may be given.
@@ -98,7 +99,7 @@ def unknown_parameters(node, classes):
     The overrides are what the node was started with, from params files (its own section and
     ``/**``) and ``-p``.
     """
-    known = {f.name for cls in classes for f in dataclasses.fields(cls)}
+    known = {f.name for cls in classes for f in parameter_fields(cls)}
     overrides = getattr(node, '_parameter_overrides', None) or {}
     out = []
     for name in sorted(overrides):
@@ -134,6 +135,7 @@ def _float_override(node, name, is_array):
 def declare_params(node, cls):
     """Declare every field of dataclass ``cls`` on ``node`` and return the filled-in instance.
 
+    A core's field marked ``configio.field_internal`` is no parameter: it keeps its default.
     The first call on a node whose module defines ``PARAMS`` first checks the node's overrides
     against all of them (``check_parameters``): a misspelt name fails start-up.
     """
@@ -143,7 +145,7 @@ def declare_params(node, cls):
         check_parameters(node, classes + (cls,))
     hints = typing.get_type_hints(cls)
     values = {}
-    for f in dataclasses.fields(cls):
+    for f in parameter_fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         if isinstance(default, tuple):
             default = list(default)

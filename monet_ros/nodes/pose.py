@@ -117,6 +117,7 @@ from std_msgs.msg import String
 from tf2_msgs.msg import TFMessage
 import yaml
 
+from monet_ros import topics
 from monet_ros.handoff import LatestWorker
 from monet_ros.navigation.global_localisation import (GlobalLocalisationConfig, GlobalLocaliser,
                                                       known_free_mask, LostDetector)
@@ -135,18 +136,18 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'pose'
-SCAN_TOPIC = 'scan'
-POSE_TOPIC = 'localization/pose'
-INITIAL_POSE_TOPIC = 'initialpose'
-ODOMETRY_TOPIC = 'localization/odometry'
-TF_TOPIC = '/tf'
-VEHICLE_MODE_TOPIC = 'vehicle/mode'
+SCAN_TOPIC = topics.SCAN
+POSE_TOPIC = topics.POSE
+INITIAL_POSE_TOPIC = topics.INITIAL_POSE
+ODOMETRY_TOPIC = topics.ODOMETRY
+TF_TOPIC = topics.TF
+VEHICLE_MODE_TOPIC = topics.VEHICLE_MODE
 # /vehicle/mode values (serial_bridge): the board outputs neutral, or someone else drives.
 NEUTRAL_MODES = ('disarmed', 'failsafe')
 # The serial bridge drives the car from monet/command (the arbiter's hybrid/command is remapped
 # onto the bridge's input): the same commands give the motion hint.
-MOTION_COMMAND_TOPIC = 'monet/command'
-TF_STATIC_TOPIC = '/tf_static'
+MOTION_COMMAND_TOPIC = topics.COMMAND
+TF_STATIC_TOPIC = topics.TF_STATIC
 # What tf2's TransformListener subscribes with: every static broadcaster's latched message.
 TF_STATIC_LISTEN_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                                   durability=DurabilityPolicy.TRANSIENT_LOCAL,

@@ -2,6 +2,8 @@
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile,
                        ReliabilityPolicy)
 
+from monet_ros import topics
+
 # Camera, scan, pose, maps: best effort, keep last 5 (a late frame is worth less than a new one).
 SENSOR = qos_profile_sensor_data
 
@@ -27,8 +29,14 @@ TF = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                 durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 TF_STATIC = LATCHED
 
+# The profile of each QoS kind monet_ros/topics.py gives a topic (topics.QOS).
 PROFILES = {'sensor': SENSOR, 'command': COMMAND, 'latched': LATCHED, 'decision': DECISION,
-            'diagnostics': DIAGNOSTICS}
+            'diagnostics': DIAGNOSTICS, 'tf': TF, 'tf_static': TF_STATIC}
+
+
+def of(topic):
+    """Return the QoS profile of stack topic ``topic`` (a name of monet_ros/topics.py)."""
+    return PROFILES[topics.QOS[topic]]
 
 
 def matching_profile(*, reliable, latched, depth):

@@ -26,14 +26,15 @@ from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 
+from monet_ros import topics
 from monet_ros.bags.messages import typestore
 from monet_ros.bags.reader import BagError
 from monet_ros.bags.replay import Recorder
 from monet_ros.bags.writer import BagWriter, WriterConfig
 from monet_ros.nodes import qos
+from monet_ros.nodes.conversions import message_class
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
-from monet_ros.nodes.replay import message_class
 from monet_ros.nodes.runner import rcl_message, spin_node, StartupError
 
 NODE_NAME = 'record'
@@ -41,6 +42,8 @@ _UNSPECIFIED = QosTime(0, 0)   # rmw's "unspecified" duration
 # At most one WARN about dropped messages per this many seconds: a stalled disk drops hundreds
 # a second, and a line each would bury the log (each WARN says how many since the last).
 DROP_WARN_PERIOD_S = 2.0
+# Never recorded when discovering every topic (the ``exclude`` default): rcl's own topics.
+DEFAULT_EXCLUDE = ','.join(topics.RCL_TOPICS)
 
 
 @dataclass
@@ -55,7 +58,7 @@ class RecordParams:
     topics: str = field(default='', metadata=param(
         'Comma-separated topics, each name or name:pkg/msg/Type; a relative name is in the '
         "node's namespace, /name is absolute (empty: every topic seen)"))
-    exclude: str = field(default='/rosout,/parameter_events', metadata=param(
+    exclude: str = field(default=DEFAULT_EXCLUDE, metadata=param(
         'Comma-separated topics never recorded when discovering all (relative: in the '
         "node's namespace)"))
     discovery_period_s: float = field(default=0.5, metadata=param(

@@ -24,7 +24,6 @@ base_link (its wheel-odometry driver) do not fight the stack's pose node, which 
 (``monet-ros up replay`` sets it; monet_ros/bringup/replay_plan.py, ``replay_setup``).
 """
 from dataclasses import dataclass, field
-import importlib
 import sys
 import threading
 import time
@@ -36,6 +35,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from tqdm import tqdm
 
+from monet_ros import topics
 from monet_ros.bags.reader import BagError, open_bag
 from monet_ros.bags.replay import command_topics, replay_bag, replay_topics, ReplayConfig
 from monet_ros.nodes import conversions as conv
@@ -45,11 +45,10 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'replay'
-CLOCK_TOPIC = '/clock'
+CLOCK_TOPIC = topics.CLOCK
 # Recorded names published as they are in any namespace: tf2's (a multi-robot setup remaps
 # them), the clock, the aggregated diagnostics and rcl's own topics.
-GLOBAL_TOPICS = frozenset({'/tf', '/tf_static', CLOCK_TOPIC, '/diagnostics', '/rosout',
-                           '/parameter_events'})
+GLOBAL_TOPICS = topics.GLOBAL_TOPICS
 _PROGRESS_BYTES = 64 * 2**20   # bags at least this large show a progress bar while checked
 
 # Where a bag recorded no QoS: what rclpy publishers default to (reliable, volatile).
@@ -127,20 +126,9 @@ def _split(text):
     return tuple(s.strip() for s in text.split(',') if s.strip())
 
 
-def message_class(msgtype):
-    """Return the rclpy message class for a bag type name 'pkg/msg/Name'."""
-    parts = msgtype.split('/')
-    if len(parts) != 3 or not all(parts):
-        raise ValueError(f'{msgtype!r} is not a pkg/msg/Name type name')
-    try:
-        return getattr(importlib.import_module(f'{parts[0]}.{parts[1]}'), parts[2])
-    except (ImportError, AttributeError):
-        raise ValueError(f'message type {msgtype} is not installed') from None
-
-
 def _type_known(msgtype):
     try:
-        message_class(msgtype)
+        conv.message_class(msgtype)
     except ValueError:
         return False
     return True
@@ -211,7 +199,8 @@ class ReplayNode(Node):
             for name, (msgtype, offered) in plan.topics.items():
                 profile = profile_from_recorded(offered, p.min_queue_depth)
                 self._pubs[name] = self.create_publisher(
-                    message_class(msgtype), published_name(name, self.get_namespace()), profile)
+                    conv.message_class(msgtype), published_name(name, self.get_namespace()),
+                    profile)
         except (BagError, ValueError) as exc:
             self._bag.close()
             raise StartupError(f'replay: {p.bag}: {exc}') from None

@@ -31,7 +31,7 @@ With ``send_on_command`` (the default) a new command is written as it arrives
 one tick period; the fixed-rate ticks go on as before. With ``trace_file`` the node records
 each command's arrival and every frame that carried it (nodes/trace.py, for monet-ros bench).
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import sys
 import time
 
@@ -41,6 +41,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
+from monet_ros import topics
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
@@ -48,15 +49,15 @@ from monet_ros.nodes.input_watch import InputWatch
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.nodes.trace import Trace
-from monet_ros.vehicle.bridge_core import BOARD_ID_MAX, BridgeConfig, BridgeCore, stamp_verdict
+from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore
 from monet_ros.vehicle.link import LinkConfig, LinkError
 from monet_ros.vehicle.protocol import Mode
 
-COMMAND_TOPIC = 'monet/command'
-OVERRIDE_TOPIC = 'teleop/command'
-ARM_TOPIC = 'vehicle/arm'
-RC_TOPIC = 'rc/command'
-MODE_TOPIC = 'vehicle/mode'
+COMMAND_TOPIC = topics.COMMAND
+OVERRIDE_TOPIC = topics.TELEOP_COMMAND
+ARM_TOPIC = topics.ARM
+RC_TOPIC = topics.RC_COMMAND
+MODE_TOPIC = topics.VEHICLE_MODE
 # The board sends STATUS at 20 Hz; /rc/command and /vehicle/mode are checked as often.
 STATUS_PERIOD_S = 0.05
 # On a stop request, how long the bridge keeps ticking DISARM for the board to report it.
@@ -74,59 +75,17 @@ _UPSTREAM_FAULTS = ('stale', 'stale_stamp', 'future_stamp', 'non_finite', 'out_o
 
 @dataclass
 class SerialBridgeParams:
-    """Parameters of the serial_bridge node (read once at start-up)."""
+    """Parameters of the serial_bridge node itself (read once at start-up).
 
-    port: str = field(default='/dev/ttyACM0', metadata=param(
-        'Serial device of the Arduino (a /dev/serial/by-id/... path survives re-enumeration)'))
+    The bridge's rates, timeouts and arming are BridgeConfig's fields, the port and the link's
+    timeouts LinkConfig's: the node declares those dataclasses as they are (one home, one
+    default each); only what the cores know nothing of is here.
+    """
+
     port_topic: str = field(default='', metadata=param(
         'Take the port from this latched std_msgs/String topic instead of port (up sim: '
         "/sim/serial_port, the virtual Arduino; relative: in the node's namespace); empty: "
         'open port'))
-    require_pty: bool = field(default=False, metadata=param(
-        'Refuse any port that is not a pseudo-terminal (up sim sets it: only the virtual '
-        'Arduino, never a real board)'))
-    baudrate: int = field(default=115200, metadata=param(
-        'Serial baud rate', range=(1200, 2000000)))
-    dry_run: bool = field(default=False, metadata=param(
-        'Never open a port: decisions are computed and counted, zero bytes written (replay)'))
-    arm_on_start: bool = field(default=False, metadata=param(
-        'Let /monet/command and /teleop/command drive from the start (else publish true on '
-        '/vehicle/arm)'))
-    board_id: int = field(default=0, metadata=param(
-        "Arm only the board whose HELLO has this board_id (its EEPROM id); 0: the first HELLO's. "
-        'Another board is sent DISARM until true on /vehicle/arm arrives after it appeared',
-        range=(0, BOARD_ID_MAX)))
-    rate_hz: float = field(default=50.0, metadata=param(
-        'Frames per second sent to the board, whether or not the command changed',
-        range=(1.0, 500.0)))
-    send_on_command: bool = field(default=True, metadata=param(
-        'Also write each new /monet/command at once, through the checks of a tick, instead of '
-        'at the next tick (up to 1/rate_hz later); the fixed-rate ticks go on'))
-    command_timeout_s: float = field(default=0.2, metadata=param(
-        'A /monet/command older than this is stale: neutral is sent', range=(0.01, 5.0)))
-    max_command_age_s: float = field(default=0.5, metadata=param(
-        'A /monet/command or /teleop/command whose header stamp is further than this from the '
-        'node clock (sim time with use_sim_time), in the past or the future, drives neutral '
-        '(the monet node refuses frames older than its max_frame_age_s, 0.5 s)',
-        range=(0.01, 10.0)))
-    override_timeout_s: float = field(default=0.2, metadata=param(
-        'A /teleop/command newer than this wins over /monet/command (while armed)',
-        range=(0.01, 5.0)))
-    status_timeout_s: float = field(default=0.5, metadata=param(
-        'A board STATUS older than this leaves the board mode unknown', range=(0.05, 10.0)))
-    hello_timeout_s: float = field(default=3.0, metadata=param(
-        'Reopen the port (resetting the board) when no HELLO comes within this',
-        range=(0.1, 60.0)))
-    silence_timeout_s: float = field(default=1.0, metadata=param(
-        'Reopen the port when the board sends no valid frame for this long',
-        range=(0.05, 60.0)))
-    backoff_initial_s: float = field(default=0.1, metadata=param(
-        'First retry delay after an open failure or unplug (doubles up to backoff_max_s)',
-        range=(0.001, 60.0)))
-    backoff_max_s: float = field(default=5.0, metadata=param(
-        'Longest retry delay', range=(0.001, 600.0)))
-    fail_if_absent: bool = field(default=False, metadata=param(
-        'Exit at start-up when the port does not exist (else retry in the background)'))
     frame_id: str = field(default='base_link', metadata=param(
         'frame_id of the published /rc/command'))
     trace_file: str = field(default='', metadata=param(
@@ -134,24 +93,7 @@ class SerialBridgeParams:
         '(monet-ros bench; empty: off)'))
 
 
-PARAMS = SerialBridgeParams
-
-
-def bridge_config(p, port=None):
-    """Return the BridgeConfig (with its LinkConfig) that a SerialBridgeParams describes.
-
-    ``port`` replaces ``p.port`` (the path announced on ``p.port_topic``).
-    """
-    return BridgeConfig(
-        rate_hz=p.rate_hz, command_timeout_s=p.command_timeout_s,
-        max_command_age_s=p.max_command_age_s, override_timeout_s=p.override_timeout_s,
-        status_timeout_s=p.status_timeout_s, arm_on_start=p.arm_on_start, dry_run=p.dry_run,
-        send_on_command=p.send_on_command, board_id=p.board_id,
-        link=LinkConfig(port=port or p.port, baudrate=p.baudrate,
-                        hello_timeout_s=p.hello_timeout_s,
-                        silence_timeout_s=p.silence_timeout_s,
-                        backoff_initial_s=p.backoff_initial_s, backoff_max_s=p.backoff_max_s,
-                        fail_if_absent=p.fail_if_absent, require_pty=p.require_pty))
+PARAMS = (SerialBridgeParams, BridgeConfig, LinkConfig)
 
 
 class SerialBridgeNode(Node):
@@ -161,14 +103,19 @@ class SerialBridgeNode(Node):
         super().__init__('serial_bridge')
         try:
             self.params = p = declare_params(self, SerialBridgeParams)
+            bridge, link = declare_params(self, BridgeConfig), declare_params(self, LinkConfig)
         except ParameterException as exc:  # out of range, wrong type: one line, no traceback
             self._fail(f'serial_bridge: {exc}')
+        except ValueError as exc:  # the cores' own checks (BridgeConfig, LinkConfig)
+            self._fail(str(exc))
+        # The one BridgeConfig: the core drives by it, the node judges stamps on arrival by it.
+        self.bridge_cfg = cfg = replace(bridge, link=link)
         try:
             self._trace = Trace.open(p.trace_file, 'serial_bridge')
         except StartupError as exc:
             self._fail(str(exc))
         sim_time = self.get_parameter('use_sim_time').value
-        if sim_time and not p.dry_run:
+        if sim_time and not cfg.dry_run:
             # Timeouts that follow /clock would stop, or stretch, when the clock pauses.
             self._fail('serial_bridge: use_sim_time is only allowed with dry_run (the timeouts '
                        'next to the motors must run on a clock that never stops)')
@@ -187,8 +134,8 @@ class SerialBridgeNode(Node):
         self._mismatches_logged = 0
         self._pinned_logged = None
         self._blocked_reported = False
-        if p.dry_run or not p.port_topic:
-            error = self._start_core(None if p.dry_run else p.port)
+        if cfg.dry_run or not p.port_topic:
+            error = self._start_core(None)
             if error is not None:
                 self._fail(error)
 
@@ -199,7 +146,7 @@ class SerialBridgeNode(Node):
                     'overrides_in', 'invalid_overrides', 'stale_overrides', 'future_overrides',
                     'arm_requests', 'rc_published', 'errors'):
             self.diag.count(key, 0)
-        self.diag.set('port', 'none (dry-run)' if p.dry_run else
+        self.diag.set('port', 'none (dry-run)' if cfg.dry_run else
                       (self._port or f'waiting for {p.port_topic}'))
         self._update_diagnostics()
 
@@ -216,7 +163,7 @@ class SerialBridgeNode(Node):
         self._inputs.subscribe('arm', Bool, ARM_TOPIC, self._on_arm, qos.COMMAND, absent_s=None)
         if self.core is None:
             self.create_subscription(String, p.port_topic, self._on_port, qos.LATCHED)
-        self.create_timer(1.0 / p.rate_hz, self._tick, clock=self.core_clock)
+        self.create_timer(1.0 / cfg.rate_hz, self._tick, clock=self.core_clock)
         self.create_timer(STATUS_PERIOD_S, self._publish_status, clock=self.core_clock)
         self.create_timer(0.5, self._update_diagnostics, clock=self.core_clock)
         self._graph_clock = (self.core_clock if not sim_time
@@ -225,13 +172,20 @@ class SerialBridgeNode(Node):
         self._publish_status()
         if self.core is None:
             self.get_logger().info(f'waiting for the port on {p.port_topic}'
-                                   + (' (pseudo-terminals only)' if p.require_pty else ''))
+                                   + (' (pseudo-terminals only)' if cfg.link.require_pty
+                                      else ''))
 
     def _start_core(self, port):
-        """Build the core on ``port`` (None in dry-run) and open it; fatal at start-up."""
-        p = self.params
+        """Build the core and open it: on ``port`` (announced), else on the ``port`` parameter.
+
+        In dry-run no port is opened. An error is fatal at start-up.
+        """
+        cfg = self.bridge_cfg
+        if port:
+            cfg = replace(cfg, link=replace(cfg.link, port=port))
+        port = None if cfg.dry_run else cfg.link.port
         try:
-            self.core = BridgeCore.from_config(bridge_config(p, port), clock=self._seconds)
+            self.core = BridgeCore.from_config(cfg, clock=self._seconds)
             self.core.set_conflict(self._conflict)
             if self._arm_request is not None:
                 (self.core.arm if self._arm_request else self.core.disarm)()
@@ -241,11 +195,11 @@ class SerialBridgeNode(Node):
             return str(exc)
         self._port = port
         self.get_logger().info(
-            'dry-run: no port is opened' if p.dry_run else
-            f'{port} at {p.baudrate} baud, {p.rate_hz:g} Hz, '
+            'dry-run: no port is opened' if cfg.dry_run else
+            f'{port} at {cfg.link.baudrate} baud, {cfg.rate_hz:g} Hz, '
             f'{"armed" if self.core.armed else "disarmed until /vehicle/arm"}'
-            + (' (pseudo-terminals only)' if p.require_pty else '')
-            + (f', board 0x{p.board_id:08x} only' if p.board_id else ''))
+            + (' (pseudo-terminals only)' if cfg.link.require_pty else '')
+            + (f', board 0x{cfg.board_id:08x} only' if cfg.board_id else ''))
         return None
 
     def _on_port(self, msg):
@@ -293,16 +247,17 @@ class SerialBridgeNode(Node):
     def _judge_stamp(self, sub, stamp_ns, what):
         """Return the age of a stamp on the node clock, s; count and report one out of limits.
 
-        ``what`` is 'commands' or 'overrides' (the counters stale_/future_<what>).
+        ``what`` is 'commands' or 'overrides' (the counters stale_/future_<what>). The verdict
+        is BridgeConfig's stamp rule, the one the core drives by at every tick.
         """
         stamp_age_s = (self.get_clock().now().nanoseconds - stamp_ns) * 1e-9
-        verdict = stamp_verdict(stamp_age_s, self.params.max_command_age_s)
+        verdict = self.bridge_cfg.stamp_verdict(stamp_age_s)
         if verdict != 'ok':
             key, how = ((f'stale_{what}', 'old') if verdict == 'stale_stamp'
                         else (f'future_{what}', 'in the future'))
             self.diag.count(key)
             self.diag.problem(f'{sub.topic_name}: stamp is {abs(stamp_age_s):.3f} s {how} '
-                              f'(limit {self.params.max_command_age_s:g} s): neutral')
+                              f'(limit {self.bridge_cfg.max_command_age_s:g} s): neutral')
         return stamp_age_s
 
     def _on_override(self, msg):
@@ -393,7 +348,7 @@ class SerialBridgeNode(Node):
         """Return the ERROR that keeps the board disarmed (another board, a conflict), or None."""
         foreign = snapshot.get('foreign_board_id')
         if foreign:
-            how = ('its board_id parameter' if self.params.board_id
+            how = ('its board_id parameter' if self.bridge_cfg.board_id
                    else 'learned from the first HELLO')
             return (f'not arming board {foreign} on {self._port}: this bridge drives board '
                     f'{snapshot["pinned_board_id"]} ({how}); publish true on /vehicle/arm to '

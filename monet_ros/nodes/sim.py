@@ -30,6 +30,7 @@ from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Bool, String
 from tf2_msgs.msg import TFMessage
 
+from monet_ros import topics
 from monet_ros.handoff import LatestWorker
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -43,19 +44,19 @@ from monet_ros.sim.realtime import CommandHold, NEUTRAL, RealtimeCar, StepClock
 from monet_ros.sim.scenario_runner import Event, route_goal, ScenarioRunner
 
 NODE_NAME = 'sim'
-IMAGE_TOPIC = 'camera/image_raw'
-SCAN_TOPIC = 'scan'
-TRUTH_TOPIC = 'sim/ground_truth_pose'
-LOCALIZATION_TOPIC = 'localization/pose'
-COLLISION_TOPIC = 'sim/collision'
-COMMAND_TOPIC = 'monet/command'
-PORT_TOPIC = 'sim/serial_port'
-INITIAL_POSE_TOPIC = 'initialpose'
-GOAL_TOPIC = 'route/goal'
-SCENARIO_TOPIC = 'sim/scenario'
-TF_STATIC_TOPIC = '/tf_static'  # absolute in every namespace, as tf2 has it
-OUTCOME_TOPIC = 'sim/outcome'
-SUMMARY_TOPIC = 'sim/summary'
+IMAGE_TOPIC = topics.CAMERA
+SCAN_TOPIC = topics.SCAN
+TRUTH_TOPIC = topics.SIM_TRUTH
+LOCALIZATION_TOPIC = topics.POSE
+COLLISION_TOPIC = topics.SIM_COLLISION
+COMMAND_TOPIC = topics.COMMAND
+PORT_TOPIC = topics.SIM_PORT
+INITIAL_POSE_TOPIC = topics.INITIAL_POSE
+GOAL_TOPIC = topics.GOAL
+SCENARIO_TOPIC = topics.SIM_SCENARIO
+TF_STATIC_TOPIC = topics.TF_STATIC  # absolute in every namespace, as tf2 has it
+OUTCOME_TOPIC = topics.SIM_OUTCOME
+SUMMARY_TOPIC = topics.SIM_SUMMARY
 # Scenario mode: the start pose is announced again this often while the stack settles.
 ANNOUNCE_PERIOD_S = 0.5
 # Start-pose covariance (x, y, yaw variances): the pose is known exactly, as RViz's estimate is.

@@ -16,6 +16,7 @@ import signal
 import sys
 import threading
 
+from monet_ros import topics
 from monet_ros.nodes.domain_check import full_name, join_domain
 
 FAILED = 1
@@ -75,7 +76,7 @@ def main(argv=None):
     def on_array(msg):
         for status in msg.status:
             statuses.add(status)
-    node.create_subscription(DiagnosticArray, '/diagnostics', on_array, qos.DIAGNOSTICS)
+    node.create_subscription(DiagnosticArray, topics.DIAGNOSTICS, on_array, qos.DIAGNOSTICS)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     try:

@@ -36,6 +36,7 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from sensor_msgs.msg import Image
 
+from monet_ros import topics
 from monet_ros.navigation.map_files import load_road_graph, MapFileError
 from monet_ros.navigation.route_tracker import GoalRejected, RouteTracker, RouteTrackerConfig
 from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
@@ -48,10 +49,10 @@ from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 
 NODE_NAME = 'topology_map'
-POSE_TOPIC = 'localization/pose'
-GOAL_TOPIC = 'route/goal'
-MAP_TOPIC = 'topology_map'
-PATH_TOPIC = 'route/path'
+POSE_TOPIC = topics.POSE
+GOAL_TOPIC = topics.GOAL
+MAP_TOPIC = topics.MAP
+PATH_TOPIC = topics.PATH
 # pose_type -> (message type, its geometry_msgs/Pose). Both spellings of a type name are
 # accepted (geometry_msgs/PoseStamped and geometry_msgs/msg/PoseStamped).
 POSE_TYPES = {

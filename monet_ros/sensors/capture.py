@@ -5,7 +5,7 @@ CaptureError naming it); a ``Grabber`` reads it in its own thread and hands the 
 over through a drop-oldest slot. Live devices overwrite (old frames are dropped and counted);
 files wait until their frame was taken, so every frame of a video or folder is delivered.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import os
 import pathlib
 import threading
@@ -15,6 +15,7 @@ from typing import NamedTuple, Optional
 import cv2
 import numpy as np
 
+from monet_ros.configio import field_internal as _internal, field_param as _param
 from monet_ros.handoff import LatestSlot
 
 KINDS = ('auto', 'device', 'video', 'folder')
@@ -31,16 +32,25 @@ class ReadError(RuntimeError):
 
 @dataclass(frozen=True, kw_only=True)
 class CaptureConfig:
-    """Where frames come from and how they are shaped (the camera node's parameters)."""
+    """Where frames come from and how they are shaped (the camera node's parameters).
 
-    source: str = '0'          # device index or /dev/videoN, a video file, or an image folder
-    kind: str = 'auto'         # auto: /dev/* or a number is a device, a folder, else a video
-    loop: bool = False         # files: start again at the end
-    width: int = 0             # resize to this size; 0 = as captured
-    height: int = 0
-    device_fps: float = 0.0    # frame rate asked of a device; 0 = its default
-    # A device whose reads fail this many times in a row is closed and opened again.
-    reopen_after_errors: int = 30
+    The camera node declares every field but ``reopen_after_errors`` as a parameter of the same
+    name: the defaults, descriptions and ranges here are the parameters' own.
+    """
+
+    source: str = field(default='0', metadata=_param(
+        'Device index or /dev/videoN, a video file, or a folder of images'))
+    kind: str = field(default='auto', metadata=_param(
+        'auto, device, video or folder (auto: a number or /dev/* is a device)'))
+    loop: bool = field(default=False, metadata=_param('Files: start again at the end'))
+    width: int = field(default=0, metadata=_param(
+        'Resize to this width (0 = as captured; set with height)', (0, 8192)))
+    height: int = field(default=0, metadata=_param(
+        'Resize to this height (0 = as captured; set with width)', (0, 8192)))
+    device_fps: float = field(default=0.0, metadata=_param(
+        'Frame rate asked of a device (0 = its default)', (0.0, 1000.0)))
+    reopen_after_errors: int = field(default=30, metadata=_internal(
+        'A device whose reads fail this many times in a row is closed and opened again'))
 
     def __post_init__(self):
         if self.kind not in KINDS:

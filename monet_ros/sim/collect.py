@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 
 from monet_ros import configio
+from monet_ros import topics as stack_topics
 from monet_ros.bags import messages as bagmsg
 from monet_ros.bags.writer import BagWriter, WriterConfig
 from monet_ros.hashing import file_sha256
@@ -54,18 +55,30 @@ def _default_expert():
 
 
 @dataclass
-class CollectTopics:
-    """Topic names of the recording (the car's names; the last two exist only in the sim)."""
+class RecordingTopics:
+    """The topics of a recording that build-dataset reads, as a bag stores them (absolute).
 
-    camera: str = '/camera/image_raw'
-    scan: str = '/scan'
-    pose: str = '/localization/pose'
-    topology_map: str = '/topology_map'
-    command: str = '/rc/command'
-    task: str = '/sim/task'
-    perturbing: str = '/sim/perturbing'
+    One list for both ends: collect records them (CollectTopics) and build-dataset reads them
+    (training/build_dataset.py, TopicsConfig), so a sim recording needs no topic settings. The
+    car's names (monet_ros/topics.py); the last two exist only in the sim.
+    """
+
+    camera: str = stack_topics.absolute(stack_topics.CAMERA)
+    topology_map: str = stack_topics.absolute(stack_topics.MAP)
+    command: str = stack_topics.absolute(stack_topics.RC_COMMAND)
+    pose: str = stack_topics.absolute(stack_topics.POSE)
+    task: str = stack_topics.absolute(stack_topics.SIM_TASK)
+    # std_msgs/Bool per frame, true while the sim driver deliberately steers off its path.
+    perturbing: str = stack_topics.absolute(stack_topics.SIM_PERTURBING)
+
+
+@dataclass
+class CollectTopics(RecordingTopics):
+    """Topic names of the recording: RecordingTopics, the scan, and what a driver drove."""
+
+    scan: str = stack_topics.absolute(stack_topics.SCAN)
     # Only with CollectConfig.driver: the command the car executed (the label is on `command`).
-    driven: str = '/sim/driven_command'
+    driven: str = stack_topics.absolute(stack_topics.SIM_DRIVEN)
 
 
 @dataclass
@@ -276,15 +289,17 @@ class _Recording:
         self.t = topics
         self.driven = bool(driven)
         self.bool_type = bagmsg.typestore().types[BOOL]
-        specs = [(topics.camera, bagmsg.IMAGE, 'sensor'),
-                 (topics.scan, bagmsg.LASER_SCAN, 'sensor'),
-                 (topics.pose, bagmsg.POSE_STAMPED, 'sensor'),
-                 (topics.topology_map, bagmsg.IMAGE, 'sensor'),
-                 (topics.command, bagmsg.TWIST_STAMPED, 'command'),
-                 (topics.task, bagmsg.STRING, 'decision'),
-                 (topics.perturbing, BOOL, 'decision')]
+        # Each recorded with the QoS kind of the car's topic of its role.
+        kind = stack_topics.QOS
+        specs = [(topics.camera, bagmsg.IMAGE, kind[stack_topics.CAMERA]),
+                 (topics.scan, bagmsg.LASER_SCAN, kind[stack_topics.SCAN]),
+                 (topics.pose, bagmsg.POSE_STAMPED, kind[stack_topics.POSE]),
+                 (topics.topology_map, bagmsg.IMAGE, kind[stack_topics.MAP]),
+                 (topics.command, bagmsg.TWIST_STAMPED, kind[stack_topics.RC_COMMAND]),
+                 (topics.task, bagmsg.STRING, kind[stack_topics.SIM_TASK]),
+                 (topics.perturbing, BOOL, kind[stack_topics.SIM_PERTURBING])]
         if self.driven:
-            specs.append((topics.driven, bagmsg.TWIST_STAMPED, 'command'))
+            specs.append((topics.driven, bagmsg.TWIST_STAMPED, kind[stack_topics.SIM_DRIVEN]))
         for name, msgtype, qos in specs:
             writer.add_topic(name, msgtype, qos)
 

@@ -34,6 +34,9 @@ from monet_ros.navigation.road_graph import Route
 from monet_ros.navigation.topology_map import render_topology_map, TopologyMapConfig
 from monet_ros.sensors import camera_input
 from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_uint8
+# RECORDING_FILE: the file collect writes beside metadata.yaml; copied into the manifest for
+# provenance. RecordingTopics: the topics collect records and build-dataset reads.
+from monet_ros.sim.collect import RECORDING_FILE, RecordingTopics
 from monet_ros.training.data import TASK_NAMES
 from monet_ros.training.shards import ShardError, ShardWriter
 
@@ -42,8 +45,6 @@ STAMP_SOURCES = ('header', 'bag')
 SOURCE_HASHES = ('sha256', 'stat')
 DROP_REASONS = ('no_map', 'no_pose', 'route_ends', 'no_command', 'stale_command',
                 'bad_command', 'perturbation', 'bad_image', 'bad_map')
-# The file collect writes beside metadata.yaml; copied into the manifest for provenance.
-RECORDING_FILE = 'collect.yaml'
 _NS = 1_000_000_000
 
 
@@ -52,20 +53,16 @@ class DatasetError(ValueError):
 
 
 @dataclass
-class TopicsConfig:
-    """Topic names: the same command then works on sim recordings and on the car's bags."""
+class TopicsConfig(RecordingTopics):
+    """Topic names: the same command then works on sim recordings and on the car's bags.
 
-    camera: str = '/camera/image_raw'
-    topology_map: str = '/topology_map'
-    command: str = '/rc/command'
-    # PoseStamped, PoseWithCovarianceStamped, Odometry or TF (bags/poses.py).
-    pose: str = '/localization/pose'
+    The topics are collect's (sim/collect.py, RecordingTopics), with its defaults. The pose
+    topic may be PoseStamped, PoseWithCovarianceStamped, Odometry or TF (bags/poses.py).
+    """
+
     # With a TF pose topic: the chain map_frame -> base_frame is the car's pose.
     map_frame: str = 'map'
     base_frame: str = 'base_link'
-    task: str = '/sim/task'
-    # std_msgs/Bool per frame, true while the sim driver deliberately steers off its path.
-    perturbing: str = '/sim/perturbing'
 
 
 @dataclass

@@ -4,6 +4,14 @@ The work is in build_dataset.py; this file only parses options (imports stay lig
 """
 import sys
 
+from monet_ros import topics
+
+# --ROLE-topic: the TopicsConfig key it sets and its default (TopicsConfig's, RecordingTopics in
+# sim/collect.py; test_topics.py checks they agree), named here to keep the imports light.
+TOPIC_OPTIONS = {'camera': ('camera', topics.CAMERA), 'map': ('topology_map', topics.MAP),
+                 'command': ('command', topics.RC_COMMAND), 'pose': ('pose', topics.POSE),
+                 'task': ('task', topics.SIM_TASK)}
+
 
 def add_arguments(parser):
     """Register the build-dataset subcommand's arguments."""
@@ -17,11 +25,9 @@ def add_arguments(parser):
                         help='length of the time blocks that go to train or val whole (10 s)')
     parser.add_argument('--split-seed', type=int, default=None,
                         help='seed of the rule choosing the val blocks (split.seed)')
-    for role, default in (('camera', '/camera/image_raw'), ('map', '/topology_map'),
-                          ('command', '/rc/command'), ('pose', '/localization/pose'),
-                          ('task', '/sim/task')):
+    for role, (_, name) in TOPIC_OPTIONS.items():
         parser.add_argument(f'--{role}-topic', default=None, metavar='TOPIC',
-                            help=f'{role} topic (default {default})')
+                            help=f'{role} topic (default {topics.absolute(name)})')
     parser.add_argument('--map-source', choices=('auto', 'topic', 'render'), default=None,
                         help='maps from the map topic, or rendered from the poses (auto: the '
                              'topic when the bag has it)')
@@ -61,8 +67,7 @@ def _overrides(args):
     put(('split', 'val_fraction'), args.val_fraction)
     put(('split', 'block_s'), args.block_s)
     put(('split', 'seed'), args.split_seed)
-    for role, key in (('camera', 'camera'), ('map', 'topology_map'), ('command', 'command'),
-                      ('pose', 'pose'), ('task', 'task')):
+    for role, (key, _) in TOPIC_OPTIONS.items():
         put(('topics', key), getattr(args, f'{role}_topic'))
     put(('map_source',), args.map_source)
     put(('world',), args.world)

@@ -22,12 +22,14 @@ the next tick; it sends only a model COMMAND and never replaces the fixed-rate t
 """
 from dataclasses import dataclass, field
 import math
-import numbers
 import threading
 import time
 from typing import Optional
 
+from monet_ros.configio import field_internal as _internal, field_param as _param
 from . import protocol
+# The one command-validity rule (vehicle/command.py); tests import it from here too.
+from .command import classify_values
 from .link import LinkConfig, LinkState
 from .protocol import Mode
 
@@ -48,25 +50,48 @@ BOARD_ID_MAX = 0xFFFFFFFF
 
 @dataclass
 class BridgeConfig:
-    """The bridge's rates and timeouts (docs/protocol.md, sections 7 and 9) and its port."""
+    """The bridge's rates and timeouts (docs/protocol.md, sections 7 and 9) and its port.
 
-    rate_hz: float = 50.0
-    command_timeout_s: float = 0.2
-    override_timeout_s: float = 0.2
-    # STATUS comes at 20 Hz; older than this, the host no longer knows the board's mode.
-    status_timeout_s: float = 0.5
+    The serial_bridge node declares every field but ``link`` as a parameter of the same name
+    (and LinkConfig's on its own): the defaults, descriptions and ranges here are the
+    parameters' own.
+    """
+
+    # Never open a port: decisions are computed and counted, zero bytes are written (replay).
+    dry_run: bool = field(default=False, metadata=_param(
+        'Never open a port: decisions are computed and counted, zero bytes written (replay)'))
+    arm_on_start: bool = field(default=False, metadata=_param(
+        'Let /monet/command and /teleop/command drive from the start (else publish true on '
+        '/vehicle/arm)'))
+    # The board_id (HELLO) of the only board this bridge arms; 0: the first HELLO's.
+    board_id: int = field(default=0, metadata=_param(
+        "Arm only the board whose HELLO has this board_id (its EEPROM id); 0: the first HELLO's. "
+        'Another board is sent DISARM until true on /vehicle/arm arrives after it appeared',
+        (0, BOARD_ID_MAX)))
+    rate_hz: float = field(default=50.0, metadata=_param(
+        'Frames per second sent to the board, whether or not the command changed',
+        (1.0, 500.0)))
+    # Write a new model command at once (``send_now``) besides the fixed-rate ticks.
+    send_on_command: bool = field(default=True, metadata=_param(
+        'Also write each new /monet/command at once, through the checks of a tick, instead of '
+        'at the next tick (up to 1/rate_hz later); the fixed-rate ticks go on'))
+    command_timeout_s: float = field(default=0.2, metadata=_param(
+        'A /monet/command older than this is stale: neutral is sent', (0.01, 5.0)))
     # A command whose stamp (the camera frame it was computed from) is further than this from
     # the node clock, in the past or in the future, drives neutral. The monet node refuses
     # frames older than its max_frame_age_s (0.5 s): a command may not outlive its frame's limit.
-    max_command_age_s: float = 0.5
-    arm_on_start: bool = False
-    # The board_id (HELLO) of the only board this bridge arms; 0: the first HELLO's.
-    board_id: int = 0
-    # Write a new model command at once (``send_now``) besides the fixed-rate ticks.
-    send_on_command: bool = True
-    # Never open a port: decisions are computed and counted, zero bytes are written (replay).
-    dry_run: bool = False
-    link: LinkConfig = field(default_factory=LinkConfig)
+    max_command_age_s: float = field(default=0.5, metadata=_param(
+        'A /monet/command or /teleop/command whose header stamp is further than this from the '
+        'node clock (sim time with use_sim_time), in the past or the future, drives neutral '
+        '(the monet node refuses frames older than its max_frame_age_s, 0.5 s)', (0.01, 10.0)))
+    override_timeout_s: float = field(default=0.2, metadata=_param(
+        'A /teleop/command newer than this wins over /monet/command (while armed)',
+        (0.01, 5.0)))
+    # STATUS comes at 20 Hz; older than this, the host no longer knows the board's mode.
+    status_timeout_s: float = field(default=0.5, metadata=_param(
+        'A board STATUS older than this leaves the board mode unknown', (0.05, 10.0)))
+    link: LinkConfig = field(default_factory=LinkConfig, metadata=_internal(
+        'the port and its timeouts: the serial_bridge node declares LinkConfig on its own'))
 
     def __post_init__(self):
         for name in ('rate_hz', 'command_timeout_s', 'override_timeout_s', 'status_timeout_s',
@@ -79,6 +104,14 @@ class BridgeConfig:
                 or not 0 <= board_id <= BOARD_ID_MAX):
             raise ValueError(f'bridge.board_id must be an integer in [0, {BOARD_ID_MAX:#x}] '
                              f'(0: learn it from the first HELLO), got {board_id!r}')
+
+    def stamp_verdict(self, stamp_age_s):
+        """'ok', 'stale_stamp' or 'future_stamp' for a stamp this old, s, by max_command_age_s.
+
+        The one stamp rule of the bridge: the node judges a command by it on arrival (its
+        counters and diagnostics), the core on every tick (what drives).
+        """
+        return stamp_verdict(stamp_age_s, self.max_command_age_s)
 
 
 @dataclass(frozen=True)
@@ -127,20 +160,6 @@ class _Input:
     # None: not judged by stamp.
     stamp_age_s: Optional[float] = None
     tag: object = None
-
-
-def classify_values(steering, throttle):
-    """'ok', 'non_finite' or 'out_of_range' for a normalised pair (nothing is clipped).
-
-    Anything that is not a real number (None, a string, a bool) counts as non-finite.
-    """
-    values = (steering, throttle)
-    if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
-               for v in values):
-        return 'non_finite'
-    if not all(-1.0 <= v <= 1.0 for v in values):
-        return 'out_of_range'
-    return 'ok'
 
 
 def stamp_verdict(stamp_age_s, max_age_s):
@@ -256,7 +275,7 @@ class BridgeCore:
 
     def stamp_verdict(self, stamp_age_s):
         """'ok', 'stale_stamp' or 'future_stamp' for a command whose stamp is this old, s."""
-        return stamp_verdict(stamp_age_s, self.cfg.max_command_age_s)
+        return self.cfg.stamp_verdict(stamp_age_s)
 
     def set_override(self, steering, throttle, t=None, stamp_age_s=None):
         """Take the teleop command received at ``t``, its stamp ``stamp_age_s`` old on arrival.
@@ -419,6 +438,19 @@ class BridgeCore:
             return 'board_mismatch'
         return self._conflict
 
+    def _stamp_reason(self, inp, now):
+        """Return the stamp verdict of a held input at ``now``: its age on arrival, advanced since.
+
+        An input stamped further in the future than max_command_age_s on arrival stays refused
+        ('future_stamp') however long it is held: its clock is that far off, and waiting would
+        otherwise bring its age back within the limit and let it drive (docs/safety.md).
+        """
+        if inp.stamp_age_s is None:
+            return 'ok'
+        if self.stamp_verdict(inp.stamp_age_s) == 'future_stamp':
+            return 'future_stamp'
+        return self.stamp_verdict(inp.stamp_age_s + (now - inp.t))
+
     def _select(self, now):
         """(steering, throttle, source, reason) for this tick; called with the lock held."""
         blocked = self._blocked()
@@ -430,10 +462,9 @@ class BridgeCore:
                 # Teleop under the model's rule: unarmed it never arms the board.
                 return 0.0, 0.0, 'neutral', 'not_armed'
             self._override_active = True
-            if ov.stamp_age_s is not None:
-                verdict = self.stamp_verdict(ov.stamp_age_s + (now - ov.t))
-                if verdict != 'ok':
-                    return 0.0, 0.0, 'neutral', 'override_' + verdict
+            verdict = self._stamp_reason(ov, now)
+            if verdict != 'ok':
+                return 0.0, 0.0, 'neutral', 'override_' + verdict
             verdict = classify_values(ov.steering, ov.throttle)
             if verdict == 'ok':
                 return float(ov.steering), float(ov.throttle), 'override', 'ok'
@@ -450,10 +481,9 @@ class BridgeCore:
             return 0.0, 0.0, 'neutral', 'no_command'
         if now - cmd.t > self.cfg.command_timeout_s:
             return 0.0, 0.0, 'neutral', 'stale'
-        if cmd.stamp_age_s is not None:
-            verdict = self.stamp_verdict(cmd.stamp_age_s + (now - cmd.t))
-            if verdict != 'ok':
-                return 0.0, 0.0, 'neutral', verdict
+        verdict = self._stamp_reason(cmd, now)
+        if verdict != 'ok':
+            return 0.0, 0.0, 'neutral', verdict
         verdict = classify_values(cmd.steering, cmd.throttle)
         if verdict != 'ok':
             return 0.0, 0.0, 'neutral', verdict

@@ -3,7 +3,7 @@
 SerialLink owns the port and the framing state; it reports READY only after the board's HELLO
 (opening the port resets an Arduino through DTR) and refuses to write anything before that.
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import enum
 import errno
 import os
@@ -13,6 +13,7 @@ import time
 
 import serial
 
+from monet_ros.configio import field_internal as _internal, field_param as _param
 from . import protocol
 
 
@@ -43,25 +44,43 @@ class LinkState(str, enum.Enum):
 
 @dataclass
 class LinkConfig:
-    """Port settings and the link's timeouts (docs/protocol.md, "Host behaviour")."""
+    """Port settings and the link's timeouts (docs/protocol.md, "Host behaviour").
 
-    port: str = '/dev/ttyACM0'
-    baudrate: int = 115200
-    # An Uno/Nano bootloader waits up to ~2 s after the DTR reset before the sketch says HELLO.
-    hello_timeout_s: float = 3.0
-    # A ready board sends STATUS at 20 Hz; this long without a valid frame means it is gone or
-    # hung, and reopening the port resets it.
-    silence_timeout_s: float = 1.0
-    backoff_initial_s: float = 0.1
-    backoff_max_s: float = 5.0
-    read_timeout_s: float = 0.02
-    write_timeout_s: float = 0.05
-    # At start-up, fail instead of retrying in the background when the port does not exist.
-    fail_if_absent: bool = False
-    seq_window: int = 1024
+    The serial_bridge node declares every field but the ``field_internal`` ones as a parameter
+    of the same name: the defaults, descriptions and ranges here are the parameters' own.
+    """
+
+    port: str = field(default='/dev/ttyACM0', metadata=_param(
+        'Serial device of the Arduino (a /dev/serial/by-id/... path survives re-enumeration)'))
     # Open only a pseudo-terminal (the simulator's virtual Arduino), never a real device:
     # checked, links resolved, before every open (a reconnect too).
-    require_pty: bool = False
+    require_pty: bool = field(default=False, metadata=_param(
+        'Refuse any port that is not a pseudo-terminal (up sim sets it: only the virtual '
+        'Arduino, never a real board)'))
+    baudrate: int = field(default=115200, metadata=_param(
+        'Serial baud rate', (1200, 2000000)))
+    # An Uno/Nano bootloader waits up to ~2 s after the DTR reset before the sketch says HELLO.
+    hello_timeout_s: float = field(default=3.0, metadata=_param(
+        'Reopen the port (resetting the board) when no HELLO comes within this', (0.1, 60.0)))
+    # A ready board sends STATUS at 20 Hz; this long without a valid frame means it is gone or
+    # hung, and reopening the port resets it.
+    silence_timeout_s: float = field(default=1.0, metadata=_param(
+        'Reopen the port when the board sends no valid frame for this long', (0.05, 60.0)))
+    backoff_initial_s: float = field(default=0.1, metadata=_param(
+        'First retry delay after an open failure or unplug (doubles up to backoff_max_s)',
+        (0.001, 60.0)))
+    backoff_max_s: float = field(default=5.0, metadata=_param(
+        'Longest retry delay', (0.001, 600.0)))
+    # At start-up, fail instead of retrying in the background when the port does not exist.
+    fail_if_absent: bool = field(default=False, metadata=_param(
+        'Exit at start-up when the port does not exist (else retry in the background)'))
+    read_timeout_s: float = field(default=0.02, metadata=_internal(
+        "pyserial's read timeout: how often the reader thread looks at the link's timeouts"))
+    write_timeout_s: float = field(default=0.05, metadata=_internal(
+        "pyserial's write timeout: a write that blocks longer fails (tx_timeouts)"))
+    seq_window: int = field(default=1024, metadata=_internal(
+        'The largest forward step of a received sequence number that is accepted '
+        '(protocol.SequenceTracker)'))
 
     def __post_init__(self):
         for name in ('hello_timeout_s', 'silence_timeout_s', 'backoff_initial_s',

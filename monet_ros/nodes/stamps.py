@@ -1,0 +1,32 @@
+"""A camera frame's stamp carried in a Float32MultiArray's layout (README, "Message conventions").
+
+The monet node stamps its latent decision, the interpreter its probabilities, with one extra
+layout dimension after the first: label ``stamp=<sec>.<nanosec, 9 digits>``, size 0
+(``stamp_dimension``); ``stamp_of`` reads it back (the interpreter, the Foxglove server).
+"""
+from std_msgs.msg import MultiArrayDimension
+
+STAMP_PREFIX = 'stamp='
+
+
+def stamp_label(stamp_ns):
+    """Return the layout label ``stamp=<sec>.<nanosec, 9 digits>`` of a stamp in nanoseconds."""
+    stamp_ns = int(stamp_ns)
+    return f'{STAMP_PREFIX}{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}'
+
+
+def stamp_dimension(stamp_ns):
+    """Return the size-0 MultiArrayDimension that carries a frame stamp in an array's layout."""
+    return MultiArrayDimension(label=stamp_label(stamp_ns), size=0, stride=0)
+
+
+def stamp_of(msg):
+    """Return the stamp (ns) a Float32MultiArray carries in its layout, or None."""
+    for dim in msg.layout.dim[1:]:
+        if dim.label.startswith(STAMP_PREFIX) and dim.size == 0:
+            sec, _, nanosec = dim.label[len(STAMP_PREFIX):].partition('.')
+            try:
+                return int(sec) * 1_000_000_000 + int(nanosec.ljust(9, '0')[:9])
+            except ValueError:
+                return None
+    return None
