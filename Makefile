@@ -8,7 +8,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 5 )))
 export PYTHONUNBUFFERED := 1
 
-.PHONY: venv test lint demo bench clean firmware-deps firmware upload
+.PHONY: venv test test-fast lint demo bench clean firmware-deps firmware upload
 
 venv: $(STAMP)
 
@@ -21,8 +21,21 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml requirements-build.txt
 	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+# The whole suite on pytest-xdist workers, each on a ROS domain of its own (test/conftest.py):
+# whole files to a worker, the longest files first. Much of the suite waits on node processes, so
+# 4 workers on the two cores beat 2 and 3 (2026-12-23: 13 min against 21 and 19, on a loaded
+# machine; 24 min in one process). PYTEST_WORKERS=N picks another count, 0 runs it in-process.
+PYTEST_WORKERS ?= 4
+xdist = $(if $(filter 0,$(1)),,-n $(1) --dist loadfile --no-loadscope-reorder)
+
 test: $(STAMP) firmware-deps
-	$(BIN)/python -m pytest test
+	$(BIN)/python -m pytest $(call xdist,$(PYTEST_WORKERS)) test
+
+# The edit loop's tier: everything but the tests marked slow (nodes, stacks, processes, seconds).
+# Short CPU-bound tests: one worker a core (each worker collects the whole suite first).
+FAST_WORKERS ?= 2
+test-fast: $(STAMP) firmware-deps
+	$(BIN)/python -m pytest $(call xdist,$(FAST_WORKERS)) -m 'not slow' test
 
 lint: $(STAMP)
 	$(BIN)/python -m pytest test/test_code_style.py test/test_layering.py

@@ -1,10 +1,74 @@
-"""Shared test set-up: DDS on loopback with a domain id of this run's own."""
+"""Shared test set-up: DDS on loopback with a domain id of this run's own, one per xdist worker.
+
+The run's base domain is ROS_DOMAIN_ID when the run was started with it (the Makefile always sets
+one), else one from the pid as before. Serially every test uses the base. Under pytest-xdist
+(``make test``) worker i of n uses ``domain_for_worker(base, i, n)``: the base for worker 0 and
+then steps of 100 // n through 1..100, so that the workers of one run never share a domain, and
+two runs whose bases differ by less than the step (71 and 72, say) share none either. Each test
+process of a worker, and every node it starts, inherits the worker's domain through os.environ;
+the host-wide lock of `monet-ros up` (bringup.take_domain) is per domain, so workers never
+contend for it.
+"""
 import os
 import pathlib
 import sys
 
+# The lowest and highest domain the workers use: 0 is left alone (the default of every other
+# ROS 2 process on the host), and Fast DDS on loopback takes 0..101.
+DOMAIN_MIN, DOMAIN_MAX = 1, 100
+
+
+def domain_for_worker(base, index, count):
+    """The ROS domain of xdist worker ``index`` of ``count`` in a run whose base is ``base``."""
+    span = DOMAIN_MAX - DOMAIN_MIN + 1
+    step = max(1, span // max(1, count))
+    return DOMAIN_MIN + (int(base) - DOMAIN_MIN + index * step) % span
+
+
+def _worker_index():
+    """This process's xdist worker number (gw3 -> 3), or None outside xdist."""
+    name = os.environ.get('PYTEST_XDIST_WORKER', '')
+    return int(name[2:]) if name.startswith('gw') and name[2:].isdigit() else None
+
+
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_DOMAIN_ID', str(os.getpid() % 90 + 5))
+# The run's base, kept once (the controller's, inherited by the workers) so that the worker's
+# own domain is derived from it exactly once, whatever imports this again.
+os.environ.setdefault('MONET_TEST_DOMAIN_BASE', os.environ['ROS_DOMAIN_ID'])
+if _worker_index() is not None and os.environ['MONET_TEST_DOMAIN_BASE'].isdigit():
+    os.environ['ROS_DOMAIN_ID'] = str(domain_for_worker(
+        os.environ['MONET_TEST_DOMAIN_BASE'], _worker_index(),
+        int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))))
 
 # The node-test harness (test/ros_harness.py) is imported by the node tests as a plain module.
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+
+
+# Under xdist the files go to the workers one at a time (``--dist loadfile``) in collection
+# order, so the longest start first and the short ones fill in at the end. Seconds per file
+# with 2 workers on the 2-core machine (2026-12-23); a file not listed counts as short. Only
+# the order changes (tests keep their order within a file), and only on xdist workers.
+FILE_SECONDS = {
+    'test_up_replay_stack.py': 247, 'test_stack_replay.py': 241, 'test_study.py': 239,
+    'test_up_replay_done.py': 175, 'test_pose_global.py': 120, 'test_up_sim.py': 97,
+    'test_input_watch.py': 88, 'test_code_style.py': 63, 'test_node_monet.py': 59,
+    'test_pose_odometry.py': 59, 'test_node_pose.py': 56, 'test_stack_closed_loop.py': 46,
+    'test_pose_tf_bags.py': 44, 'test_node_serial_bridge.py': 41, 'test_bridge_node_rules.py': 39,
+    'test_replay_never_drives.py': 35, 'test_up_replay_bags.py': 35, 'test_firmware_core.py': 35,
+    'test_node_interpreter.py': 33, 'test_node_sim.py': 32, 'test_eval_worlds.py': 30,
+    'test_node_pose_tf.py': 30, 'test_bench.py': 28, 'test_node_monet_cameras.py': 28,
+    'test_bringup.py': 27, 'test_firmware_sim.py': 26, 'test_node_replay.py': 26,
+    'test_global_localisation.py': 26, 'test_evaluate.py': 25, 'test_pose_tf_live.py': 22,
+    'test_node_topology_map.py': 22, 'test_collect.py': 20, 'test_node_sim_scenarios.py': 19,
+    'test_scenario_runner.py': 18, 'test_node_controller.py': 16,
+    'test_node_foxglove_server.py': 16, 'test_pose_mount_core.py': 16, 'test_bags_rosbag2.py': 16,
+    'test_hybrid_trouble_label.py': 15, 'test_node_record.py': 14,
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    """On an xdist worker, order the files longest first (stable: tests keep their order)."""
+    if _worker_index() is None:
+        return
+    items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))

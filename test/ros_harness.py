@@ -2,8 +2,11 @@
 
 ``NodeProcess`` starts ``python -m monet_ros.nodes.<name>`` in its own process group and always
 stops it (SIGINT, then SIGKILL) when the ``with`` block ends, also on failure. ``Probe`` is an
-in-process rclpy node in a private context that publishes inputs and collects outputs.
-The environment (ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) comes from conftest.
+in-process rclpy node in a private context that publishes inputs and collects outputs;
+``probe.subscribe_diagnostics()`` and ``diagnostic`` / ``diagnostic_value`` / ``diagnostics``
+read the nodes' /diagnostics (monet_ros/nodes/diagnostics.py: one DiagnosticStatus a message,
+named after its node, counters cumulative). The environment (ROS_DOMAIN_ID,
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) comes from conftest, a domain per xdist worker.
 """
 import os
 import signal
@@ -12,8 +15,13 @@ import sys
 import threading
 import time
 
+from diagnostic_msgs.msg import DiagnosticArray
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
+
+from monet_ros.nodes import qos
+
+DIAGNOSTICS = '/diagnostics'
 
 
 class NodeProcess:
@@ -131,6 +139,10 @@ class Probe:
         """Return a publisher on ``topic``."""
         return self.node.create_publisher(msg_type, topic, qos)
 
+    def subscribe_diagnostics(self, topic=DIAGNOSTICS):
+        """Collect /diagnostics (as the nodes publish it) for ``diagnostic`` and the others."""
+        return self.subscribe(DiagnosticArray, topic, qos.DIAGNOSTICS)
+
     def messages(self, topic):
         """A snapshot of what arrived on ``topic``."""
         with self._lock:
@@ -144,6 +156,23 @@ class Probe:
                 return True
             time.sleep(poll)
         return bool(predicate())
+
+    def wait_quiet(self, topic, quiet_s=1.0, timeout=30.0):
+        """Wait until nothing new came on ``topic`` for ``quiet_s`` (what was in flight landed).
+
+        At least ``quiet_s``, as the fixed sleep it replaces; longer while messages still come
+        (a loaded host spins the probe late), up to ``timeout``. Return whether it went quiet.
+        """
+        deadline = time.monotonic() + timeout
+        count, since = len(self.messages(topic)), time.monotonic()
+        while time.monotonic() < deadline:
+            time.sleep(0.05)
+            now = len(self.messages(topic))
+            if now != count:
+                count, since = now, time.monotonic()
+            elif time.monotonic() - since >= quiet_s:
+                return True
+        return False
 
     def wait_for_messages(self, topic, count=1, timeout=20.0):
         """Wait for ``count`` messages on ``topic``; return them (possibly fewer on timeout)."""
@@ -164,3 +193,48 @@ class Probe:
     def __exit__(self, *exc):
         self.close()
         return False
+
+
+class Status:
+    """One DiagnosticStatus of a node: ``level`` an int (rclpy gives a byte), ``values`` a dict."""
+
+    def __init__(self, status):
+        self.msg = status   # the DiagnosticStatus itself (its level a byte, as rclpy has it)
+        level = status.level
+        self.level = ord(level) if isinstance(level, bytes) else int(level)
+        self.name, self.message, self.hardware_id = status.name, status.message, status.hardware_id
+        self.values = {kv.key: kv.value for kv in status.values}
+
+    def __repr__(self):
+        return (f'Status({self.name!r}, level={self.level}, message={self.message!r}, '
+                f'values={self.values!r})')
+
+
+def diagnostics(probe, name, topic=DIAGNOSTICS):
+    """Every status of node ``name`` that ``probe`` received on ``topic``, oldest first."""
+    return [Status(s) for msg in probe.messages(topic) for s in msg.status if s.name == name]
+
+
+def diagnostic(probe, name, topic=DIAGNOSTICS):
+    """The newest status of node ``name`` (a ``Status``), or None before the first."""
+    for msg in reversed(probe.messages(topic)):
+        for s in msg.status:
+            if s.name == name:
+                return Status(s)
+    return None
+
+
+def diagnostic_value(probe, name, key, default=None, topic=DIAGNOSTICS):
+    """The value (text) of ``key`` in the newest status of ``name`` that has it, or ``default``."""
+    for msg in reversed(probe.messages(topic)):
+        for s in msg.status:
+            if s.name == name:
+                for kv in s.values:
+                    if kv.key == key:
+                        return kv.value
+    return default
+
+
+def diagnostic_count(probe, name, key, topic=DIAGNOSTICS):
+    """Counter ``key`` of node ``name`` as an int (its newest value; 0 before any)."""
+    return int(diagnostic_value(probe, name, key, 0, topic))

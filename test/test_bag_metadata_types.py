@@ -77,6 +77,7 @@ def test_metadata_naming_another_type_is_refused_naming_both(tmp_path, capsys, m
     assert '\n' not in line and f'lists topic {LABEL} as {m.TWIST_STAMPED}' in line, line
 
 
+@pytest.mark.slow
 def test_replay_node_refuses_such_a_bag_in_one_line(tmp_path):
     """The replay node does not play it: exit 1, one FATAL line naming the topic."""
     bag = tmp_path / 'bag'

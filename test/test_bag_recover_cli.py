@@ -13,7 +13,7 @@ import time
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic_count, NodeProcess, Probe
 
 from monet_ros import cli
 from monet_ros.bags import messages as m
@@ -31,11 +31,13 @@ def _cli(*args):
     return proc.returncode, proc.stdout.strip().splitlines(), proc.stderr.strip().splitlines()
 
 
+@pytest.mark.slow
 def test_a_record_node_killed_by_sigkill_is_recovered(tmp_path):
     """SIGKILL after 10 flushed messages: the CLI writes BAG_recovered, closed, with all 10."""
     out = tmp_path / 'bag'
     with Probe('recover_cli_probe') as probe:
         pub = probe.publisher(TwistStamped, CMD, qos.COMMAND)
+        probe.subscribe_diagnostics()
         params = {'output': str(out), 'topics': CMD, 'flush_period_s': 0.1}
         with NodeProcess('record', params=params) as node:
             assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 30.0), node.output
@@ -43,7 +45,8 @@ def test_a_record_node_killed_by_sigkill_is_recovered(tmp_path):
                 stamp = probe.node.get_clock().now().nanoseconds
                 pub.publish(conv.command_to_msg(0.01 * k, 0.5, stamp_ns=stamp))
                 time.sleep(0.02)
-            time.sleep(1.0)                       # several flush periods
+            # All 10 flushed, as the recorder reports it (not a fixed sleep), then SIGKILL.
+            probe.wait_for(lambda: diagnostic_count(probe, 'record', 'flushed') >= 10, 30.0)
             os.killpg(node.proc.pid, signal.SIGKILL)
             node.proc.wait(10.0)
     with pytest.raises(BagError, match='never closed'):
@@ -88,6 +91,7 @@ def test_an_unfinished_writer_is_recovered_in_process(tmp_path, capsys, storage)
     del writer
 
 
+@pytest.mark.slow
 def test_a_complete_bag_is_left_alone(tmp_path):
     """A closed bag: 'nothing to recover', exit 0, nothing written."""
     _unfinished(tmp_path / 'bag', 'mcap').close()
@@ -97,6 +101,7 @@ def test_a_complete_bag_is_left_alone(tmp_path):
     assert not (tmp_path / 'bag_recovered').exists()
 
 
+@pytest.mark.slow
 def test_what_cannot_be_recovered_is_one_line_and_exit_2(tmp_path):
     """No such bag; an --out that exists: one stderr line naming it, exit 2."""
     code, stdout, stderr = _cli(tmp_path / 'nothing')

@@ -326,6 +326,7 @@ def _check_frames(bag, at_least):
     return len(msgs)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('storage', STORAGES)
 def test_killed_writer_keeps_flushed_messages(tmp_path, storage):
     """SIGKILL after a flush: strict open refuses, recover reads every flushed message."""
@@ -348,6 +349,7 @@ def test_killed_writer_keeps_flushed_messages(tmp_path, storage):
         assert ref.message_count == n
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('storage', STORAGES)
 def test_killed_during_busy_recording(tmp_path, storage):
     """Killed while writing and flushing every 5 messages: every reported flush is readable."""

@@ -251,6 +251,7 @@ def test_version_3_paths_start_with_the_bag_folder(tmp_path):
         _expect_all(bag, records)
 
 
+@pytest.mark.slow
 def test_replay_node_plays_a_rosbag2_bag_and_names_what_it_skips(tmp_path):
     """The node on a C++-recorder bag: camera and labels play, one warning per skipped topic."""
     r2.write_mcap_bag(tmp_path / 'bag', _topics(), _records())

@@ -15,6 +15,7 @@ TIMING = ('p50_ms', 'p99_ms', 'p50_spread_ms', 'p99_spread_ms', 'mean_ms', 'samp
 IN_PROCESS = [name for name, _ in bench.SECTIONS if name != 'stack']
 
 
+@pytest.mark.slow
 def test_bench_writes_every_section_with_ratios(tmp_path, capsys):
     """A tiny run: machine, versions, threads, each section's rows; model ratios and floors."""
     out = tmp_path / 'bench.json'
@@ -223,7 +224,25 @@ def _processes_naming(text):
     return found
 
 
-def test_stack_runs_the_real_nodes_and_counts_what_flowed(tmp_path):
+@pytest.fixture
+def own_domain(monkeypatch):
+    """The bench's stack on this test process's own ROS domain (conftest: one per xdist worker).
+
+    Left to itself the bench picks a random domain 10..99 other than its caller's (it must not
+    join a stack the caller runs): under parallel workers that is at times another worker's,
+    whose nodes and probes then trade messages with the bench's stack. Nothing else of this
+    worker runs meanwhile, so its own domain is free.
+    """
+    from monet_ros.bench import stack
+    own = stack.stack_environment
+
+    def on_own_domain(variant, config, domain_id=None):
+        return own(variant, config, domain_id=os.environ['ROS_DOMAIN_ID'])
+    monkeypatch.setattr(stack, 'stack_environment', on_own_domain)
+
+
+@pytest.mark.slow
+def test_stack_runs_the_real_nodes_and_counts_what_flowed(tmp_path, own_domain):
     """A few seconds of the shipped stack: frames flowed to the port, counts add up, CPU read.
 
     No timing is asserted (the machine is shared); every node process is gone afterwards.
@@ -257,7 +276,8 @@ def test_stack_runs_the_real_nodes_and_counts_what_flowed(tmp_path):
     assert 'camera publish -> serial write' in text and 'dropped by the stack' in text
 
 
-def test_a_node_that_cannot_start_stops_the_run_and_leaves_nothing(tmp_path):
+@pytest.mark.slow
+def test_a_node_that_cannot_start_stops_the_run_and_leaves_nothing(tmp_path, own_domain):
     """A camera rate the sim refuses: one error naming the node; no process is left behind."""
     settings = bench.BenchSettings(stack_camera='sim', stack_rate_hz=7.0,
                                    stack_start_timeout_s=60.0)

@@ -409,6 +409,14 @@ class BarePty:
                 return out
             out += chunk
 
+    def read_at_least(self, n, timeout=10.0):
+        """Poll until ``n`` bytes came (or the deadline), then take whatever else is there."""
+        out = b''
+        deadline = time.monotonic() + timeout
+        while len(out) < n and time.monotonic() < deadline:
+            out += self.read_all(wait=0.005)
+        return out + self.read_all()
+
     def write(self, data):
         os.write(self.master, data)
 
@@ -456,8 +464,8 @@ def test_link_writes_nothing_before_hello(bare):
         assert link.counters['dropped_not_ready'] == 1
         assert link.send(p.Command(500, 500)) and link.send(p.Heartbeat())
         # A leading delimiter once after HELLO, then frames numbered from 0.
-        assert bare.read_all() == (b'\x00' + p.encode_frame(p.Command(500, 500), 0)
-                                   + p.encode_frame(p.Heartbeat(), 1))
+        sent = b'\x00' + p.encode_frame(p.Command(500, 500), 0) + p.encode_frame(p.Heartbeat(), 1)
+        assert bare.read_at_least(len(sent)) == sent
         bare.write(p.encode_frame(status, 1) + p.encode_frame(status, 1))
         assert _wait(lambda: len(frames) == 2)
         time.sleep(0.05)
@@ -619,8 +627,8 @@ def test_unplug_and_reset_reconnect_with_hello_before_driving(bench):
     bench.va.unplug()
     assert bench.drive(0.5, 0.5, lambda va: not bench.link.ready, timeout=1.0)
     assert bench.core.vehicle_mode() == 'disconnected'
-    time.sleep(0.2)  # a few failed reopen attempts while the cable is out
-    assert bench.link.counters['open_failures'] >= 1
+    # Failed reopen attempts while the cable is out.
+    assert _wait(lambda: bench.link.counters['open_failures'] >= 1, 10.0)
     assert bench.link.counters['disconnects'] == 1
     assert bench.va.wait_for(lambda va: va.output_us == (1500, 1500), 1.0)
     bench.va.replug()

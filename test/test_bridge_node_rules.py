@@ -19,6 +19,9 @@ from monet_ros.nodes import qos
 from monet_ros.vehicle.protocol import Arm, Command, Mode, NEUTRAL_COMMAND
 from monet_ros.vehicle.virtual_arduino import VirtualArduino, VirtualArduinoConfig
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 BOARD_A = 0xA0A0A0A0
 BOARD_B = 0xB0B0B0B0
 

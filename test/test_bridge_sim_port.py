@@ -41,6 +41,7 @@ def _close(ptys):
         os.close(slave)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('signum', [signal.SIGHUP, signal.SIGTERM, signal.SIGKILL])
 def test_the_sim_port_leads_nowhere_once_the_sim_is_gone(tmp_path, signum):
     """However the sim ends, its announced port cannot open whatever pty took /dev/pts/N."""

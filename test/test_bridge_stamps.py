@@ -57,6 +57,29 @@ def test_a_command_ages_by_stamp_while_it_is_held():
     assert core.tick().reason == 'stale_stamp'
 
 
+@pytest.mark.parametrize('override', [False, True])
+def test_a_command_stamped_too_far_ahead_never_drives_however_long_it_is_held(override):
+    """0.6 s in the future on arrival (limit 0.5 s): neutral on every tick until it times out.
+
+    Aged by the time since arrival alone it would look 0.5 s off after 0.1 s and drive.
+    """
+    core, link, clock = armed_core(command_timeout_s=0.5, override_timeout_s=0.5,
+                                   max_command_age_s=0.5)
+    if override:
+        core.set_override(0.4, 0.4, stamp_age_s=-0.6)
+    else:
+        core.set_command(0.4, 0.4, stamp_age_s=-0.6)
+    reasons = []
+    for _ in range(20):                 # 0.4 s of 50 Hz ticks
+        link.board_status(Mode.ARMED)
+        d = core.tick()
+        reasons.append(d.reason)
+        assert d.is_neutral and (link.sent[-1].steering, link.sent[-1].throttle) == (0, 0)
+        clock.t += 0.02
+    expected = ('override_' if override else '') + 'future_stamp'
+    assert set(reasons) == {expected}, reasons
+
+
 def test_require_pty_refuses_a_device_and_accepts_the_virtual_arduino(tmp_path):
     """/dev/null, a plain file, an absent path and a link to /dev/null are refused; a pty is not.
 

@@ -28,6 +28,7 @@ def _spec(name, code, finite=False):
 SLEEPER = 'import time\nwhile True: time.sleep(0.1)'
 
 
+@pytest.mark.slow
 def test_a_dying_node_stops_the_others_and_is_named():
     """When one node exits with an error, the rest are stopped and the message names it."""
     out = io.StringIO()
@@ -44,6 +45,7 @@ def test_a_dying_node_stops_the_others_and_is_named():
     assert all(p.poll() is not None for p in sup.procs.values())
 
 
+@pytest.mark.slow
 def test_finite_node_finishing_is_a_clean_end():
     """Replay reaching the end of its bag ends the run with status 0."""
     out = io.StringIO()
@@ -55,6 +57,7 @@ def test_finite_node_finishing_is_a_clean_end():
     assert all(p.poll() is not None for p in sup.procs.values())
 
 
+@pytest.mark.slow
 def test_time_limit_stops_everything_even_a_node_ignoring_sigint():
     """A node that ignores SIGINT and SIGTERM is killed after the stop timeout."""
     stubborn = ('import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n'
@@ -173,6 +176,7 @@ def test_a_stop_signal_whose_exception_python_drops_still_stops_up():
     assert pids and all(_gone(pid) for pid in pids), out
 
 
+@pytest.mark.slow
 def test_the_bridge_stops_first_and_alone(tmp_path):
     """The serial bridge gets SIGTERM first and the others only once it has ended: its DISARM
     reaches a board that still runs (up sim's virtual Arduino lives in the sim node)."""
@@ -340,6 +344,7 @@ def _cell(loaded, x, y):
     return int(loaded.data[row, col])
 
 
+@pytest.mark.slow
 def test_up_sim_gives_the_car_nodes_the_simulated_world_as_files(tmp_path):
     """pose gets the sim world's map (its seed's boxes) and spawn, topology_map its road graph."""
     args = _sim_maps(tmp_path, params={'sim': {'world': 'heldout', 'seed': 0}})
@@ -366,6 +371,7 @@ def test_up_sim_gives_the_car_nodes_the_simulated_world_as_files(tmp_path):
     assert float(args['pose']['initial_x']) == load_world('env1').spawn_pose('west')[0]
 
 
+@pytest.mark.slow
 def test_up_sim_maps_follow_config_overlay_and_param(tmp_path):
     """The sim's world, seed and obstacle_count: config/sim.yaml, then --overlay, then --param."""
     default = _sim_maps(tmp_path / 'a')
@@ -382,6 +388,7 @@ def test_up_sim_maps_follow_config_overlay_and_param(tmp_path):
     assert _cell(loaded, box.x, box.y) == 0              # no boxes asked for: none in the map
 
 
+@pytest.mark.slow
 def test_up_sim_with_scenarios_maps_no_random_boxes(tmp_path):
     """Scenarios place their own boxes: the map has none, pose waits for their /initialpose."""
     args = _sim_maps(tmp_path, params={'sim': {'world': 'heldout', 'scenarios': 'heldout'}})
@@ -393,6 +400,7 @@ def test_up_sim_with_scenarios_maps_no_random_boxes(tmp_path):
         load_world('heldout').road_graph().num_nodes
 
 
+@pytest.mark.slow
 def test_up_sim_refuses_other_maps_and_start_poses_with_the_reason(capsys, tmp_path):
     """pose.map_file, its initial pose and topology_map.graph_file are up sim's: one line why."""
     for key, reason in (('pose.map_file=/maps/track.yaml', 'set sim.world'),
@@ -415,6 +423,7 @@ def test_up_sim_refuses_other_maps_and_start_poses_with_the_reason(capsys, tmp_p
     assert code == 2 and "sim.spawn: world 'env1' has no spawn 'nowhere'" in err
 
 
+@pytest.mark.slow
 def test_up_sim_keeps_map_files_only_as_long_as_the_run(capsys, monkeypatch):
     """Without --map-dir the files live in a temporary folder removed when up ends."""
     from monet_ros import cli
@@ -503,6 +512,7 @@ def _recording(bag, world='env1', seed=0):
     return bag
 
 
+@pytest.mark.slow
 def test_replay_of_a_collected_bag_needs_no_parameters(tmp_path, capsys):
     """A sim recording (time from 0, no goal): sensors, pose seeded, bag time, no command.
 
@@ -543,6 +553,7 @@ def test_replay_of_a_collected_bag_needs_no_parameters(tmp_path, capsys):
         tmp_path / 'maps3' / 'env1_graph.geojson')
 
 
+@pytest.mark.slow
 def test_replay_without_a_recorded_world_needs_the_map_files(tmp_path, capsys):
     """A bag that names no world: the car's files by --param, or the recorded outputs played."""
     bag = _bag(tmp_path / 'scan', [bringup.CAMERA, bringup.SCAN])
@@ -567,6 +578,7 @@ def test_replay_without_a_recorded_world_needs_the_map_files(tmp_path, capsys):
     assert code == 2 and 'topology_map.graph_file' in err and 'pose.map_file' in err
 
 
+@pytest.mark.slow
 def test_replay_goal_from_the_bag_or_the_command_line(tmp_path, capsys):
     """A recorded goal is played; --goal X,Y replaces it with the topology map's own goal."""
     bag = _bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.GOAL])
@@ -654,6 +666,7 @@ def test_up_robot_has_no_simulator_default(capsys, tmp_path):
     assert code == 0 and 'map_file:=/maps/track.yaml' in lines['pose'], err
 
 
+@pytest.mark.slow
 def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(capsys):
     """sim: the sim hosts the board, the bridge takes its pty from /sim/serial_port, ptys only.
 
@@ -683,6 +696,7 @@ def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(ca
     assert code == 2 and 'port_topic' in err
 
 
+@pytest.mark.slow
 def test_misspelt_parameters_and_bad_overlays_are_one_line(capsys, tmp_path):
     """--param sim.wrold, an overlay key misspelt, missing, not YAML, not a params file: exit 2.
 
@@ -718,6 +732,7 @@ def test_misspelt_parameters_and_bad_overlays_are_one_line(capsys, tmp_path):
         assert 'Traceback' not in err
 
 
+@pytest.mark.slow
 def test_namespace_remaps_every_node_and_namespaces_its_params_files(tmp_path):
     """--namespace car1: each node gets ``-r __ns:=/car1`` and params files under /car1.
 
@@ -755,6 +770,7 @@ def test_namespace_remaps_every_node_and_namespaces_its_params_files(tmp_path):
         bringup.node_specs('replay', namespace='car1')
 
 
+@pytest.mark.slow
 def test_a_bad_namespace_is_refused_in_one_line(capsys):
     """ROS names: letters, digits, underscores, single slashes; no token starts with a digit."""
     for bad in ('1car', 'car-1', 'car1/', 'car//1', 'car1/2x', 'car 1'):
@@ -783,6 +799,7 @@ def test_up_print_shows_the_namespace(capsys):
             shutil.rmtree(kept, ignore_errors=True)
 
 
+@pytest.mark.slow
 def test_replay_in_a_namespace_waits_for_the_stack_there(tmp_path, capsys):
     """The bag's names stay as recorded; the stack topics waited for are namespace-relative."""
     bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE]))
@@ -802,6 +819,7 @@ def _remaps(spec):
     return [cmd[k + 1] for k in range(len(cmd) - 1) if cmd[k] == '-r']
 
 
+@pytest.mark.slow
 def test_hybrid_inserts_controller_and_arbiter_and_remaps_the_bridge_alone(tmp_path):
     """--hybrid: controller and arbiter before the bridge; the bridge drives hybrid/command.
 
@@ -835,6 +853,7 @@ def test_hybrid_inserts_controller_and_arbiter_and_remaps_the_bridge_alone(tmp_p
     assert all(_remaps(s) == [] for s in plain)
 
 
+@pytest.mark.slow
 def test_replay_hybrid_is_refused_in_one_line_and_foxglove_joins_any_mode(capsys, tmp_path):
     """Replay runs no bridge, so --hybrid has nothing to drive; --foxglove adds its server."""
     bag = _recording(_bag(tmp_path / 'bag', [bringup.CAMERA, bringup.SCAN, bringup.POSE]))
@@ -857,6 +876,7 @@ def test_replay_hybrid_is_refused_in_one_line_and_foxglove_joins_any_mode(capsys
     assert code == 0 and 'foxglove_server' not in lines and 'arbiter' not in lines, err
 
 
+@pytest.mark.slow
 def test_hybrid_parameters_are_checked_and_the_sim_drives_through_the_bridge(capsys, tmp_path):
     """arbiter parameters: misspelt ones are refused; sim.bridge is --hybrid's own setting.
 
@@ -933,6 +953,7 @@ def _launch_module(monkeypatch):
     return module
 
 
+@pytest.mark.slow
 def test_the_launch_file_has_hybrid_and_foxglove_arguments(monkeypatch, tmp_path):
     """hybrid:=true: controller and arbiter, the bridge and pose remapped; foxglove:=true too."""
     launch = _launch_module(monkeypatch)

@@ -190,6 +190,7 @@ def _read_split(out, split):
     return {k: np.asarray(v) for k, v in ds.arrays.items()}
 
 
+@pytest.mark.slow
 def test_counts_pairing_and_provenance(sim_bag, tmp_path):
     """Frames in = out + dropped per reason; each sample holds exactly its frame, map, command."""
     path, cam, truth = sim_bag
@@ -232,6 +233,7 @@ def test_counts_pairing_and_provenance(sim_bag, tmp_path):
     assert manifest['meta']['config']['split']['block_s'] == 2.0
 
 
+@pytest.mark.slow
 def test_time_block_split_has_no_block_on_both_sides(sim_bag, tmp_path):
     """Every time block lies wholly in train or in val; the val share is near the target."""
     path, cam, truth = sim_bag
@@ -375,6 +377,7 @@ def _write_car_bag(path):
                 w.write('/rc/command', stamp, m.command_to_msg(0.0, 0.4, stamp_ns=stamp))
 
 
+@pytest.mark.slow
 def test_car_bag_renders_maps_from_poses(tmp_path, capsys):
     """No /topology_map and no /sim/task: maps drawn from the poses along the driven route."""
     world = load_world('env1')

@@ -95,6 +95,7 @@ def trained_view(tmp_path_factory):
     return _images(tmp_path_factory.mktemp('train'), 'train')
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('form', ['rgb8', 'jpeg'])
 def test_d435i_colour_raw_and_compressed_give_the_training_images(trained_view, tmp_path,
                                                                   form):

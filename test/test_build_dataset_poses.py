@@ -148,6 +148,7 @@ def _split_arrays(out):
             for split in ('train', 'val')}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('kind,topic', [('amcl', '/amcl_pose'), ('odom', '/odom'),
                                         ('tf', '/tf')])
 def test_every_pose_form_gives_the_same_maps(reference, tmp_path, capsys, kind, topic):
@@ -179,6 +180,7 @@ def test_tf_chain_composes_a_rotated_odom_frame():
                                          0.3), abs=1e-9)
 
 
+@pytest.mark.slow
 def test_a_topic_without_a_pose_or_chain_is_one_line(tmp_path, capsys):
     """A String pose topic, or a TF tree without map -> base_link, is refused in one line."""
     rc, out = _build(tmp_path, 'tf', '/tf', ('-o', 'topics.map_frame=earth'))

@@ -166,9 +166,11 @@ def test_latest_slot_and_worker():
     assert slot.get() is None and slot.dropped == 1
     done = []
     gate = threading.Event()
+    busy = threading.Event()
 
     def process(item):
-        gate.wait(2.0)
+        busy.set()
+        gate.wait(30.0)
         if item == 'bad':
             raise ValueError('bad item')
         done.append(item)
@@ -176,7 +178,7 @@ def test_latest_slot_and_worker():
     errors = []
     w = LatestWorker(process, on_error=lambda exc, item: errors.append(str(exc))).start()
     w.submit('bad')
-    time.sleep(0.2)          # the worker now blocks on 'bad'
+    assert busy.wait(30.0)   # the worker now blocks on 'bad'
     for item in ('a', 'b', 'c'):
         w.submit(item)       # 'a' and 'b' are replaced while it is busy
     gate.set()

@@ -34,6 +34,7 @@ def _one_line_error(match, *args, **kw):
     return str(info.value)
 
 
+@pytest.mark.slow
 def test_round_trip_rebuilds_the_same_model(tmp_path):
     """load_model rebuilds the network from model_cfg; outputs and weights are identical."""
     model, path = _saved(tmp_path)

@@ -104,6 +104,7 @@ def _pump_clock(pub, stop, times):
         t += 0.01
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', ['controller', 'arbiter'])
 def test_node_on_sim_time_logs_one_line_per_jump(name):
     """controller / arbiter on use_sim_time: two jumps back of /clock, two lines, still alive."""

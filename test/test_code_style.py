@@ -3,10 +3,13 @@ import pathlib
 import subprocess
 import sys
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TARGETS = [t for t in ('monet_ros', 'test', 'launch', 'setup.py', 'tools') if (ROOT / t).exists()]
 
 
+@pytest.mark.slow
 def test_flake8():
     """Every source file passes flake8 with 99 columns and single quotes."""
     proc = subprocess.run([sys.executable, '-m', 'flake8', *TARGETS], cwd=ROOT,
@@ -14,6 +17,7 @@ def test_flake8():
     assert proc.returncode == 0, 'flake8 found problems:\n' + proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 def test_pep257():
     """Docstrings follow PEP 257 (module, class and public function docstrings present)."""
     proc = subprocess.run([sys.executable, '-m', 'pydocstyle', 'monet_ros', 'setup.py'],

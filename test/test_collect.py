@@ -38,6 +38,7 @@ def _messages(path, topics=None):
         return [(msg.topic, msg.stamp_ns, msg.data) for msg in bag.messages(topics)]
 
 
+@pytest.mark.slow
 def test_bag_topics_types_counts_and_qos(recording):
     """Every topic with its type, a count fitting its rate, and its offered QoS recorded."""
     out, cfg, summary = recording
@@ -119,6 +120,7 @@ def test_recording_file_reproduces_the_config(recording, tmp_path):
     assert configio.to_dict(again) == configio.to_dict(cfg)
 
 
+@pytest.mark.slow
 def test_seeded_determinism(tmp_path):
     """The same seed records the same bytes; another seed records something else."""
     runs = {}
@@ -153,6 +155,7 @@ def test_goal_chain_routes(tmp_path):
             np.testing.assert_allclose(route.between(0.0, 25.0), ahead, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_cli_collect_sqlite3_and_refuses_existing(tmp_path, capsys):
     """--storage sqlite3 writes a readable bag; an existing --out fails clearly, untouched."""
     out = tmp_path / 'bag'
@@ -172,6 +175,7 @@ def test_cli_collect_sqlite3_and_refuses_existing(tmp_path, capsys):
     assert not (tmp_path / 'x').exists()
 
 
+@pytest.mark.slow
 def test_interrupted_collect_leaves_a_readable_bag(tmp_path, monkeypatch):
     """A failure mid-recording still closes the bag; collect.yaml says it is incomplete."""
     calls = {'n': 0}
@@ -203,6 +207,7 @@ class _Veering:
         return 0.5, 0.35
 
 
+@pytest.mark.slow
 def test_dagger_driver_drives_and_the_expert_labels(tmp_path, monkeypatch):
     """With a driver the car executes its commands; /rc/command holds the expert's."""
     monkeypatch.setattr(col, '_driver_factory', lambda cfg: lambda car, seed: _Veering())
@@ -223,6 +228,7 @@ def test_dagger_driver_drives_and_the_expert_labels(tmp_path, monkeypatch):
                                   _commands(tmp_path / 'expert', '/rc/command'))
 
 
+@pytest.mark.slow
 def test_dagger_with_the_reference_network(tmp_path):
     """A checkpoint drives through the car's inference path; frames and counts add up."""
     from monet_ros import reference

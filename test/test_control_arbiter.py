@@ -215,8 +215,10 @@ def test_stale_or_invalid_monet_outputs_hand_over():
     drive.controller = Timed(Command(0.0, 0.2, 2), drive.t)
     result = drive.update()
     assert result.reason == 'monet_stale' and result.text == 'controller: MoNet command invalid'
-    assert not command_is_valid(Command(0.0, 1.5)) and not command_is_valid(Command(None, 0.0))
-    assert command_is_valid(Command(-1.0, 1.0))
+    # The one rule (vehicle/command.py), on a Command's values.
+    assert not command_is_valid(*Command(0.0, 1.5)[:2])
+    assert not command_is_valid(*Command(None, 0.0)[:2])
+    assert command_is_valid(*Command(-1.0, 1.0)[:2])
 
 
 def test_a_decision_gap_restarts_the_streaks():

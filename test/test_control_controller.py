@@ -77,6 +77,7 @@ def heldout():
     return {sc.name: sc for sc in load_scenarios('heldout', load_world('heldout', 0))}
 
 
+@pytest.mark.slow
 def test_a_left_turn_is_followed_closely_and_slowly(heldout):
     sc = heldout['lt_south_to_spine']     # east along y = 1.2, left into the spine at x = 20
     car = SimCar(sc.world, sc.route, start_pose=sc.start_pose)
@@ -92,6 +93,7 @@ def test_a_left_turn_is_followed_closely_and_slowly(heldout):
     assert car.pose[1] > 9.0 and car.vehicle.speed < 0.05
 
 
+@pytest.mark.slow
 def test_it_steers_around_a_box_and_returns_to_the_route(heldout):
     sc = heldout['ca_link_narrow']       # 1.6 m link corridor, box right of centre at x = 30
     car = SimCar(sc.world, sc.route, start_pose=sc.start_pose)
@@ -105,6 +107,7 @@ def test_it_steers_around_a_box_and_returns_to_the_route(heldout):
     assert car.pose[0] > 36.0
 
 
+@pytest.mark.slow
 def test_it_stops_before_a_box_that_leaves_no_gap():
     world = load_world('heldout', 0)
     # Across the 1.6 m link corridor, 5 m ahead of the start.

@@ -56,6 +56,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_ranks_end_with_identical_weights(tmp_path):
     """Both ranks train on disjoint halves of each batch and end with the same weights."""
     script = tmp_path / 'worker.py'

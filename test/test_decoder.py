@@ -200,6 +200,7 @@ def test_bad_features_at_prediction(fitted):
         fitted.predict_proba(np.full(8, np.nan))
 
 
+@pytest.mark.slow
 def test_merge_and_regroup_refit_the_decoder_only():
     """SI merges into ST by default; other groupings are refits on the same features."""
     x, y = clusters(12, labels=('ST', 'SI', 'LT', 'RT', 'CA'), dim=6)
@@ -233,6 +234,7 @@ def test_two_classes_and_cross_validation_bookkeeping():
         dec.fit_decoder(x[:4], y[:4], checkpoint_sha256=SHA, classes=('LT', 'RT'))
 
 
+@pytest.mark.slow
 def test_loading_needs_neither_torch_nor_sklearn(fitted, tmp_path):
     """The interpreter loads and runs a decoder with numpy alone."""
     path = tmp_path / 'decoder.json'

@@ -27,7 +27,7 @@ ROOT = 'monet_ros'
 PKG = pathlib.Path(__file__).resolve().parents[1] / ROOT
 # Bottom to top. Foundation modules (plain helpers with no project imports) sit below all.
 LAYERS = (
-    ('configio', 'hashing', 'handoff'),
+    ('configio', 'hashing', 'handoff', 'topics'),
     ('vehicle', 'bags', 'navigation', 'sensors'),
     ('model', 'control'),
     ('sim',),
@@ -52,10 +52,9 @@ DYNAMIC_ALLOWED = {
         'the chosen SUBCOMMANDS module (set by build_parser); checked as above',
     ('monet_ros/bench/harness.py', 'versions', 'module'):
         'third-party libraries (torch, onnxruntime, ...) from a literal tuple, for __version__',
-    ('monet_ros/nodes/replay.py', 'message_class', "f'{parts[0]}.{parts[1]}'"):
-        "a bag's ROS message package (pkg/msg/Name), never a monet_ros module",
-    ('monet_ros/nodes/conversions.py', 'rclpy_class', "f'{package}.{kind}'"):
-        'a ROS message package (pkg/msg/Name), never a monet_ros module',
+    ('monet_ros/nodes/conversions.py', 'message_class', "f'{package}.{kind}'"):
+        "a ROS message package (pkg/msg/Name: the builders', a bag's, the graph's), never a "
+        'monet_ros module',
 }
 
 

@@ -63,6 +63,7 @@ def test_standing_still_times_out(heldout):
     assert result.time_s == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_going_straight_where_the_route_turns_is_off_route(heldout):
     # The route turns left into the spine at x = 20; the south corridor goes on east.
     result = run_scenario(constant(0.0, 0.6), heldout['lt_south_to_spine'])
@@ -75,6 +76,7 @@ def test_non_finite_command_is_invalid(heldout):
     assert result.outcome == 'invalid_action'
 
 
+@pytest.mark.slow
 def test_expert_succeeds_and_results_count_per_task(world, heldout):
     scenarios = [heldout['ca_upper_narrow'], heldout['si_t_east']]
     factories = {'expert': expert_factory(), 'still': constant(0.0, 0.0)}
@@ -115,6 +117,7 @@ def test_evaluate_builds_a_scenario_file_by_path(tmp_path):
 
 
 # ----- the episode stepper --------------------------------------------------------------------
+@pytest.mark.slow
 def test_seeded_episode_is_deterministic(heldout):
     sc = heldout['ca_south_weave']
     noisy = expert_factory(ExpertConfig(steering_noise_std=0.05, perturb_rate_hz=0.5))
@@ -249,6 +252,7 @@ def tiny_model(tmp_path_factory):
     return model, path
 
 
+@pytest.mark.slow
 def test_model_and_onnx_policies_match_the_network(tiny_model, heldout):
     import torch
 
@@ -310,6 +314,7 @@ def _blind(factory):
     return lambda car, seed: Blind(factory(car, seed))
 
 
+@pytest.mark.slow
 def test_controller_drives_held_out_scenarios_localised_without_ground_truth(world, heldout):
     """The controller localises from the scan and passes boxes, turns and narrow corridors."""
     names = ['ca_south_weave', 'ca_link_narrow', 'ca_west_center', 'rt_east_to_link']
@@ -321,6 +326,7 @@ def test_controller_drives_held_out_scenarios_localised_without_ground_truth(wor
         assert r.max_deviation_m < heldout[r.name].spec.max_route_deviation
 
 
+@pytest.mark.slow
 def test_controller_driver_localises_within_centimetres(heldout):
     """Along the weave the localised pose stays near the truth and the boxes are passed."""
     drivers = []
@@ -339,6 +345,7 @@ def test_controller_driver_localises_within_centimetres(heldout):
     assert min(offsets) < -0.2 and max(offsets) > 0.2   # right of one box, left of the other
 
 
+@pytest.mark.slow
 def test_controller_passes_the_south_boxes_with_the_run_seeds(heldout):
     """ca_south_right_pass and ca_south_weave with the seeds a whole heldout run gives them.
 
@@ -378,6 +385,7 @@ def test_controller_driver_motion_options(heldout):
         ControllerDriver(driver.localiser.map, car.pose, motion='odometry')
 
 
+@pytest.mark.slow
 def test_cli_evaluates_the_controller(tmp_path):
     scenarios = tmp_path / 'one.yaml'
     scenarios.write_text('world: heldout\nscenarios:\n  - {name: box, task: CA, spawn: start, '

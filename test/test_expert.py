@@ -37,6 +37,7 @@ def recording_factory(cars, cfg=ExpertConfig()):
     return factory
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('task', sorted(SUBSET))
 def test_expert_succeeds_on_heldout_subset_without_camera(heldout, task):
     cars = []
@@ -51,6 +52,7 @@ def test_expert_succeeds_on_heldout_subset_without_camera(heldout, task):
     assert all(car._camera is None for car in cars)
 
 
+@pytest.mark.slow
 def test_every_heldout_ca_scenario_needs_the_avoidance(heldout, monkeypatch):
     # Without its lateral shifts the expert drives into every scripted box: the CA scenarios
     # block the corridor, and the subset test above would fail if avoidance broke.
@@ -98,6 +100,7 @@ def drive(world, route, start, cfg, seed, steps):
     return np.array(trace, dtype=float)
 
 
+@pytest.mark.slow
 def test_noise_is_seeded_and_perturbations_push_off_then_recover():
     world = corridor_world()
     route = Route(np.array([[3.5, 1.2], [40.0, 1.2]]))
@@ -124,6 +127,7 @@ def test_noise_is_seeded_and_perturbations_push_off_then_recover():
     assert p[released:released + 45, 2].min() < 0.1
 
 
+@pytest.mark.slow
 def test_speed_drops_before_a_turn(heldout):
     sc = heldout['lt_south_to_spine']
     car = SimCar(sc.world, sc.route, start_pose=sc.start_pose)

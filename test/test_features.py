@@ -63,6 +63,7 @@ def test_similarity_table_merges_si_into_st():
     assert abs(res['z_p'].score - 1.0) < 0.2
 
 
+@pytest.mark.slow
 def test_cli_writes_npz_and_fit_decoder_reads_it(shard_dir, tmp_path, capsys):
     """extract-features -> .npz -> fit-decoder works end to end."""
     torch.manual_seed(0)

@@ -6,6 +6,7 @@ import pytest
 from monet_ros.interpret.figures import decision_timeline, learning_curves
 
 
+@pytest.mark.slow
 def test_timeline_draws_probabilities_entropy_steering_and_snapshots(tmp_path, monkeypatch):
     """A Fig. 7 timeline: 2 snapshot panels, 4 probability curves, entropy, steering."""
     figures = saved_figures(monkeypatch)
@@ -33,6 +34,7 @@ def test_timeline_draws_probabilities_entropy_steering_and_snapshots(tmp_path, m
     np.testing.assert_allclose(steering.get_lines()[0].get_ydata(), np.sin(t))
 
 
+@pytest.mark.slow
 def test_timeline_marks_the_hybrids_hand_overs_and_shades_the_controllers_spans(
         tmp_path, monkeypatch):
     """sources: a dashed line per hand-over, the controller's spans shaded, to the end."""
@@ -61,6 +63,7 @@ def test_timeline_rejects_mismatched_classes(tmp_path):
                           class_names=['ST', 'LT', 'RT'], entropy=[0, 0], steering=[0, 0])
 
 
+@pytest.mark.slow
 def test_learning_curves_plot_each_key_and_skip_empty_cells(tmp_path, monkeypatch):
     """One panel per key; an empty cell is left out of its series, not drawn as zero."""
     figures = saved_figures(monkeypatch)

@@ -2,6 +2,10 @@
 import re
 
 import firmware_harness as fh
+import pytest
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 # The Nano's ATmega328P with its 2 KiB bootloader (arduino-core-avr boards.txt, nano).
 FLASH_BYTES = 30720

@@ -75,6 +75,7 @@ def _golden():
 
 # ---------------------------------------------------------------- CRC, COBS, golden frames
 
+@pytest.mark.slow
 def test_crc_and_cobs_known_answers(core):
     """CRC check value 0x29B1; the published COBS examples, both ways."""
     data = b'123456789'
@@ -163,6 +164,7 @@ def _fuzz_inputs(rng):
             yield bytes(frame)
 
 
+@pytest.mark.slow
 def test_fuzz_c_core_agrees_with_protocol_py(core):
     """150,000 inputs: C and Python give the same verdict (and the same frame when valid)."""
     rng = random.Random(9)
@@ -178,6 +180,7 @@ def test_fuzz_c_core_agrees_with_protocol_py(core):
     assert all(verdicts[k] > 0 for k in KINDS.values())
 
 
+@pytest.mark.slow
 def test_random_stream_never_arms_and_counts_like_python(core):
     """100,000 random byte strings streamed into the board: nothing accepted, errors counted."""
     rng = random.Random(5)
@@ -378,6 +381,7 @@ def test_scenario_reset_and_wraparounds(twin):
     assert t.session() == 1
 
 
+@pytest.mark.slow
 def test_random_scenarios_agree(twin):
     """200 seeded random scenarios of frames, noise, gaps, RC and resets: same outputs."""
     steps = 0

@@ -12,12 +12,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 import firmware_harness as fh
 from geometry_msgs.msg import TwistStamped
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic_value, NodeProcess, Probe
 from std_msgs.msg import Bool
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.vehicle import protocol as p
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 NEUTRAL = (1500, 1500)
 FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
@@ -217,13 +220,7 @@ class Diag:
         probe.subscribe(DiagnosticArray, '/diagnostics', qos.DIAGNOSTICS)
 
     def __call__(self, key):
-        for msg in reversed(self._probe.messages('/diagnostics')):
-            for status in msg.status:
-                if status.name == 'serial_bridge':
-                    values = {kv.key: kv.value for kv in status.values}
-                    if key in values:
-                        return values[key]
-        return None
+        return diagnostic_value(self._probe, 'serial_bridge', key)
 
     def count(self, key):
         return int(self(key) or 0)

@@ -45,6 +45,7 @@ def report(name, run):
           f'total {cpu.sum() / 1e3:.2f} s over {cpu.size} scans')
 
 
+@pytest.mark.slow
 def test_config_and_inputs_are_checked(office):
     """Bad settings, a non-map, a mismatched free mask and bad motion are refused in one line."""
     occ, _ = office
@@ -119,6 +120,7 @@ def test_search_work_per_scan_is_bounded(office, floor):
 CONVERGE_CASES = [BENCHMARK_CASES[i] for i in (0, 1, 2, 3, 4)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', CONVERGE_CASES, ids=[c[0] for c in CONVERGE_CASES])
 def test_converges_from_no_prior_within_10_s(office, floor, case):
     """From no prior the car is found within 0.3 m and 5 deg in 10 s of 40 Hz scans.
@@ -139,6 +141,7 @@ def test_converges_from_no_prior_within_10_s(office, floor, case):
     assert final.phase == 'converged' and final.margin >= loc.config.global_converge_margin
 
 
+@pytest.mark.slow
 def test_lidar_mount_of_the_scan_matcher_applies(office, floor):
     """A LiDAR turned +90 deg on the base, known to the node's ScanLocaliser: the base is found."""
     occ, _ = office
@@ -177,6 +180,7 @@ def _never_converges(boxes, start, speed, yaw_rate, name):
     return run
 
 
+@pytest.mark.slow
 def test_symmetric_room_keeps_waiting():
     """An 8 m x 5 m empty room looks the same turned 180 deg: no pose, however it drives."""
     w = 0.2
@@ -193,6 +197,7 @@ def test_symmetric_room_keeps_waiting():
                    for c, _ in run['localiser'].candidates)
 
 
+@pytest.mark.slow
 def test_featureless_corridor_keeps_waiting():
     """Along a 100 m corridor whose ends are out of range nothing tells where the car is."""
     boxes = [(0.0, -0.2, 100.0, 0.0), (0.0, 2.4, 100.0, 2.6), (-0.2, -0.2, 0.0, 2.6),
@@ -200,6 +205,7 @@ def test_featureless_corridor_keeps_waiting():
     _never_converges(boxes, (35.0, 1.2, 0.0), 1.0, 0.0, 'featureless corridor')
 
 
+@pytest.mark.slow
 def test_kidnapped_car_is_found_again(office, floor):
     """Converge, track with the scan matcher, teleport the car: lost is told, then found again.
 

@@ -42,6 +42,7 @@ def _inputs(seed=0):
             rng.integers(0, 256, (64, 64, 3), dtype=np.uint8))
 
 
+@pytest.mark.slow
 def test_policy_equals_the_network_on_preprocessed_inputs(files):
     """Policy = preprocess_image + to_model_input + forward, with numpy outputs of one frame."""
     model, ckpt, _ = files
@@ -103,6 +104,7 @@ def test_io_binding_gives_the_plain_run_s_outputs_and_keeps_earlier_ones(files):
         np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.slow
 def test_vitnet_has_no_latent_decision(tmp_path):
     """ViTNet's ONNX second output is z_c, which the Policy does not pass off as h_d."""
     cfg = ModelConfig(variant='vitnet', **TINY)

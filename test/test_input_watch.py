@@ -11,7 +11,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, diagnostics, NodeProcess, Probe
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CompressedImage, Image, LaserScan
 import test_node_monet
@@ -37,13 +37,8 @@ WRONG_LINE = ('topic /camera/image_raw is published as sensor_msgs/msg/Compresse
 
 def _status(probe, name='monet'):
     """The node's latest /diagnostics (level as an int, message, values), or (None, '', {})."""
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == name:
-                level = status.level       # a byte in rclpy (uint8 field)
-                return ((ord(level) if isinstance(level, bytes) else level), status.message,
-                        {kv.key: kv.value for kv in status.values})
-    return None, '', {}
+    status = diagnostic(probe, name)
+    return (None, '', {}) if status is None else (status.level, status.message, status.values)
 
 
 def _lines(node, text):
@@ -51,7 +46,7 @@ def _lines(node, text):
 
 
 def _diag_count(probe, name='monet'):
-    return sum(1 for m in probe.messages(DIAG) for s in m.status if s.name == name)
+    return len(diagnostics(probe, name))
 
 
 def _wait_diagnostics(probe, periods, name='monet', timeout=60.0):
@@ -67,6 +62,7 @@ def _monet(models):
 
 # ---- the real node over loopback DDS ---------------------------------------------------------
 
+@pytest.mark.slow
 def test_a_compressed_image_under_the_raw_topic_is_one_error_line(models):
     """A CompressedImage on /camera/image_raw: one ERROR line naming both types, ERROR diag.
 
@@ -98,6 +94,7 @@ def test_a_compressed_image_under_the_raw_topic_is_one_error_line(models):
         assert node.alive()
 
 
+@pytest.mark.slow
 def test_no_camera_is_one_no_messages_line_cleared_by_frames(models):
     """No camera: after the timeout one 'no messages' line and ERROR; frames clear it (INFO)."""
     with Probe('watch_probe_absent') as probe, _monet(models) as node:
@@ -124,6 +121,7 @@ def test_no_camera_is_one_no_messages_line_cleared_by_frames(models):
         assert probe.wait_for(lambda: _status(probe)[0] == 0, 20.0), _status(probe)
 
 
+@pytest.mark.slow
 def test_frames_refused_for_seconds_are_one_error_line_cleared_by_good_frames(models):
     """mono8 1000x500, no field of view known: refused frame after frame -> one ERROR line.
 
@@ -163,6 +161,7 @@ def test_frames_refused_for_seconds_are_one_error_line_cleared_by_good_frames(mo
         assert node.alive()
 
 
+@pytest.mark.slow
 def test_topology_map_names_an_odometry_under_its_pose_topic(env1_graph):
     """pose_type PoseStamped, an Odometry published on localization/pose: one ERROR line."""
     path, _ = env1_graph
@@ -185,6 +184,7 @@ def test_topology_map_names_an_odometry_under_its_pose_topic(env1_graph):
         assert not _lines(node, 'no messages')
 
 
+@pytest.mark.slow
 def test_on_sim_time_a_standing_clock_is_no_absence(env1_graph):
     """use_sim_time, no /clock: no 'no messages' line; /clock running: one, and ERROR.
 
@@ -535,6 +535,7 @@ def test_diagnostics_hold_release(held):
     assert _latest(node)[:2] == (OK, 'ok') and diag.level == OK
 
 
+@pytest.mark.slow
 def test_the_bridge_names_a_twist_on_its_command_topic():
     """A cmd_vel habit: geometry_msgs/Twist on /monet/command never drives, and says so once."""
     from geometry_msgs.msg import Twist
@@ -557,6 +558,7 @@ def test_the_bridge_names_a_twist_on_its_command_topic():
         assert not _lines(node, 'no messages')
 
 
+@pytest.mark.slow
 def test_pose_without_a_scan_says_so():
     """No /scan at all: pose logs one 'no messages' line naming the topic, and an ERROR."""
     import test_node_pose

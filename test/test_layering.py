@@ -4,6 +4,7 @@ import pathlib
 
 # Dynamic imports (importlib.import_module, __import__) named by a constant: one resolver for
 # both architecture tests. A dynamic import of an unknown module is test_dependencies' error.
+import pytest
 from test_dependencies import imports_in
 
 PKG = pathlib.Path(__file__).resolve().parents[1] / 'monet_ros'
@@ -52,6 +53,7 @@ def test_detector_sees_ros_imports(tmp_path):
                               'nav_msgs....']
 
 
+@pytest.mark.slow
 def test_no_ros_outside_node_layer():
     """No module outside monet_ros/nodes imports rclpy or a *_msgs package."""
     offenders = {}

@@ -147,6 +147,7 @@ def tracking_run(occ, boxes, *, step, hint_scale=None, use_velocity=True, max_x=
     return out
 
 
+@pytest.mark.slow
 def test_tracks_the_l_corridor_with_a_biased_motion_hint(world):
     """With odometry 2 % long, it tracks the whole L. From x = 4.4 m to 14.9 m the 10 m LiDAR
     sees only the two parallel walls: there the pose follows the hint (flagged degenerate, with
@@ -173,6 +174,7 @@ def test_tracks_the_l_corridor_with_a_biased_motion_hint(world):
             assert math.hypot(*(res.pose[:2] - truth[:2])) < 0.05, truth
 
 
+@pytest.mark.slow
 def test_tracks_without_a_hint_by_constant_velocity(world):
     """No odometry: the constant-velocity extrapolation carries it down the 10 m featureless
     stretch (the velocity error on entry accumulates) and round the corner at 3.2 m/s.
@@ -187,6 +189,7 @@ def test_tracks_without_a_hint_by_constant_velocity(world):
     assert len(featured) > len(err) / 2 and max(featured) < 0.05
 
 
+@pytest.mark.slow
 def test_without_hint_or_velocity_the_corridor_is_ambiguous(world):
     """The negative control: no motion model at all, and along the featureless stretch the
     estimate lags behind the car while cross-track and heading stay right.
@@ -263,6 +266,7 @@ def test_command_motion_timeout_order_and_bad_input():
         CommandMotionConfig(command_max_steering_deg=90.0)
 
 
+@pytest.mark.slow
 def test_command_hint_keeps_the_featureless_corridor_where_constant_velocity_drifts(world):
     """A car accelerating from rest along the L's featureless middle (a 4 m LiDAR sees only
     the parallel walls): the constant-velocity prediction never learns the acceleration and

@@ -160,6 +160,7 @@ TINY = dict(image_size=96, cnn_channels=8, map_feature_dim=8, planning_token_dim
             attn_dim=8, latent_dim=4, control_pre_hidden=(16,))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('variant', ['monet', 'monet_mul', 'monet_iden'])
 def test_lgc_gradient_reaches_perception_and_planning_never_control(variant):
     """Backpropagating L_LGC alone: perception (and planning) get gradient, control exactly 0."""

@@ -79,6 +79,7 @@ def exported(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_export_map_writes_map_saver_files(exported):
     """The YAML has map_saver's keys; the PGM is P5 with 0 / 254 and the top row highest y."""
     text = (exported / 'env1.yaml').read_text()
@@ -98,6 +99,7 @@ def test_export_map_writes_map_saver_files(exported):
     np.testing.assert_array_equal(loaded.data, grid.data)
 
 
+@pytest.mark.slow
 def test_export_map_localises_as_the_world(exported):
     """The same scans on the world's grid and on the loaded map_server map: poses within 1 cm."""
     world = load_world('env1', seed=0)
@@ -470,6 +472,7 @@ def test_build_dataset_world_takes_a_geojson_graph(tmp_path):
 
 # ----- the nodes take these files through their existing parameters -----------------------------
 
+@pytest.mark.slow
 def test_pose_and_topology_map_nodes_load_ros_files(exported):
     """pose: map_file = the map_server YAML; topology_map: graph_file = the GeoJSON."""
     import time

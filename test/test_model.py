@@ -58,6 +58,7 @@ def test_cnn_arithmetic_known_answers():
         ModelConfig(image_size=8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('variant', VARIANTS)
 def test_paper_size_forward(variant):
     """One batch-2 forward per variant at the paper's size: 36 tokens, 129-d z_p, 16-d h_d."""
@@ -71,6 +72,7 @@ def test_paper_size_forward(variant):
     assert out.z_p.shape == (2, 129)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('variant', VARIANTS)
 @pytest.mark.parametrize('image_size', [96, 128])
 def test_tiny_forward_train_mode(variant, image_size):
@@ -114,6 +116,7 @@ def test_module_parameters_partition(variant):
     assert bool(names['planning']) == (variant in ('monet', 'monet_mul', 'monet_nolgc'))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('variant', VARIANTS)
 def test_top_down_modulation_per_variant(variant):
     """a = tanh(MLP_post(x_mod)) with x_mod = z_c + h, z_c * h, z_c (vitnet); Iden: h = z_p."""
@@ -136,6 +139,7 @@ def test_top_down_modulation_per_variant(variant):
         assert torch.equal(h, out.z_p)
 
 
+@pytest.mark.slow
 def test_moving_the_latent_mean_keeps_every_action_and_centres_h_d():
     """h_d - m and FC bias + m: the same actions, h_d shifted by m; refused where it is not."""
     torch.manual_seed(3)
@@ -240,6 +244,7 @@ class _ExportWrapper(torch.nn.Module):
         return out.action, out.latent_decision, out.z_p, out.z_c, out.attention
 
 
+@pytest.mark.slow
 def test_onnx_export_matches_torch(tmp_path):
     """The legacy (tracing) exporter writes the model; onnxruntime agrees at another batch size."""
     import onnxruntime
@@ -312,6 +317,7 @@ def expected_flops(cfg):
     return total
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('variant', ['monet', 'vitnet', 'monet_iden'])
 def test_flop_count_known_answer(variant):
     """FlopCounterMode's total equals a hand count of the layers (tiny and paper size)."""
@@ -319,6 +325,7 @@ def test_flop_count_known_answer(variant):
         assert flops_per_frame(build_model(cfg), cfg) == expected_flops(cfg)
 
 
+@pytest.mark.slow
 def test_bench_cli_writes_json(tmp_path, capsys):
     """`monet-ros bench-model` prints one row per variant and writes the same as JSON."""
     cfg_path = tmp_path / 'tiny.yaml'

@@ -13,13 +13,17 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 import numpy as np
-from ros_harness import NodeProcess, Probe
+import pytest
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import Float32, Float32MultiArray, String
 
 from monet_ros.control.arbiter import command_ttc, TtcConfig
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 CLASSES = ('ST', 'LT', 'RT', 'CA')
 STRAIGHT = (0.85, 0.05, 0.05, 0.05)
@@ -81,11 +85,8 @@ def _sources(probe):
 
 
 def _counters(probe):
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == 'arbiter':
-                return {kv.key: kv.value for kv in status.values}
-    return {}
+    status = diagnostic(probe, 'arbiter')
+    return {} if status is None else status.values
 
 
 class Switches:
@@ -132,7 +133,9 @@ def test_arbiter_hands_over_and_back_by_entropy_collision_and_staleness():
                 assert last.twist.linear.x == 0.5 and ready.endswith('time to collision clear')
                 # Uncertain for 5 decisions: the controller drives.
                 feed.state.update(controller=True)
-                time.sleep(0.3)
+                # The controller's commands are in (counted on /diagnostics), not a fixed sleep.
+                assert probe.wait_for(
+                    lambda: int(_counters(probe).get('controller_commands', 0)) > 0, 30.0)
                 feed.state.update(entropy=1.21)
                 switches.next('controller: entropy 1.21 above 1.1 for 5 decisions')
                 assert _driven(probe, CONTROLLER_STEERING, 5), node.output[-3000:]

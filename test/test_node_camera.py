@@ -2,12 +2,16 @@
 import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import Image
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 TOPIC = '/camera/image_raw'
 # Best effort as the node offers, but deep: a probe slowed by a busy machine must not drop.
@@ -15,11 +19,8 @@ DEEP = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 def _status(probe, name='camera'):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == name:
-                return {kv.key: kv.value for kv in s.values}
-    return None
+    s = diagnostic(probe, name)
+    return None if s is None else s.values
 
 
 def test_image_folder_published_in_order_with_stamps(tmp_path):

@@ -11,7 +11,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 
 from monet_ros.control.controller import Controller
@@ -19,6 +19,9 @@ from monet_ros.navigation.localisation import box_world_scan
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.topology_map import route_to_path_msg
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 COMMAND = '/controller/command'
 ANGLES = np.deg2rad(-135.0) + np.arange(1081) * np.deg2rad(0.25)
@@ -29,11 +32,8 @@ POSE = (2.0, 0.9, 0.0)          # 0.3 m right of the route, 3.6 m before the box
 
 
 def _status(probe):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'controller':
-                return {kv.key: kv.value for kv in s.values}, s.message
-    return {}, ''
+    s = diagnostic(probe, 'controller')
+    return ({}, '') if s is None else (s.values, s.message)
 
 
 def _scan_msg(stamp_ns, pose=POSE):

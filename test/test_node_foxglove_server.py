@@ -15,14 +15,14 @@ import cv2
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic_value, NodeProcess, Probe
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, Float32MultiArray, String
 import websocket
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.nodes.interpreter import stamp_dimension
+from monet_ros.nodes.stamps import stamp_dimension
 
 SUBPROTOCOLS = ['foxglove.websocket.v1', 'foxglove.sdk.v1']
 TOPICS = {'/camera/image_raw', '/monet/live_view', '/monet/decision/probabilities',
@@ -125,13 +125,7 @@ class Client:
 
 
 def _value(probe, key):
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == 'foxglove_server':
-                values = {kv.key: kv.value for kv in status.values}
-                if key in values:
-                    return values[key]
-    return None
+    return diagnostic_value(probe, 'foxglove_server', key)
 
 
 def _publish_until(client, pub, msg, sub_id, timeout=20.0):
@@ -145,6 +139,7 @@ def _publish_until(client, pub, msg, sub_id, timeout=20.0):
     raise AssertionError(f'nothing arrived on subscription {sub_id}')
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('images', ['raw', 'jpeg'])
 def test_a_websocket_client_sees_the_channels_and_decodes_messages(images):
     """Advertised: every served topic with its schema; subscribed: the ROS message, decoded.
@@ -241,6 +236,7 @@ def test_a_websocket_client_sees_the_channels_and_decodes_messages(images):
             s.bind(('127.0.0.1', port))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', ['port_taken', 'bad_host'])
 def test_an_address_it_cannot_bind_fails_start_up_with_one_line(case):
     """A taken port or a host that is not this machine's: exit 1, one line naming the address."""
@@ -271,6 +267,7 @@ def _handshake(port, node, **kwargs):
             time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_a_web_page_of_another_origin_is_refused_with_403():
     """Origin http://evil.example: HTTP 403 and a WARN naming it; loopback, the Foxglove web
     app and clients without an Origin (scripts, not web pages) still get the server."""

@@ -6,7 +6,7 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, diagnostic_value, diagnostics, NodeProcess, Probe
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, Float32MultiArray, String
 
@@ -14,7 +14,10 @@ from monet_ros.interpret.decoder import fit_decoder
 from monet_ros.interpret.live_view import LiveView
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.nodes.interpreter import stamp_dimension, stamp_of
+from monet_ros.nodes.stamps import stamp_dimension, stamp_of
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 SHA = 'c0ffee' * 10 + 'beef'
 CLASSES = ('ST', 'LT', 'RT', 'CA')
@@ -45,13 +48,7 @@ def decoder_file(tmp_path_factory):
 
 
 def _value(probe, key):
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == 'interpreter':
-                values = {kv.key: kv.value for kv in status.values}
-                if key in values:
-                    return values[key]
-    return None
+    return diagnostic_value(probe, 'interpreter', key)
 
 
 def _counter(probe, key):
@@ -61,12 +58,8 @@ def _counter(probe, key):
 
 def _status(probe):
     """The interpreter's latest (level, message) on /diagnostics, or None."""
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == 'interpreter':
-                level = status.level      # a byte in rclpy (uint8 field)
-                return (ord(level) if isinstance(level, bytes) else level), status.message
-    return None
+    status = diagnostic(probe, 'interpreter')
+    return None if status is None else (status.level, status.message)
 
 
 def _latent(values, stamp_ns):
@@ -251,8 +244,7 @@ def test_in_a_namespace_every_topic_is_under_it_but_diagnostics(decoder_file):
             time.sleep(1.0)       # anything the root latent would have caused has arrived
             assert probe.messages(LABEL) == [] and probe.messages(CLS) == []
             assert len(probe.messages('/car1' + LABEL)) == 1
-            status = next(s for m in probe.messages(DIAG) for s in m.status
-                          if s.name == 'interpreter')
+            status = diagnostics(probe, 'interpreter')[0]
             assert status.hardware_id == '/car1/interpreter'
             assert node.alive()
 

@@ -6,7 +6,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, diagnostic_value, NodeProcess, Probe
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 import torch
@@ -19,8 +19,11 @@ from monet_ros.model.inference import Policy
 from monet_ros.model.network import build_model
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
-from monet_ros.nodes.interpreter import stamp_of
+from monet_ros.nodes.stamps import stamp_of
 from monet_ros.training.export_onnx import export_onnx
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 TINY = dict(cnn_channels=8, planning_token_dim=8, attn_dim=8, control_pre_hidden=(32, 32))
 CMD, LATENT, SAL, DIAG = ('/monet/command', '/monet/latent_decision', '/monet/saliency',
@@ -86,13 +89,7 @@ class Rig:
 
     def counter(self, key):
         """The node's latest reported value of diagnostics counter ``key`` (-1 before any)."""
-        for msg in reversed(self.probe.messages(DIAG)):
-            for status in msg.status:
-                if status.name == 'monet':
-                    values = {kv.key: kv.value for kv in status.values}
-                    if key in values:
-                        return int(values[key])
-        return -1
+        return int(diagnostic_value(self.probe, 'monet', key, -1))
 
     def wait_counter(self, key, at_least, timeout=20.0):
         return self.probe.wait_for(lambda: self.counter(key) >= at_least, timeout)
@@ -254,8 +251,8 @@ def test_the_model_s_checkpoint_sha256_is_announced_latched(models, kind):
     with Probe(f'monet_probe_sha_{kind}') as probe, NodeProcess('monet', params={
             'model_path': str(models[kind]), 'num_threads': 1}) as node:
         probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
-        assert probe.wait_for(lambda: any(s.name == 'monet' for m in probe.messages(DIAG)
-                                          for s in m.status), 30.0), node.output
+        assert probe.wait_for(lambda: diagnostic(probe, 'monet') is not None, 30.0), \
+            node.output
         probe.subscribe(String, '/monet/model_sha256', qos.LATCHED)
         msgs = probe.wait_for_messages('/monet/model_sha256', 1, timeout=20.0)
         assert [m.data for m in msgs] == [expected], node.output

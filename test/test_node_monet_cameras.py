@@ -19,6 +19,9 @@ from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sensors import camera_input as ci
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 # The tiny models of the monet node's own contract test (a module-scoped fixture).
 models = test_node_monet.models
 

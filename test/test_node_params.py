@@ -15,6 +15,7 @@ import pytest
 import rclpy
 import yaml
 
+from monet_ros.configio import parameter_fields
 from monet_ros.nodes.params import declare_params, param
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -46,7 +47,7 @@ def _classes(module):
 
 def _defaults(cls):
     out = {}
-    for f in dataclasses.fields(cls):
+    for f in parameter_fields(cls):
         value = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         out[f.name] = list(value) if isinstance(value, tuple) else value
     return out
@@ -95,7 +96,7 @@ def test_yaml_equals_dataclass_defaults(name):
     expected = {}
     hints = {}
     for cls in _classes(module):
-        clash = set(expected) & {f.name for f in dataclasses.fields(cls)}
+        clash = set(expected) & {f.name for f in parameter_fields(cls)}
         assert not clash, f'{name}: parameters declared twice: {sorted(clash)}'
         expected.update(_defaults(cls))
         hints.update(typing.get_type_hints(cls))

@@ -10,7 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
@@ -21,15 +21,15 @@ from monet_ros.nodes import qos
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 POSE = '/localization/pose'
 
 
 def _status(probe):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'pose':
-                return {kv.key: kv.value for kv in s.values}, s.message
-    return {}, ''
+    s = diagnostic(probe, 'pose')
+    return ({}, '') if s is None else (s.values, s.message)
 
 
 def _scan_msg(lidar, pose, stamp_ns):
@@ -150,14 +150,18 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             est.pose.pose.orientation.w = math.cos(math.radians(5) / 2)
             assert probe.wait_for(lambda: init.get_subscription_count() > 0, 10.0)
             init.publish(est)
-            time.sleep(0.3)
+            # Each taken in turn, as /diagnostics counts it (fixed sleeps were the wait before).
+            probe.wait_for(lambda: int(_status(probe)[0].get('initial_poses', 0)) >= 1, 20.0)
             pub.publish(bad)
-            time.sleep(0.2)
+            probe.wait_for(lambda: int(_status(probe)[0].get('bad_scans', 0)) >= 1, 20.0)
             pub.publish(stale)
-            time.sleep(0.2)
+            probe.wait_for(lambda: int(_status(probe)[0].get('stale_scans', 0)) >= 1, 20.0)
             truth = _drive(probe, pub, lidar, [true_pose] * 10)
             probe.wait_for(lambda: len(probe.messages(POSE)) >= 8, 20.0)
             probe.wait_for(lambda: int(_status(probe)[0].get('stale_scans', 0)) >= 1, 10.0)
+            # The status read below is one sent after every pose came (it counts them all).
+            n = len(probe.messages(POSE))
+            probe.wait_for(lambda: int(_status(probe)[0].get('poses', 0)) >= n, 20.0)
             assert node.alive(), node.output
     errors = _errors(probe, truth)
     assert len(errors) >= 8
@@ -254,11 +258,8 @@ def test_empty_map_file_is_one_line():
 
 def _level(probe):
     """The newest /diagnostics level and message of the pose node (None before one)."""
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'pose':
-                return s.level, s.message
-    return None, ''
+    s = diagnostic(probe, 'pose')
+    return (None, '') if s is None else (s.msg.level, s.message)
 
 
 def test_scans_without_a_valid_beam_give_no_pose_and_an_error(env1_map):

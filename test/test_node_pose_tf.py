@@ -20,6 +20,9 @@ from monet_ros.nodes.sim import SimParams
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 POSE = '/localization/pose'
 ODOM = '/localization/odometry'
 # As tf2_ros's broadcasters and listeners.

@@ -6,7 +6,7 @@ import time
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic_count, NodeProcess, Probe
 from rosbags.interfaces import QosDurability, QosReliability
 from sensor_msgs.msg import Image
 from std_msgs.msg import String
@@ -24,6 +24,14 @@ def _wait_subscribed(probe, pubs, timeout=20.0):
     return probe.wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs), timeout)
 
 
+def _recorded(probe, key, count, timeout=30.0):
+    """Wait until the recorder's counter ``key`` (/diagnostics) reaches ``count``; whether it did.
+
+    A fixed sleep was the wait before: a loaded host let it pass before the messages were in.
+    """
+    return probe.wait_for(lambda: diagnostic_count(probe, 'record', key) >= count, timeout)
+
+
 def _publish(probe, cmd_pub, img_pub, n, period_s=0.02):
     for k in range(n):
         stamp = probe.node.get_clock().now().nanoseconds
@@ -34,6 +42,7 @@ def _publish(probe, cmd_pub, img_pub, n, period_s=0.02):
         time.sleep(period_s)
 
 
+@pytest.mark.slow
 def test_discover_all_record_then_sigint_closes_bag(tmp_path):
     """Every topic seen is recorded with its type and QoS; SIGINT leaves a complete bag."""
     out = tmp_path / 'bag'
@@ -43,10 +52,12 @@ def test_discover_all_record_then_sigint_closes_bag(tmp_path):
         img_pub = probe.publisher(Image, IMG, qos.SENSOR)
         label_pub = probe.publisher(String, LABEL, qos.LATCHED)
         label_pub.publish(String(data='LT'))      # before the recorder exists: latched
+        probe.subscribe_diagnostics()
         with NodeProcess('record', params={'output': str(out), 'flush_period_s': 0.2}) as node:
             assert _wait_subscribed(probe, [cmd_pub, img_pub, label_pub]), node.output
             _publish(probe, cmd_pub, img_pub, n)
-            time.sleep(0.5)
+            # Every message in, then SIGINT (best-effort images may be fewer: then the deadline).
+            _recorded(probe, 'received', 2 * n + 1)
             code = node.stop()
     assert code == 0, node.output
     with open_bag(out) as bag:                    # not recover: the bag must be complete
@@ -67,17 +78,19 @@ def test_discover_all_record_then_sigint_closes_bag(tmp_path):
     assert stamps == sorted(stamps)
 
 
+@pytest.mark.slow
 def test_explicit_topic_with_type_only(tmp_path):
     """With topics given, only they are recorded."""
     out = tmp_path / 'bag'
     with Probe('record_probe') as probe:
         cmd_pub = probe.publisher(TwistStamped, CMD, qos.COMMAND)
         img_pub = probe.publisher(Image, IMG, qos.SENSOR)
+        probe.subscribe_diagnostics()
         params = {'output': str(out), 'topics': f'{CMD}:geometry_msgs/msg/TwistStamped'}
         with NodeProcess('record', params=params) as node:
             assert _wait_subscribed(probe, [cmd_pub]), node.output
             _publish(probe, cmd_pub, img_pub, 5)
-            time.sleep(0.3)
+            _recorded(probe, 'received', 5)
             assert node.stop() == 0
     with open_bag(out) as bag:
         assert list(bag.topics) == [CMD] and bag.topics[CMD].count == 5
@@ -94,16 +107,18 @@ def test_topic_names_are_taken_in_the_node_namespace():
             parse_topics(bad)
 
 
+@pytest.mark.slow
 def test_killed_recorder_keeps_flushed_messages(tmp_path):
     """SIGKILL after a flush: the unclosed bag is refused plainly but recovers every message."""
     out = tmp_path / 'bag'
     with Probe('record_probe') as probe:
         cmd_pub = probe.publisher(TwistStamped, CMD, qos.COMMAND)
+        probe.subscribe_diagnostics()
         params = {'output': str(out), 'topics': CMD, 'flush_period_s': 0.1}
         with NodeProcess('record', params=params) as node:
             assert _wait_subscribed(probe, [cmd_pub]), node.output
             _publish(probe, cmd_pub, None, 10)
-            time.sleep(1.0)                       # several flush periods
+            _recorded(probe, 'flushed', 10)       # all 10 flushed (reported), then SIGKILL
             os.killpg(node.proc.pid, signal.SIGKILL)
             node.proc.wait(10.0)
     with pytest.raises(BagError, match='never closed|truncated'):
@@ -112,6 +127,7 @@ def test_killed_recorder_keeps_flushed_messages(tmp_path):
         assert bag.recovered and bag.topics[CMD].count == 10
 
 
+@pytest.mark.slow
 def test_existing_output_is_one_line(tmp_path):
     """A bag is never overwritten: an existing output path fails at start-up."""
     (tmp_path / 'bag').mkdir()

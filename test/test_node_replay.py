@@ -4,6 +4,7 @@ import time
 
 from geometry_msgs.msg import TwistStamped
 import numpy as np
+import pytest
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_harness import NodeProcess, Probe
 from rosgraph_msgs.msg import Clock
@@ -77,6 +78,7 @@ class _RawSink:
             return sum(len(v) for v in self.got.values())
 
 
+@pytest.mark.slow
 def test_replay_identical_bytes_in_order_then_exit_0(tmp_path):
     """At rate 2 every message arrives unchanged and in order per topic; the node exits 0."""
     recorded = _write_bag(tmp_path / 'bag')
@@ -99,6 +101,7 @@ def test_replay_identical_bytes_in_order_then_exit_0(tmp_path):
     assert stamp == T0 + 3 * 50_000_000 and abs(steer - 0.03) < 1e-12
 
 
+@pytest.mark.slow
 def test_selection_remap_loop_and_clock(tmp_path):
     """One topic, remapped, two passes at full speed; /clock follows the bag time."""
     recorded = _write_bag(tmp_path / 'bag')
@@ -130,6 +133,7 @@ def test_published_names_in_a_namespace():
         assert published_name(name, '/car1') == name
 
 
+@pytest.mark.slow
 def test_in_a_namespace_recorded_topics_play_under_it_and_clock_stays_absolute(tmp_path):
     """``__ns:=/car1``: a recorded /camera/image_raw plays on /car1/camera/image_raw, /clock."""
     recorded = _write_bag(tmp_path / 'bag')
@@ -148,6 +152,7 @@ def test_in_a_namespace_recorded_topics_play_under_it_and_clock_stays_absolute(t
     assert probe.messages('/clock'), node.output
 
 
+@pytest.mark.slow
 def test_corrupt_bag_is_one_line_and_exit_1(tmp_path):
     """A truncated bag: exit status 1 and one line naming the file."""
     _write_bag(tmp_path / 'bag')
@@ -160,6 +165,7 @@ def test_corrupt_bag_is_one_line_and_exit_1(tmp_path):
     assert len(lines) == 1 and 'bag.mcap' in lines[0] and 'Traceback' not in node.output
 
 
+@pytest.mark.slow
 def test_played_as_is_a_bag_publishes_no_command(tmp_path):
     """Default topics: camera and labels play, /monet/command is skipped with one warning."""
     recorded = _write_bag(tmp_path / 'bag')
@@ -185,6 +191,7 @@ def _flip_in_chunk(tmp_path):
     storage.write_bytes(bytes(data))
 
 
+@pytest.mark.slow
 def test_damaged_bag_publishes_nothing_by_default(tmp_path):
     """The integrity check before playing finds a flipped chunk byte: exit 1, not one message."""
     _flip_in_chunk(tmp_path)
@@ -198,6 +205,7 @@ def test_damaged_bag_publishes_nothing_by_default(tmp_path):
     assert len(fatal) == 1 and 'bag.mcap' in fatal[0] and 'CRC' in fatal[0]
 
 
+@pytest.mark.slow
 def test_corruption_found_while_playing_is_exit_1(tmp_path):
     """Unchecked (check_integrity false), a bad chunk fails its CRC mid-replay: exit 1."""
     _flip_in_chunk(tmp_path)
@@ -209,6 +217,7 @@ def test_corruption_found_while_playing_is_exit_1(tmp_path):
     assert 'Traceback' not in node.output
 
 
+@pytest.mark.slow
 def test_unknown_topic_and_missing_bag(tmp_path):
     """Selecting a topic the bag lacks, or a missing bag, fails at start-up in one line."""
     _write_bag(tmp_path / 'bag')

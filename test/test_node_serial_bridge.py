@@ -267,6 +267,9 @@ def test_trace_and_writing_a_new_command_at_once(arduino, tmp_path, send_on_comm
     ({'port': '/dev/does-not-exist-monet', 'fail_if_absent': True}, '/dev/does-not-exist-monet'),
     ({'use_sim_time': True}, 'dry_run'),
     ({'rate_hz': 0.0}, 'rate_hz'),
+    # LinkConfig's own check, now at start-up whatever port_topic says.
+    ({'backoff_initial_s': 1.0, 'backoff_max_s': 0.5, 'port_topic': '/test/port'},
+     'link.backoff_max_s must be >= link.backoff_initial_s'),
     ({'port': '/dev/null', 'require_pty': True}, 'not a pseudo-terminal'),
     ({'prot': '/dev/ttyACM0'}, "unknown parameter 'prot' (did you mean 'port'?)"),
 ])

@@ -7,7 +7,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import Image, LaserScan
 from std_msgs.msg import Bool
 
@@ -16,17 +16,17 @@ from monet_ros.nodes import qos
 from monet_ros.sim.lidar import Lidar
 from monet_ros.sim.world import load_world
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 TRUTH, LOC, SCAN, IMAGE = '/sim/ground_truth_pose', '/localization/pose', '/scan', \
     '/camera/image_raw'
 START = (3.0, 1.0, 0.0)            # env1 spawn 'start'
 
 
 def _status(probe):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'sim':
-                return {kv.key: kv.value for kv in s.values}
-    return {}
+    s = diagnostic(probe, 'sim')
+    return {} if s is None else s.values
 
 
 # Best effort as the sim offers, but deep: a probe slowed by a busy machine must not drop.

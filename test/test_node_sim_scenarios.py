@@ -5,14 +5,18 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from std_msgs.msg import String
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.evaluate import run_scenario
 from monet_ros.sim.scenarios import load_scenarios
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 # heldout's south corridor (2.4 m wide, centre y = 1.2) from the 'start' spawn (3.5, 1.2, 0),
 # one scripted command per scenario (see COMMANDS).
@@ -40,11 +44,8 @@ def _scenario_file(tmp_path):
 
 
 def _status(probe):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'sim':
-                return {kv.key: kv.value for kv in s.values}
-    return {}
+    s = diagnostic(probe, 'sim')
+    return {} if s is None else s.values
 
 
 def _state(probe):

@@ -10,7 +10,7 @@ from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped
 from nav_msgs.msg import Odometry, Path
 import numpy as np
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import Image
 
 from monet_ros.navigation.map_files import load_road_graph, save_nav2_route_graph, save_road_graph
@@ -18,6 +18,9 @@ from monet_ros.navigation.topology_map import ego_pixel, render_topology_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.world import load_world
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 MAP = '/topology_map'
 POSE = (3.0, 1.0, 0.0)          # env1 spawn 'start', heading east along the south corridor
@@ -32,11 +35,8 @@ def env1_graph(tmp_path_factory):
 
 
 def _status(probe):
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'topology_map':
-                return {kv.key: kv.value for kv in s.values}, s.message
-    return {}, ''
+    s = diagnostic(probe, 'topology_map')
+    return ({}, '') if s is None else (s.values, s.message)
 
 
 def _pose_msg(probe, xy_yaw):

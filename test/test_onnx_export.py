@@ -15,6 +15,9 @@ from monet_ros.model.network import build_model
 from monet_ros.training.export_onnx import (compare_with_torch, example_inputs, export_onnx,
                                             ExportWrapper)
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 TINY = dict(image_size=64, cnn_channels=8, planning_token_dim=8, attn_dim=8,
             control_pre_hidden=(32, 32))
 

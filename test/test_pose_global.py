@@ -24,7 +24,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 import pytest
 import real_map
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostics, NodeProcess, Probe
 from test_pose_tf_bags import (ODOM_QOS, odometry_message, scan_message, SCAN_PERIOD_NS,
                                SCAN_QOS, T0, tf_message, TF_QOS, TF_STATIC_LISTEN,
                                TF_STATIC_QOS, transform, urg_quirks, UST_BEAMS, UST_INCREMENT,
@@ -123,8 +123,7 @@ def kidnap_bag(floor, path, **drive):
 
 def _statuses(probe):
     """Every pose /diagnostics status received: [(values, level, message)], oldest first."""
-    return [({kv.key: kv.value for kv in s.values}, s.level, s.message)
-            for m in probe.messages('/diagnostics') for s in m.status if s.name == 'pose']
+    return [(s.values, s.msg.level, s.message) for s in diagnostics(probe, 'pose')]
 
 
 def play_into_pose(map_yaml, bag, *, convergences, **replay):
@@ -190,6 +189,7 @@ def _error(pose, truth):
                                                                        2 * math.pi)))
 
 
+@pytest.mark.slow
 def test_finds_the_car_with_no_initial_pose_and_publishes_nothing_before(kidnap_run):
     """No initial pose: nothing is published while the whole map is searched; then the car is
     found within 0.3 m and 5 deg (through the LiDAR's +90 deg mount from /tf_static, with the
@@ -311,6 +311,7 @@ def _real_case(occ, grid, scans, hints, start, config=None):
 CROP_STARTS = (0, 60, 130)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('start', CROP_STARTS)
 def test_real_map_crop_45_x_85_m_converges_to_the_slam_pose(killian, start):
     """On the real map cropped to 45 m x 85 m around the scans, from no prior, the real scans
@@ -329,6 +330,7 @@ def test_real_map_crop_45_x_85_m_converges_to_the_slam_pose(killian, start):
     assert run['pos_err_m'] < 0.5 and run['yaw_err_deg'] < 5.0
 
 
+@pytest.mark.slow
 def test_real_map_whole_307_x_266_m_converges_to_the_slam_pose(killian):
     """The whole real map (3069 x 2661 cells, about 0.7 GB for the search's pyramids): from no
     prior the real scans find the car within 0.5 m and 5 deg of its SLAM pose.
@@ -344,6 +346,7 @@ def test_real_map_whole_307_x_266_m_converges_to_the_slam_pose(killian):
     assert run['pos_err_m'] < 0.5 and run['yaw_err_deg'] < 5.0
 
 
+@pytest.mark.slow
 def test_slow_scans_get_the_work_of_the_scans_they_stand_for(killian):
     """At the log's ~0.5 Hz the whole-map search of the crop ends within two scans (it gets the
     work of the 40 Hz scans each stands for), and each hypothesis is matched every scan.
@@ -367,6 +370,7 @@ def test_slow_scans_get_the_work_of_the_scans_they_stand_for(killian):
     assert phases[1][1] >= 2 and len(matched) == phases[1][1], (phases, loc.candidates)
 
 
+@pytest.mark.slow
 def test_clock_jump_back_searches_the_map_again(floor, office_map, tmp_path):
     """A looped replay: at the loop /clock jumps back; pose (no initial pose) forgets where the
     car was, publishes nothing and finds it again from the whole map, one WARN saying so.

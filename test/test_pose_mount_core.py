@@ -92,6 +92,7 @@ def _scan_from(boxes, mount, pose, angles, rng):
     return ranges
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('mount, angle_min, increment, beams', [
     (LidarMount(0.2, 0.1, math.pi / 2), -3 * math.pi / 4, math.radians(0.25), 1081),
     (LidarMount(0.15, -0.05, -math.pi / 2, upside_down=True), 3 * math.pi / 4,
@@ -186,6 +187,7 @@ def test_rep105_frames_with_wheel_odometry():
                                    atol=1e-12)
 
 
+@pytest.mark.slow
 def test_odometry_prior_in_a_featureless_corridor():
     """ScanLocaliser alone: along a 2.4 m corridor with nothing else in 20 m, a car that
     brakes and stands slides on at constant velocity; the odometry's steps hold it.

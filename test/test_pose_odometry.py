@@ -24,6 +24,9 @@ from monet_ros.navigation.localisation import (between, box_world_grid, box_worl
                                                compose)
 from monet_ros.navigation.map_files import save_occupancy_map
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 WALLS = [(-0.2, -0.2, 120.2, 0.0), (-0.2, 2.4, 120.2, 2.6), (-0.2, -0.2, 0.0, 2.6),
          (120.0, -0.2, 120.2, 2.6), (3.0, 2.0, 3.4, 2.4), (6.0, 0.0, 6.4, 0.4)]
 START_X, LANE_Y = 1.0, 1.2

@@ -18,7 +18,7 @@ from geometry_msgs.msg import PoseStamped
 import numpy as np
 import pytest
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
                                 QosTime)
 from rosbags.rosbag2 import StoragePlugin, Writer
@@ -29,6 +29,9 @@ from monet_ros.navigation.map_files import save_map_server_map
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim.world import load_world
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 TS = get_typestore(Stores.ROS2_JAZZY)
 T = TS.types
@@ -215,11 +218,8 @@ def mount_bag(path, world, mount, frame, static_edges, seconds=3.0, seed=0):
 
 def status(probe):
     """The newest /diagnostics values and message of the pose node."""
-    for msg in reversed(probe.messages('/diagnostics')):
-        for s in msg.status:
-            if s.name == 'pose':
-                return {kv.key: kv.value for kv in s.values}, s.message
-    return {}, ''
+    s = diagnostic(probe, 'pose')
+    return ({}, '') if s is None else (s.values, s.message)
 
 
 def replay_through_pose(bag, pose_params, topics, *, extra_wait=None):

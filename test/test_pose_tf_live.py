@@ -11,14 +11,18 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, TransformStamped
 import numpy as np
+import pytest
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 from test_pose_tf_bags import env1, env1_map, Mount, quaternion, start_params, status  # noqa
 from tf2_msgs.msg import TFMessage
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 POSE = '/localization/pose'
 # robot_state_publisher's /tf_static publisher, and tf2's listener.
@@ -168,16 +172,15 @@ def test_tilted_lidar_is_refused(env1, env1_map):  # noqa: F811
 
             def refused():
                 car.scan(wait_pose=False)
-                for msg in reversed(probe.messages('/diagnostics')):
-                    for s in msg.status:
-                        if s.name == 'pose':
-                            return (s.level == DiagnosticStatus.ERROR
-                                    and 'tilted' in s.message)
-                return False
+                s = diagnostic(probe, 'pose')
+                return s is not None and s.msg.level == DiagnosticStatus.ERROR \
+                    and 'tilted' in s.message
             assert probe.wait_for(refused, 30.0, poll=0.0), (status(probe), node.output)
             for _ in range(5):
                 car.scan(wait_pose=False)
-            time.sleep(1.0)
+            time.sleep(1.0)   # no pose for these either (any would have arrived by now)
+            # The refusals counted on /diagnostics (polled: a loaded host reports late).
+            probe.wait_for(lambda: int(status(probe)[0].get('tilted_scans', 0)) >= 5, 20.0)
             assert node.alive(), node.output
     assert probe.messages(POSE) == []
     _, message = status(probe)

@@ -4,12 +4,16 @@ import json
 import pathlib
 
 import numpy as np
+import pytest
 import torch
 
 from monet_ros.model.checkpoint import load_model, make_checkpoint, save_checkpoint
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.network import build_model
 from monet_ros.training.shards import ShardDataset, ShardWriter
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = dict(image_size=96, cnn_channels=8, map_feature_dim=8, planning_token_dim=8,

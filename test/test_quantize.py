@@ -61,6 +61,7 @@ def _run(model, feed):
     return session.run(None, feed)
 
 
+@pytest.mark.slow
 def test_space_to_depth_rewrite_is_exact(files):
     """Pad + SpaceToDepth + a 4x4 conv computes the 7x7 stride-2 conv, on both trunks."""
     model = onnx.load(str(files['onnx']))
@@ -77,6 +78,7 @@ def test_space_to_depth_rewrite_is_exact(files):
         np.testing.assert_allclose(a, b, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_int8_file_loads_through_policy_and_tracks_fp32(files):
     """The int8 file keeps the export's metadata, loads as onnx and stays close to fp32."""
     fp32 = Policy.load(files['onnx'], num_threads=1)
@@ -108,6 +110,7 @@ def test_int8_file_loads_through_policy_and_tracks_fp32(files):
                                atol=ACTION_TOLERANCE)
 
 
+@pytest.mark.slow
 def test_tensorrt_target_is_symmetric_int8_without_rewrites(files):
     """The TensorRT file has int8 activations with zero point 0 and the original convs."""
     fp32 = Policy.load(files['onnx'], num_threads=1)
@@ -127,6 +130,7 @@ def test_tensorrt_target_is_symmetric_int8_without_rewrites(files):
     assert errors['steering']['max_abs'] < ACTION_TOLERANCE, errors
 
 
+@pytest.mark.slow
 def test_cli_exports_then_quantises_and_reports_the_error(files, tmp_path, capsys):
     """export-onnx CKPT --int8: the fp32 file, the int8 file, the error per output printed."""
     out = tmp_path / 'x.onnx'

@@ -10,11 +10,15 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
-from ros_harness import NodeProcess, Probe
+import pytest
+from ros_harness import diagnostic_value, NodeProcess, Probe
 
 from monet_ros.bags.reader import open_bag
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 CMD = '/stall/command'
 DIAG = '/diagnostics'
@@ -36,13 +40,8 @@ record.main()
 
 
 def _diag_value(probe, key):
-    for msg in reversed(probe.messages(DIAG)):
-        for status in msg.status:
-            if status.name == 'record':
-                values = {kv.key: kv.value for kv in status.values}
-                if key in values:
-                    return int(values[key])
-    return None
+    value = diagnostic_value(probe, 'record', key)
+    return None if value is None else int(value)
 
 
 def test_drops_while_the_disk_stalls_are_warned_and_counted(tmp_path):

@@ -87,6 +87,7 @@ class _Sink:
             return {name: n for name, n in self.got.items() if name != CAMERA and n}
 
 
+@pytest.mark.slow
 def test_plain_replay_publishes_no_command_of_any_namespace(tmp_path):
     """``python -m monet_ros.nodes.replay -p bag:=BAG``: the camera plays, no command topic.
 
@@ -108,6 +109,7 @@ def test_plain_replay_publishes_no_command_of_any_namespace(tmp_path):
     assert len(skipped) == len(COMMANDS), node.output
 
 
+@pytest.mark.slow
 def test_only_play_command_topics_plays_a_command_with_a_warning(tmp_path):
     """``play_command_topics:=/hybrid/command`` plays that one (a WARN says so), no other."""
     bag = _drive_bag(tmp_path / 'bag', seconds=1.0)
@@ -125,6 +127,7 @@ def test_only_play_command_topics_plays_a_command_with_a_warning(tmp_path):
     assert len(warned) == 1 and 'play_command_topics' in warned[0], node.output
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('params', [
     {'topics': f'{CAMERA},{ARM}'},
     {'remap': '/hybrid/command:=/replayed/hybrid'},
@@ -188,6 +191,7 @@ def _bridge_params(port):
             'max_command_age_s': 10.0, **FAST}
 
 
+@pytest.mark.slow
 def test_replay_never_arms_the_virtual_arduino(tmp_path):
     """A bridge in /car1 (arm_on_start false) on the virtual Arduino: DISARMED at 1500 us.
 
@@ -229,6 +233,7 @@ def _frames(event):
     return p.FrameDecoder().feed(bytes.fromhex(event[2][0])) if event[2] else []
 
 
+@pytest.mark.slow
 def test_replay_never_arms_the_firmware_in_simavr(sim_build, tmp_path):
     """The same on the Nano firmware in simavr: no ARM frame, no pulse but 1500 us, never ARMED.
 

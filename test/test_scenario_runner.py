@@ -77,6 +77,7 @@ class Constant:
         return self.command
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('settle_s', [0.0, 0.55])
 def test_runner_results_equal_the_evaluator(heldout, settle_s):
     """The same commands give the same ScenarioResult, field for field, labels included."""
@@ -91,6 +92,7 @@ def test_runner_results_equal_the_evaluator(heldout, settle_s):
     assert runner.summary().per_task()['all'] == {'success': 3, 'total': 3, 'rate': 1.0}
 
 
+@pytest.mark.slow
 def test_every_outcome_equals_the_evaluator(heldout):
     """Collision, off_route, timeout and invalid_action: same outcome, time and distance."""
     sc = heldout['lt_south_to_spine']
@@ -174,6 +176,7 @@ def test_invalid_action_only_ends_a_running_scenario(heldout):
     assert runner.done and runner.results[0].outcome == 'invalid_action'
 
 
+@pytest.mark.slow
 def test_shipped_routes_are_what_the_topology_map_node_plans():
     """The stack plans the shortest path to one goal node: it must be the scenario's route."""
     for name in available_scenario_files():

@@ -79,6 +79,7 @@ def test_exception_inside_writer_leaves_nothing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_killed_writer_leaves_no_complete_looking_dir(tmp_path):
     """A writer killed mid-way leaves only a partial sibling that readers refuse."""
     code = (

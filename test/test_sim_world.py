@@ -173,6 +173,7 @@ def _edge_passable(w, grid, passable, edge_index):
     return la != 0 and la == lb
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name', SHIPPED)
 def test_boxes_never_block_a_corridor(name):
     # The car (0.3 m wide) plus 0.1 m margin each side must fit along every edge's corridor.

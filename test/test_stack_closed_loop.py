@@ -18,6 +18,7 @@ import time
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
+import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import Probe
 from sensor_msgs.msg import Image
@@ -26,6 +27,9 @@ from std_msgs.msg import String
 from monet_ros import bringup, reference
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 REFERENCE = reference.CHECKPOINT       # monet_ros/reference/monet_ref.pt

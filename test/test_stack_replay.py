@@ -28,7 +28,7 @@ from geometry_msgs.msg import PoseStamped, TwistStamped
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import NodeProcess, Probe
+from ros_harness import diagnostic, NodeProcess, Probe
 import rosbag2_files as r2
 from std_msgs.msg import Float32, Float32MultiArray, String
 
@@ -38,6 +38,9 @@ from monet_ros.bags.writer import BagWriter
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sim import collect as col
+
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
 
 SECONDS = 20.0
 CAMERA, SCAN, POSE = '/camera/image_raw', '/scan', '/localization/pose'
@@ -268,12 +271,10 @@ def test_up_replay_in_a_namespace_decides_under_it(drives):
 
 
 def _status(probe, name):
-    """The newest /diagnostics values of node ``name``."""
-    for msg in reversed(probe.messages('/diagnostics')):
-        for status in msg.status:
-            if status.name == name:
-                return {kv.key: kv.value for kv in status.values if not kv.key.endswith('_per_s')}
-    return {}
+    """The newest /diagnostics values of node ``name`` (less the rates)."""
+    status = diagnostic(probe, name)
+    return {} if status is None else {k: v for k, v in status.values.items()
+                                      if not k.endswith('_per_s')}
 
 
 def _passes(stamps):
@@ -306,7 +307,7 @@ def test_up_replay_loop_decides_in_every_pass(drives):
                                     '--param', 'replay.max_loops=2']) as up:
             code = up.wait(2 * SECONDS + 180.0)
         text = up.output
-        probe.wait_for(lambda: False, 2.0)     # the last commands land
+        probe.wait_quiet(CMD, 2.0)     # the last commands land
     assert code == 0, text[-4000:]
     stamps = [conv.stamp_to_ns(m.header.stamp) for m in probe.messages(CMD)]
     passes = _passes(stamps)

@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from monet_ros.bags import messages as m
 from monet_ros.bags.writer import BagWriter
@@ -61,6 +62,7 @@ def test_success_table():
     assert table == {'CA': {'success': 1, 'total': 2}, 'ST': {'success': 1, 'total': 1}}
 
 
+@pytest.mark.slow
 def test_write_report(tmp_path, monkeypatch):
     """The report holds the figures and a PNG with camera + saliency snapshots is written."""
     from figure_checks import assert_not_blank, line_count, saved_figures
@@ -80,6 +82,7 @@ def test_write_report(tmp_path, monkeypatch):
     assert json.loads((tmp_path / 'out' / 'report.json').read_text())['decisions'] == 12
 
 
+@pytest.mark.slow
 def test_a_hybrid_run_reports_the_driven_command_and_its_hand_overs(tmp_path, monkeypatch):
     """topics={'command': '/hybrid/command'}: steering from what the bridge drove, and the
     arbiter's /hybrid/source texts counted as switches and marked on the figure."""

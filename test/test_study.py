@@ -62,6 +62,10 @@ def test_study_config_sets_model_seed_and_data_per_run(tmp_path):
         load_study_config(path)
 
 
+@pytest.mark.slow
+# About 80 s of CPU (two study runs in this process): on 4 workers sharing the 2 cores that took
+# 300 s and more of wall time, pytest.ini's limit; 600 s is still a hang's limit.
+@pytest.mark.timeout(600)
 def test_tiny_study_runs_resumes_and_reports(tmp_path, shards, capsys, monkeypatch):
     from figure_checks import assert_not_blank, saved_figures
     figures = saved_figures(monkeypatch)

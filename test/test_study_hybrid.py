@@ -21,6 +21,7 @@ def test_a_step_is_trouble_when_a_deviation_or_the_collision_comes_within_the_ho
     assert not trouble_labels(t, dev, horizon_s=1.0, limit_m=0.5).any()
 
 
+@pytest.mark.slow
 def test_auroc_orders_scores_and_is_none_without_both_classes():
     labels = np.array([0, 0, 1, 1], dtype=bool)
     assert auroc([0.1, 0.2, 0.8, 0.9], labels) == 1.0
@@ -36,6 +37,7 @@ def test_rise_time_is_when_the_signal_leaves_its_start():
     assert rise_time(t, np.zeros_like(t), by=0.5, baseline_s=1.0) is None
 
 
+@pytest.mark.slow
 def test_one_collision_avoidance_scenario_through_all_three_drivers(tmp_path):
     out = tmp_path / 'hybrid'
     result = run_hybrid_study(HybridStudyConfig(names=('ca_east_wide',), out=str(out)))

@@ -208,6 +208,7 @@ def test_the_nodes_of_a_killed_supervisor_end():
         assert all(s != 'alive' for s in states.values()), (states, sup.output)
 
 
+@pytest.mark.slow
 def test_a_node_launched_from_a_passing_thread_outlives_the_thread():
     """The parent-death signal follows the thread that forked: a launch from a thread that
     then ends must not stop the node (the supervisor forks from one that lives on)."""
@@ -225,6 +226,7 @@ def test_a_node_launched_from_a_passing_thread_outlives_the_thread():
     assert sup.procs['sleeper'].poll() is not None
 
 
+@pytest.mark.slow
 def test_a_killed_supervisor_s_bridge_disarms_the_virtual_board():
     """The bridge of a SIGKILLed supervisor sends DISARM and ends: the board, driving a moment
     before, is DISARMED (only a DISARM frame does that: the watchdog gives FAILSAFE) and
@@ -268,6 +270,7 @@ def _pwm(e):
     return int(e[2][0]), int(e[2][1])
 
 
+@pytest.mark.slow
 def test_a_killed_supervisor_s_bridge_disarms_the_firmware(sim_build, tmp_path):
     """On the Nano firmware in simavr: driving, the supervisor is SIGKILLed; the bridge ends,
     a DISARM frame reaches the board, which reports DISARMED and outputs neutral."""

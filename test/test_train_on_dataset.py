@@ -37,6 +37,7 @@ def dataset(tmp_path_factory):
     return bag, ds
 
 
+@pytest.mark.slow
 def test_dataset_matches_the_bag(dataset):
     """Frames in = out + dropped; tasks, commands and images are the bag's, frame by frame."""
     bag, ds = dataset
@@ -87,6 +88,7 @@ def _all_maps(ds):
     return np.concatenate(stamps), np.concatenate(maps).astype(int)
 
 
+@pytest.mark.slow
 def test_maps_rendered_from_poses_match_the_recorded_ones(dataset, tmp_path):
     """The car-bag path (maps from poses + road graph) reproduces the sim's planned-route maps."""
     bag, ds = dataset
@@ -110,6 +112,7 @@ def test_maps_rendered_from_poses_match_the_recorded_ones(dataset, tmp_path):
     assert np.percentile(iou, 5) > 0.9
 
 
+@pytest.mark.slow
 def test_train_on_the_dataset_val_l1_falls(dataset, tmp_path, capsys):
     """`monet-ros train --data DIR` runs from the shards with augmentation; val L1 falls."""
     _, ds = dataset

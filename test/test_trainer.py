@@ -32,6 +32,7 @@ def read_csv(path):
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
+@pytest.mark.slow
 def test_overfits_a_tiny_batch(tmp_path):
     """Training on 16 samples drives their L1 error down by far more than 5x."""
     cfg = tiny_cfg('batch_size=16', 'max_steps=150', 'eval_every=150', 'optim.lr=3e-3',
@@ -62,6 +63,7 @@ def _run(out_dir, cfg, data, resume=None):
     return trainer
 
 
+@pytest.mark.slow
 def test_resume_equals_uninterrupted_training(tmp_path):
     """Stopping at step 4 (mid-epoch) and resuming gives bit-identical weights and metrics.
 
@@ -363,6 +365,7 @@ def test_balanced_sampling_draws_every_task_equally_and_reproducibly(tmp_path):
         Trainer(cfg, train_set=synthetic, val_set=synthetic, out_dir=tmp_path / 's').fit()
 
 
+@pytest.mark.slow
 def test_checkpoint_from_before_a_new_switch_still_initialises_and_resumes(tmp_path):
     """A model_cfg without a later field (e.g. planning_norm) means that field's default."""
     data = SyntheticDataset(16, seed=0, image_size=64)

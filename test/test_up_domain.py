@@ -9,6 +9,7 @@ import os
 import time
 
 from geometry_msgs.msg import TwistStamped
+import pytest
 import rclpy
 
 from monet_ros import bringup
@@ -54,6 +55,7 @@ def _check(namespace, wait_s):
     return None, time.monotonic() - t0
 
 
+@pytest.mark.slow
 def test_a_stack_in_the_namespace_is_found_and_named_in_one_line():
     """A serial_bridge in /car1: up --namespace car1 is refused, naming the node; up in the
     root namespace is not (another namespace is another stack's, by design)."""
@@ -70,6 +72,7 @@ def test_a_stack_in_the_namespace_is_found_and_named_in_one_line():
         assert refusal is None
 
 
+@pytest.mark.slow
 def test_a_publisher_of_the_command_topic_is_a_stack():
     """Anything publishing /monet/command (a script, a launch file's node) counts, whatever its
     name; the check's own node never does."""
@@ -79,6 +82,7 @@ def test_a_publisher_of_the_command_topic_is_a_stack():
         assert refusal is not None and 'publishers of /monet/command' in refusal, refusal
 
 
+@pytest.mark.slow
 def test_an_empty_domain_costs_the_stated_wait():
     """Nothing to find: the check answers after DOMAIN_CHECK_S of discovery (plus its start)."""
     refusal, took = _check('/nobody_here', bringup.DOMAIN_CHECK_S)

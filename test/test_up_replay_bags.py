@@ -348,6 +348,7 @@ def small_bags(tmp_path_factory):
             for name, cams in layouts.items()}
 
 
+@pytest.mark.slow
 def test_the_bags_hold_the_drivers_names_types_and_sizes(small_bags):
     """What the other tests replay is what realsense-ros, urg_node and the car record."""
     with open_bag(small_bags['infra1']) as bag:
@@ -433,6 +434,7 @@ def _one_line(err):
     return lines[0]
 
 
+@pytest.mark.slow
 def test_several_camera_streams_are_refused_in_one_line_and_an_option_picks_it(
         capsys, small_bags):
     """infra1 and colour in one bag: which is the camera is the user's call, in one line.
@@ -476,6 +478,7 @@ def test_depth_and_the_stacks_own_images_are_not_camera_streams(capsys, tmp_path
     assert ros_args(lines['replay'])[0]['topics'].split(',')[0] == INFRA1
 
 
+@pytest.mark.slow
 def test_several_scans_or_odometries_are_refused_in_one_line_and_options_pick(capsys, tmp_path):
     """/scan and /scan_raw, /odom and /wheel/odometry: --scan-topic and --odom-topic choose.
 
@@ -504,6 +507,7 @@ def test_several_scans_or_odometries_are_refused_in_one_line_and_options_pick(ca
     assert ODOM not in ros_args(lines['replay'])[0]['topics'].split(',')
 
 
+@pytest.mark.slow
 def test_a_user_remap_of_another_topic_plays_it_and_bad_remaps_are_one_line(capsys, tmp_path):
     """--param replay.remap=... works (before issue 21 it was refused with the camera)."""
     bag = tiny_bag(tmp_path / 'bag', {INFRA1: IMAGE, SCAN: LASER_SCAN, '/lidar/scan': LASER_SCAN,

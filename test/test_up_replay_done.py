@@ -20,6 +20,9 @@ from test_up_replay_stack import COMMAND, POSE, run_up, summary
 
 from monet_ros.nodes import conversions as conv
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 # 30 s straight along env1's south corridor at 0.6 m/s: the search needs the T junction in
 # range (found after about 13 s of scans here), then 15 s of tracking are left.
 SECONDS, CAMERA_HZ = 30.0, 10
@@ -35,6 +38,9 @@ def car_run(tmp_path_factory):
     return run_up(bag, *maps, GOAL, timeout=400.0)
 
 
+# Its fixture runs the whole stack (about 90 s of CPU; run_up allows 400 s): on 4 workers sharing
+# the 2 cores that came to 300 s, pytest.ini's limit; 600 s is still a hang's limit.
+@pytest.mark.timeout(600)
 def test_a_car_bag_plays_through_up_replay_with_no_other_parameter(car_run):
     """Localised without an initial pose, on the odometry, 95% decided, summary, status 0."""
     code, text, wall, probe = car_run

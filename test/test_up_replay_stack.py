@@ -27,6 +27,9 @@ from tf2_msgs.msg import TFMessage
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 SECONDS = 3.0
 COMMAND, POSE = '/monet/command', '/localization/pose'
 DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -68,7 +71,7 @@ def run_up(bag, *argv, timeout=240.0):
             code = up.wait(timeout)
         wall = time.monotonic() - start
         # The last commands were sent before the supervisor stopped the stack; let them land.
-        probe.wait_for(lambda: False, 1.0)
+        probe.wait_quiet(COMMAND, 1.0)
     finally:
         probe.close()
     return code, up.output, wall, probe
@@ -180,7 +183,11 @@ def test_the_clock_runs_on_past_the_end_only_with_a_tail(tmp_path, tail_s):
                   'wait_for_subscribers': 1, 'wait_for_topics': '/clock'}
         with NodeProcess('replay', params=params) as node:
             code = node.wait(60.0)
-        probe.wait_for(lambda: False, 0.5)
+        # The replay has ended: wait (not a fixed 0.5 s) for the probe to take the last clocks
+        # it sent (a loaded host is slow to spin the probe), up to what the test asks of them.
+        last = end_ns + int(0.5 * tail_s * bags.NS)
+        probe.wait_for(lambda: max((conv.stamp_to_ns(m.clock)
+                                    for m in probe.messages('/clock')), default=0) >= last, 20.0)
         clocks = [conv.stamp_to_ns(m.clock) for m in probe.messages('/clock')]
     assert code == 0, node.output
     assert clocks and max(clocks) <= end_ns + int(tail_s * bags.NS), node.output

@@ -32,6 +32,9 @@ from monet_ros import bringup
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 
+# Every test here starts nodes or processes, or takes seconds: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 
 class Up:
     """`python -m monet_ros.cli up sim ...` with its output collected."""

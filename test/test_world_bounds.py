@@ -101,6 +101,7 @@ def test_non_finite_corridor_is_one_line(tmp_path):
     assert "corridor 'far'" in message and 'finite' in message
 
 
+@pytest.mark.slow
 def test_export_map_refuses_a_huge_world_in_one_line(tmp_path):
     """``monet-ros export-map`` on the 1500 m loop: one line on stderr, exit 2, no files."""
     path = _square(tmp_path / 'square.yaml', 1500.0)
