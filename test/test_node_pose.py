@@ -10,7 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 import numpy as np
 import pytest
-from ros_harness import diagnostic, NodeProcess, Probe
+from ros_harness import diagnostic, diagnostic_value, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
@@ -162,13 +162,17 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             # The status read below is one sent after every pose came (it counts them all).
             n = len(probe.messages(POSE))
             probe.wait_for(lambda: int(_status(probe)[0].get('poses', 0)) >= n, 20.0)
+            # The search count is reported with the status after the search, not with each one.
+            probe.wait_for(lambda: int(_status(probe)[0].get('searches', 0)) >= 1, 20.0)
             assert node.alive(), node.output
     errors = _errors(probe, truth)
     assert len(errors) >= 8
     assert max(e for e, _ in errors[-5:]) < 0.1
     values, _ = _status(probe)
     assert int(values['bad_scans']) >= 1 and int(values['stale_scans']) >= 1
-    assert int(values['initial_poses']) == 1 and int(values['searches']) >= 1
+    assert int(values['initial_poses']) == 1
+    # The newest status that reports the search count (not every status carries it).
+    assert int(diagnostic_value(probe, 'pose', 'searches', 0)) >= 1
 
 
 def test_commands_give_the_motion_hint_along_a_featureless_corridor(tmp_path):
