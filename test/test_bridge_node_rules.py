@@ -222,7 +222,11 @@ def test_a_second_publisher_of_the_command_topic_disarms_until_it_goes(arduino):
                 assert probe.wait_for(lambda: rig.diag('conflict') == 'second_publisher'
                                       and int(rig.diag('neutral_second_publisher') or 0) > 0
                                       and _level(_status(probe)[0]) == ERROR, 20.0)
-                assert 'bridge_rules_intruder' in _status(probe)[0].message
+                # DDS tells the intruder's endpoint a moment before its node's name: the status
+                # names it by a later graph check (polled: a loaded host is late with both).
+                assert probe.wait_for(
+                    lambda: 'bridge_rules_intruder' in _status(probe)[0].message, 20.0), \
+                    _status(probe)[0].message
             assert va.wait_for(lambda v: v.output_us == _us(0.4, 0.2), 60.0), node.output
             assert len(_lines(node.output, 'second publisher', 'not arming')) == 1, node.output
             assert probe.wait_for(lambda: rig.diag('conflict') == '', 20.0)
