@@ -41,6 +41,7 @@ def test_a_world_without_boxes_has_no_box_spawn():
     assert box_spawn(with_boxes(world, []), np.random.default_rng(0), 0.8, 3.0) is None
 
 
+@pytest.mark.slow
 def test_box_spawns_and_respawns_recur_in_a_recording(tmp_path):
     """share 1 and respawn_every_s 4: a box spawn every drive, most frames avoidance."""
     cfg = CollectConfig(world=BOX_WORLD, seed=3, minutes=0.25, box_spawn_share=1.0,

@@ -273,6 +273,7 @@ def _flip(data):
     return bytes(data)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('name, mutate, expect', [
     ('truncated', lambda d: bytes(d[:len(d) // 2]), 'truncated|ends at|declares'),
     ('flipped', _flip, 'CRC mismatch|corrupt'),
@@ -316,6 +317,7 @@ def test_failure_while_writing_leaves_nothing(sim_bag, tmp_path, monkeypatch):
     assert list((tmp_path / 'out').iterdir()) == []
 
 
+@pytest.mark.slow
 def test_perturbed_frames_are_dropped_unless_asked_to_keep(tmp_path):
     """Frames flagged on /sim/perturbing go (counted); with drop_perturbed off they stay."""
     path = tmp_path / 'flagged'

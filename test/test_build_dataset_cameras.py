@@ -107,6 +107,7 @@ def test_d435i_colour_raw_and_compressed_give_the_training_images(trained_view, 
         assert err < 1.0, (form, split, err)  # measured 0.08-0.09
 
 
+@pytest.mark.slow
 def test_a_camera_topic_that_is_no_image_is_one_line(tmp_path, capsys):
     """A camera topic of another type is refused naming it."""
     bag = tmp_path / 'train'

@@ -31,6 +31,7 @@ def fitted():
     return dec.fit_decoder(x, y, checkpoint_sha256=SHA, checkpoint_name='model.pt', c_grid=GRID)
 
 
+@pytest.mark.slow
 def test_separable_clusters_are_decoded(fitted):
     """On fresh samples: probabilities in [0, 1], rows sum to 1, right class on top > 95%."""
     x, y = clusters(50, seed=7)

@@ -171,6 +171,7 @@ def test_observation_renders_only_what_is_read(heldout):
 
 
 # ----- scenario files -------------------------------------------------------------------------
+@pytest.mark.slow
 def test_shipped_scenario_files_cover_every_task():
     counts = {}
     for name, minimum in (('heldout', 5), ('env1', 2), ('env2', 2)):

@@ -67,6 +67,7 @@ def test_policy_equals_the_network_on_preprocessed_inputs(files):
     assert policy.checkpoint_sha256 == policy.sha256
 
 
+@pytest.mark.slow
 def test_onnx_policy_matches_checkpoint(files):
     """The ONNX export gives the same outputs (1e-4) and carries its checkpoint's hash."""
     _, ckpt, onnx_path = files

@@ -109,6 +109,7 @@ CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', sorted(CASES))
 def test_the_launch_file_starts_what_up_starts(case, monkeypatch, tmp_path, capsys):
     """Same nodes, order, namespace, params files, values and remaps as `up ... --print`."""
@@ -123,6 +124,7 @@ def test_the_launch_file_starts_what_up_starts(case, monkeypatch, tmp_path, caps
     assert [n.kwargs['name'] for n in nodes] == list(expected)
 
 
+@pytest.mark.slow
 def test_the_launch_file_replays_as_up_does(monkeypatch, tmp_path, capsys):
     """A collect bag: the same replay plan (nodes, remaps, /clock, maps of its world)."""
     bag = _bag(tmp_path)

@@ -143,6 +143,7 @@ def _fatal_one_line(node, expect):
     assert 'Traceback' not in node.output, node.output
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', ['dash_p', 'params_file', 'wildcard', 'two', 'sibling_class'])
 def test_a_misspelt_parameter_fails_start_up_naming_it(tmp_path, case):
     """rclpy would ignore it; the node exits 1 with one line naming it and the closest name."""

@@ -104,6 +104,7 @@ def arduino():
         va.stop()
 
 
+@pytest.mark.slow
 def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
     """Commands reach PWM; stale, NaN and out-of-range commands give neutral (board still armed).
 
@@ -200,6 +201,7 @@ def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
     assert va.counters()['watchdog_trips'] == 0
 
 
+@pytest.mark.slow
 def test_dry_run_never_opens_the_port(arduino):
     """Dry-run: decisions are made and counted, the port is never opened, zero bytes written."""
     va = arduino
@@ -226,6 +228,7 @@ def _read_trace(path):
     return events
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('send_on_command', [True, False])
 def test_trace_and_writing_a_new_command_at_once(arduino, tmp_path, send_on_command):
     """trace_file records each command's arrival and every frame that carried it.
@@ -263,6 +266,7 @@ def test_trace_and_writing_a_new_command_at_once(arduino, tmp_path, send_on_comm
     assert all(min(written[s]) >= min(received[s]) for s in written)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('params, expect', [
     ({'port': '/dev/does-not-exist-monet', 'fail_if_absent': True}, '/dev/does-not-exist-monet'),
     ({'use_sim_time': True}, 'dry_run'),
@@ -300,6 +304,7 @@ def _commands(va, t0=-math.inf, t1=math.inf):
             if t0 <= t <= t1 and isinstance(f.message, Command)]
 
 
+@pytest.mark.slow
 def test_stale_and_future_stamped_commands_drive_neutral(arduino):
     """Commands stamped 10 s in the past or the future keep the board's PWM neutral; counted.
 
@@ -345,6 +350,7 @@ def test_stale_and_future_stamped_commands_drive_neutral(arduino):
             rig.close()
 
 
+@pytest.mark.slow
 def test_port_from_the_sim_topic_pseudo_terminals_only(arduino):
     """port_topic: the bridge opens the latched announced port; require_pty refuses the rest.
 
@@ -378,6 +384,7 @@ def test_port_from_the_sim_topic_pseudo_terminals_only(arduino):
             rig.close()
 
 
+@pytest.mark.slow
 def test_with_sim_time_stamps_are_judged_against_sim_time():
     """Dry-run on use_sim_time: fresh by /clock drives (reason ok), 10 s behind /clock does not.
 

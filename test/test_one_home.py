@@ -102,6 +102,7 @@ def test_the_stamp_rule_and_its_limit_live_in_bridge_config():
         not in source
 
 
+@pytest.mark.slow
 def test_one_command_validity_rule():
     """conversions, the arbiter and the bridge use vehicle/command.py's rule, defined once."""
     assert conv.command_is_valid is command.command_is_valid

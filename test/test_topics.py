@@ -120,6 +120,7 @@ def test_detector_finds_typed_topic_names():
         (8, 'localization/pose'), (12, 'initialpose'), (13, '/hybrid/source')]
 
 
+@pytest.mark.slow
 def test_no_stack_topic_is_typed_outside_topics_py():
     """Every stack topic name in monet_ros/ comes from topics.py (docstrings, comments aside)."""
     found = {}
@@ -218,6 +219,7 @@ def test_config_files_keep_their_topic_keys(path, load, own):
     assert keys == set(_fields(collect.RecordingTopics)) | own
 
 
+@pytest.mark.slow
 def test_no_node_imports_another_node():
     """What nodes share is in helper modules (stamps, conversions, ...), never in a node."""
     nodes = set(stack.NODES)
