@@ -4,6 +4,8 @@ import json
 import pathlib
 import subprocess
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / 'tools' / 'build_reference.sh'
 
@@ -38,3 +40,31 @@ def test_a_done_file_is_json_and_names_its_product(tmp_path):
     assert (done['stage'], done['model'], done['seed'], done['precision']) == (
         'stage1', 'vitnet', 1, 'fp32')
     assert out.stdout.strip().splitlines()[-1] == str(product)
+
+
+def _resume_functions():
+    """trained_to() and resume_from(), as the script defines them."""
+    text = SCRIPT.read_text(encoding='utf-8')
+    start = text.index('\ntrained_to() {') + 1
+    end = text.index('\n}\n', text.index('\nresume_from() {')) + 3
+    return text[start:end]
+
+
+@pytest.mark.slow
+def test_an_interrupted_run_resumes_and_is_not_taken_for_finished(tmp_path):
+    """A last.pt short of the stage's steps is resumed from, never marked done."""
+    import torch
+    ckpt = tmp_path / 'last.pt'
+    torch.save({'step': 250}, ckpt)
+    source = tmp_path / 'functions.sh'
+    source.write_text(_resume_functions(), encoding='utf-8')
+
+    def run(line):
+        script = f'BIN={ROOT}/.venv/bin; source {source}\n{line}\n'
+        return subprocess.run(['bash', '-c', script], capture_output=True, text=True)
+
+    assert run(f'trained_to {ckpt} 2000').returncode == 1
+    assert run(f'trained_to {ckpt} 250').returncode == 0
+    assert run(f'trained_to {tmp_path}/none.pt 1').returncode == 1
+    assert run(f'resume_from {ckpt}').stdout.strip() == f'--resume {ckpt}'
+    assert run(f'resume_from {tmp_path}/none.pt').stdout.strip() == ''

@@ -48,6 +48,8 @@ B="$WORK/bags"           # recordings no model drives: shared by all seeds
 W="$WORK/seed$SEED"      # what this model and seed train, drive and ship
 [ "$MODEL" = monet ] || W="$WORK/$MODEL-seed$SEED"
 mkdir -p "$B" "$W/done"
+# Training threads (THREADS=1 when the machine is shared: two threads on two busy cores stall).
+THREADS=${THREADS:-2}
 
 log() { echo "[build_reference $MODEL seed $SEED $(date +%H:%M:%S)] $*"; }
 sha() { sha256sum "$1" | cut -d' ' -f1; }
@@ -76,6 +78,13 @@ dataset() {  # dataset OUT BAG...: shards once
     local out=$1; shift
     [ -f "$out/manifest.json" ] || $BIN/monet-ros build-dataset "$@" --out "$out" --hash stat \
         --quiet
+}
+trained_to() {  # trained_to CKPT STEP: does CKPT exist and hold at least STEP steps?
+    [ -f "$1" ] && $BIN/python -c 'import sys, torch
+sys.exit(0 if int(torch.load(sys.argv[1], map_location="cpu", weights_only=False)["step"]) >= int(sys.argv[2]) else 1)' "$1" "$2"
+}
+resume_from() {  # resume_from CKPT: "--resume CKPT" when an interrupted run left it
+    [ -f "$1" ] && echo "--resume $1" || true
 }
 need() {  # need STAGE: a later stage cannot start before an earlier one is done
     is_done "$1" || { echo "build_reference: stage $1 is not done yet (run it first)" >&2
@@ -117,18 +126,27 @@ if wants base && ! is_done base; then
     t0=$(date +%s)
     # shellcheck disable=SC2086  # the bag lists are meant to split into words
     dataset "$W/ds_base" $BASE_BAGS
-    [ -f "$W/base/checkpoints/step_00002000.pt" ] || $BIN/monet-ros train \
+    # An interrupted run resumes exactly from its newest checkpoint (checkpoint_every 250).
+    if ! trained_to "$W/base/checkpoints/last.pt" 2000; then
+        $BIN/monet-ros train \
         --config config/train.yaml --data "$W/ds_base" --out "$W/base" --quiet \
         -o batch_size=32 -o max_steps=3000 -o stop_step=2000 -o eval_every=250 \
         -o checkpoint_every=250 -o val_batch_size=64 -o max_val_batches=24 \
         -o schedule.kind=cosine -o schedule.warmup_steps=100 -o schedule.final_factor=0.1 \
-        -o threads=2 -o seed="$SEED" -o model.variant="$MODEL"
+        -o threads="$THREADS" -o seed="$SEED" -o model.variant="$MODEL" \
+        $(resume_from "$W/base/checkpoints/last.pt")
+    fi
     # shellcheck disable=SC2086
     dataset "$W/ds_box" $BOX_BAGS
-    if [ ! -f "$W/base2/checkpoints/last.pt" ]; then
-        mkdir -p "$W/base2" && cp "$W/base/metrics.csv" "$W/base2/"
+    if ! trained_to "$W/base2/checkpoints/last.pt" 3500; then
+        if [ -f "$W/base2/checkpoints/last.pt" ]; then
+            from="$W/base2/checkpoints/last.pt"
+        else
+            mkdir -p "$W/base2" && cp "$W/base/metrics.csv" "$W/base2/"
+            from="$W/base/checkpoints/step_00002000.pt"
+        fi
         $BIN/monet-ros train --data "$W/ds_box" --out "$W/base2" --quiet \
-            --resume "$W/base/checkpoints/step_00002000.pt" -o max_steps=3500 -o stop_step=0
+            --resume "$from" -o max_steps=3500 -o stop_step=0 -o threads="$THREADS"
     fi
     mark_done base "$t0" "$W/base2/checkpoints/last.pt"
     rm -rf "$W/ds_base" "$W/ds_box"
