@@ -10,7 +10,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, PoseWithCovarianceStamped, TwistStamped
 import numpy as np
 import pytest
-from ros_harness import diagnostic, diagnostic_value, NodeProcess, Probe
+from ros_harness import diagnostic, diagnostic_count, diagnostic_value, NodeProcess, Probe
 from sensor_msgs.msg import LaserScan
 from std_msgs.msg import String
 
@@ -152,10 +152,18 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             init.publish(est)
             # Each taken in turn, as /diagnostics counts it (fixed sleeps were the wait before).
             probe.wait_for(lambda: int(_status(probe)[0].get('initial_poses', 0)) >= 1, 20.0)
-            pub.publish(bad)
-            probe.wait_for(lambda: int(_status(probe)[0].get('bad_scans', 0)) >= 1, 20.0)
-            pub.publish(stale)
-            probe.wait_for(lambda: int(_status(probe)[0].get('stale_scans', 0)) >= 1, 20.0)
+            # Scans are best effort: one bad or stale scan may be lost on a loaded machine (the
+            # KeyError this test once gave), so each is sent again every 0.5 s until counted.
+
+            def counted(msg, key):
+                def sent_and_counted():
+                    if diagnostic_count(probe, 'pose', key) >= 1:
+                        return True
+                    pub.publish(msg)
+                    return False
+                return probe.wait_for(sent_and_counted, 30.0, poll=0.5)
+            assert counted(bad, 'bad_scans'), node.output
+            assert counted(stale, 'stale_scans'), node.output
             truth = _drive(probe, pub, lidar, [true_pose] * 10)
             probe.wait_for(lambda: len(probe.messages(POSE)) >= 8, 20.0)
             probe.wait_for(lambda: int(_status(probe)[0].get('stale_scans', 0)) >= 1, 10.0)
