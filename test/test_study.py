@@ -37,7 +37,7 @@ def _study_yaml(root, shards, *, models, steps):
            'tsne_points': 100, 'eval_tasks': ['CA'], 'threads': 1,
            'train': {'model': TINY_MODEL, 'batch_size': 16, 'max_steps': steps,
                      'eval_every': 4, 'checkpoint_every': 4, 'val_batch_size': 64,
-                     'max_val_batches': 2, 'precision': 'bf16',
+                     'max_val_batches': 2, 'precision': 'fp32',
                      'loss': {'lambda_lgc': 1.0, 'pair_features': 'centred'},
                      'data': {'augment': {'min_shift_px': 20, 'max_shift_px': 40}}}}
     path = root / 'study.yaml'
