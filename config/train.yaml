@@ -49,5 +49,5 @@ max_val_batches: 0     # 0 = whole validation split
 log_every: 20
 quiet: false
 threads: 0             # torch threads per process (0 = torch default)
-precision: fp32        # fp32, or bf16 (CPU autocast of the forward; weights and losses fp32)
+precision: fp32        # fp32, bf16 (CPU autocast of the forward; weights and losses fp32) or auto
 init_checkpoint: ''    # fine-tune from this checkpoint's weights (fresh optimizer); '' = none

@@ -26,7 +26,7 @@ train:
   keep_checkpoints: 1
   val_batch_size: 64
   max_val_batches: 16
-  precision: bf16
+  precision: auto      # bf16 where the CPU has native bf16, else fp32 (TrainConfig)
   schedule: {kind: cosine, warmup_steps: 100, final_factor: 0.1}
   # The LGC recipe (docs/model.md): pairs chosen on batch-centred z_p, and a weight that
   # makes LGC felt at this budget. vitnet and monet_nolgc train without LGC whatever the

@@ -10,7 +10,8 @@ from monet_ros import cli, configio
 from monet_ros.configio import ConfigError
 from monet_ros.model.checkpoint import load_checkpoint
 from monet_ros.model.losses import compute_losses
-from monet_ros.training.config import load_train_config, ScheduleConfig, TrainConfig
+from monet_ros.training.config import (load_train_config, resolve_precision, ScheduleConfig,
+                                       TrainConfig)
 from monet_ros.training.data import SyntheticDataset
 from monet_ros.training.shards import ShardWriter
 from monet_ros.training.trainer import lr_lambda, Trainer, TrainingError
@@ -387,3 +388,17 @@ def test_checkpoint_from_before_a_new_switch_still_initialises_and_resumes(tmp_p
         Trainer(tiny_cfg('batch_size=8', 'max_steps=2', f'init_checkpoint={old}',
                          'model.planning_norm=matrix'), train_set=data, val_set=data,
                 out_dir=tmp_path / 'c')
+
+
+def test_precision_auto_is_bf16_only_where_the_cpu_has_native_bf16(tmp_path):
+    """'auto' resolves by the CPU's flags and the config keeps the resolved value."""
+    amd, xeon = tmp_path / 'amd', tmp_path / 'xeon'
+    amd.write_text('processor\t: 0\nflags\t\t: fpu sse2 avx2 fma\n')
+    xeon.write_text('processor\t: 0\nflags\t\t: fpu avx2 avx512f avx512_bf16 amx_tile\n')
+    assert resolve_precision('auto', str(amd)) == 'fp32'
+    assert resolve_precision('auto', str(xeon)) == 'bf16'
+    assert resolve_precision('auto', str(tmp_path / 'missing')) == 'fp32'
+    assert resolve_precision('bf16', str(amd)) == 'bf16'  # named: kept
+    assert TrainConfig(precision='auto').precision in ('fp32', 'bf16')
+    with pytest.raises(ValueError, match='precision'):
+        TrainConfig(precision='fp16')

@@ -93,7 +93,28 @@ class DataConfig:
             raise ValueError('data.synthetic_train_size and synthetic_val_size must be >= 1')
 
 
-PRECISIONS = ('fp32', 'bf16')
+PRECISIONS = ('fp32', 'bf16', 'auto')
+# CPU flags of native bfloat16 arithmetic. Without them torch emulates bf16 convolutions: 52x
+# slower than fp32 on an AVX2-only AMD EPYC (tools/build_reference.sh has the measurement).
+NATIVE_BF16_FLAGS = ('avx512_bf16', 'amx_bf16')
+
+
+def native_bf16(cpuinfo='/proc/cpuinfo'):
+    """Whether this CPU computes bfloat16 natively (AVX-512 BF16 or AMX); False if unknown."""
+    try:
+        with open(cpuinfo, encoding='utf-8', errors='replace') as f:
+            flags = next((line.split(':', 1)[1].split() for line in f
+                          if line.startswith('flags')), [])
+    except OSError:
+        return False
+    return any(flag in flags for flag in NATIVE_BF16_FLAGS)
+
+
+def resolve_precision(precision, cpuinfo='/proc/cpuinfo'):
+    """'auto' becomes 'bf16' on a CPU with native bf16 and 'fp32' elsewhere; others stay."""
+    if precision != 'auto':
+        return precision
+    return 'bf16' if native_bf16(cpuinfo) else 'fp32'
 
 
 @dataclass
@@ -128,7 +149,9 @@ class TrainConfig:
     threads: int = 0
     # Forward and loss under CPU autocast: 'fp32' (none) or 'bf16' (matmuls and convolutions
     # in bfloat16, on AMX/AVX-512-BF16 where the CPU has them); weights, optimizer state and
-    # gradients stay fp32. Evaluation always runs fp32.
+    # gradients stay fp32. Evaluation always runs fp32. 'auto': bf16 where the CPU has native
+    # bf16 (NATIVE_BF16_FLAGS), else fp32; the config keeps what was resolved, so config.yaml
+    # and the checkpoint beside the results say what ran.
     precision: str = 'fp32'
     # Fine-tuning: a checkpoint whose weights the model starts from (same model config); the
     # optimizer, schedule and step start fresh. Empty: the seeded initialisation.
@@ -150,6 +173,7 @@ class TrainConfig:
                 raise ValueError(f'{name} must be >= 0')
         if self.precision not in PRECISIONS:
             raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
+        self.precision = resolve_precision(self.precision)
         if self.init_centre_latent and not self.init_checkpoint:
             raise ValueError('init_centre_latent moves the h_d mean of an init_checkpoint: set '
                              'init_checkpoint too')

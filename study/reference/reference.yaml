@@ -20,7 +20,7 @@ train:
   keep_checkpoints: 1
   val_batch_size: 64
   max_val_batches: 16
-  precision: bf16
+  precision: auto      # bf16 where the CPU has native bf16, else fp32 (TrainConfig)
   optim: {lr: 1.0e-4}
   schedule: {kind: cosine, warmup_steps: 50, final_factor: 0.1}
   loss: {lambda_lgc: 1.0, pair_features: centred}
