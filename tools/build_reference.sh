@@ -11,8 +11,9 @@
 #             WORK_DIR/seed<SEED>/ (monet) or WORK_DIR/<MODEL>-seed<SEED>/
 #   WORK_DIR  default data/reference_build (bags and shards: about 45 GB at the peak, since each
 #             stage's shards are removed once the stage is done and no later one reads them)
-#   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 ship, or all (the default): each
-#             named stage runs its unfinished steps; a finished stage is skipped
+#   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 dagger3 stage5 ship, or all
+#             (the default): each named stage runs its unfinished steps; a finished stage is
+#             skipped
 #
 # Every stage that ends writes <that folder>/done/<stage>.json: the wall time, the SHA-256
 # of the checkpoint it trained (or of the data it made) and of the one it started from, so the
@@ -21,7 +22,8 @@
 # and the shipped checkpoint records the SHA-256 of the training checkpoint it was stripped from.
 #
 # Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
-# DAgger round 20 min, stage3 and stage4 30 min each, ship 10 min: about 5 hours.
+# DAgger round 20 min, stage3 and stage4 30 min each, the box-spawn DAgger round 10 min,
+# stage5 15 min (fp32), ship 10 min: about 5.5 hours.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEED=0
@@ -50,6 +52,7 @@ W="$WORK/seed$SEED"      # what this model and seed train, drive and ship
 mkdir -p "$B" "$W/done"
 # Training threads (THREADS=1 when the machine is shared: two threads on two busy cores stall).
 THREADS=${THREADS:-2}
+LAST_STAGE=${LAST_STAGE:-stage5}
 
 log() { echo "[build_reference $MODEL seed $SEED $(date +%H:%M:%S)] $*"; }
 sha() { sha256sum "$1" | cut -d' ' -f1; }
@@ -178,8 +181,9 @@ ft_stage() {  # ft_stage NAME PREVIOUS DATA STEPS CA_WEIGHT BAGS...
     mark_done "$name" "$t0" "$last" "$from"
     rm -rf "$data"
 }
-dagger() {  # dagger NAME STAGE SEED1 SEED2: the stage drives 12 min per box world, the expert labels
-    local name=$1 driver t0 world seed
+dagger() {  # dagger NAME STAGE SEED1 SEED2 [MINUTES [COLLECT_ARGS...]]: the stage drives
+    # MINUTES (12) per box world, the expert labels every frame
+    local name=$1 driver t0 world seed minutes=${5:-12} extra=("${@:6}")
     wants "$name" && ! is_done "$name" || return 0
     need "$2"
     t0=$(date +%s)
@@ -187,8 +191,8 @@ dagger() {  # dagger NAME STAGE SEED1 SEED2: the stage drives 12 min per box wor
     for world in env1_boxes:$3 env2_boxes:$4; do
         seed=${world#*:}; world=${world%:*}
         collect "$W/bags/dagger_${world}_s$seed" --world "tools/reference_worlds/$world.yaml" \
-            --minutes 12 --seed "$seed" -o driver="$driver" -o expert.perturb_rate_hz=0 \
-            -o expert.steering_noise_std=0 -o expert.throttle_noise_std=0
+            --minutes "$minutes" --seed "$seed" -o driver="$driver" -o expert.perturb_rate_hz=0 \
+            -o expert.steering_noise_std=0 -o expert.throttle_noise_std=0 "${extra[@]}"
     done
     mark_done "$name" "$t0" "$W/bags/dagger_${world}_s$seed/metadata.yaml" "$driver"
 }
@@ -197,6 +201,11 @@ dagger() {  # dagger NAME STAGE SEED1 SEED2: the stage drives 12 min per box wor
 # before (docs/model.md, "DAgger recordings").
 D1="$W/bags/dagger_env1_boxes_s21 $W/bags/dagger_env2_boxes_s22"
 D2="$W/bags/dagger_env1_boxes_s23 $W/bags/dagger_env2_boxes_s24"
+# Stage 5 (issue 22; study/levers/README.md): stage 4 drives 6 min per box world with 70% of
+# its spawns 0.8-3 m before a box and a respawn every 10 s (docs/model.md, "Box spawns"), the
+# expert labels; 600 steps, CA 3x, on those two drives and 20 min of expert driving. On the
+# shipped stage-4 model this took val1's CA from 3/7 to 5/7, every turn kept.
+D3="$W/bags/dagger_env1_boxes_s33 $W/bags/dagger_env2_boxes_s34"
 # shellcheck disable=SC2086
 {
     ft_stage stage1 base "$W/ds_stage1" 2500 2 $STUDY_BAGS
@@ -205,18 +214,21 @@ D2="$W/bags/dagger_env1_boxes_s23 $W/bags/dagger_env2_boxes_s24"
     ft_stage stage3 dagger1 "$W/ds_stage3" 1500 3 $CA_BAGS $D1
     dagger dagger2 stage3 23 24
     ft_stage stage4 dagger2 "$W/ds_stage4" 1500 3 $CA_BAGS $D1 $D2
+    dagger dagger3 stage4 33 34 6 -o box_spawn_share=0.7 -o respawn_every_s=10
+    ft_stage stage5 dagger3 "$W/ds_stage5" 600 3 $B/env1_s1 $D3
 }
 
-# ship: the last stage without optimizer state (recording the SHA-256 of the checkpoint it was
+# ship: the last stage (stage5; LAST_STAGE=stage4 ships the recipe before issue 22) without
+# optimizer state (recording the SHA-256 of the checkpoint it was
 # stripped from), its ONNX export, and the decoder fitted on the latent decisions of 10,000
 # validation frames (evenly spread), bound to the shipped checkpoint.
 if wants ship && ! is_done ship; then
-    need stage4
+    need "$LAST_STAGE"
     t0=$(date +%s)
     OUT=$REF
     [ "$MODEL/$SEED" = monet/0 ] || OUT="$W/reference"
     mkdir -p "$OUT"
-    LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file stage4)")
+    LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$LAST_STAGE")")
     $BIN/python - "$LAST" "$OUT/monet_ref.pt" <<'PY'
 import sys
 from monet_ros.hashing import file_sha256
@@ -232,8 +244,8 @@ PY
         --limit 10000 --out "$W/val_features.npz" --threads 2
     $BIN/monet-ros fit-decoder --features "$W/val_features.npz" \
         --checkpoint "$OUT/monet_ref.pt" --out "$OUT/decoder.json" --seed 0
-    cp "$W/stages/stage4/$MODEL-$SEED/metrics.csv" "$OUT/metrics.csv"
-    cp "$W/stages/stage4/$MODEL-$SEED/config.yaml" "$OUT/train_config.yaml"
+    cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/metrics.csv" "$OUT/metrics.csv"
+    cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/config.yaml" "$OUT/train_config.yaml"
     (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx decoder.json > SHA256SUMS)
     cat "$OUT/SHA256SUMS"
     mark_done ship "$t0" "$OUT/monet_ref.pt" "$LAST"
