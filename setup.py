@@ -20,6 +20,7 @@ console_scripts = [
     'controller = monet_ros.nodes.controller:main',
     'arbiter = monet_ros.nodes.arbiter:main',
     'foxglove_server = monet_ros.nodes.foxglove_server:main',
+    'flight_recorder = monet_ros.nodes.flight_recorder:main',
 ]
 
 setup(

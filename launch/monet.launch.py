@@ -13,7 +13,8 @@ robot and replay. namespace:=car1 runs every node in /car1, as ``monet-ros up --
 (its config files go in as copies whose sections are under the namespace, in the same folder).
 hybrid:=true (sim, robot) adds the controller and the arbiter and remaps the serial bridge's
 monet/command to hybrid/command, as ``monet-ros up --hybrid`` (docs/hybrid.md); foxglove:=true
-adds the Foxglove WebSocket server, as ``monet-ros up --foxglove``.
+adds the Foxglove WebSocket server, as ``monet-ros up --foxglove``; flight_recorder:=DIR the
+flight recorder, as ``monet-ros up --flight-recorder DIR``.
 """
 import os
 import shutil
@@ -33,7 +34,7 @@ from monet_ros.bringup.stack import MODES
 _TRUE = ('true', '1', 'yes', 'on')
 # The launch arguments, each read once (generate_launch_description declares them).
 _ARGUMENTS = ('mode', 'bag', 'namespace', 'hybrid', 'foxglove', 'map_file', 'graph_file',
-              'overlay', 'camera_topic', 'scan_topic', 'odom_topic', 'goal')
+              'overlay', 'camera_topic', 'scan_topic', 'odom_topic', 'goal', 'flight_recorder')
 
 
 def _nodes(context):
@@ -68,6 +69,7 @@ def _mode_nodes(context, map_dir):
                           params_dir=os.path.join(map_dir, 'params'),
                           hybrid=arg['hybrid'].strip().lower() in _TRUE,
                           foxglove=arg['foxglove'].strip().lower() in _TRUE,
+                          flight_recorder=arg['flight_recorder'].strip() or None,
                           cfg_dir=cfg_dir, **topics)
     except ValueError as exc:
         raise RuntimeError(_launch_words(str(exc))) from None
@@ -93,6 +95,7 @@ def _goal(text):
 def _launch_words(text):
     """Say a refusal in the launch file's words (name:=value) rather than up's (--name)."""
     for option, argument in (('--hybrid', 'hybrid:=true'), ('--namespace', 'namespace:='),
+                             ('--flight-recorder', 'flight_recorder:='),
                              ('--camera-topic', 'camera_topic:='),
                              ('--scan-topic', 'scan_topic:='), ('--odom-topic', 'odom_topic:='),
                              ('--param ', ''), ('--overlay', 'overlay:='), ('--goal', 'goal:='),
@@ -117,6 +120,9 @@ def generate_launch_description():
                                           '(docs/hybrid.md)'),
         DeclareLaunchArgument('foxglove', default_value='false',
                               description='true: also start the Foxglove WebSocket server'),
+        DeclareLaunchArgument('flight_recorder', default_value='',
+                              description='a folder: also start the flight recorder, writing '
+                                          'its snapshots there (empty: off)'),
         DeclareLaunchArgument('map_file', default_value='',
                               description="pose's map: a nav2 map_server YAML (robot, replay)"),
         DeclareLaunchArgument('graph_file', default_value='',

@@ -70,6 +70,8 @@ SIM_SUMMARY = 'sim/summary'
 SIM_TASK = 'sim/task'
 SIM_PERTURBING = 'sim/perturbing'
 SIM_DRIVEN = 'sim/driven_command'
+# Bridge mode: the RC override switch of the sim's virtual Arduino, set by hand or by a test.
+SIM_RC_OVERRIDE = 'sim/rc_override'
 
 # rcl's own topics (no QoS of the stack's): a recorder leaves them out by default.
 ROSOUT = '/rosout'
@@ -92,7 +94,7 @@ QOS = {
     DIAGNOSTICS: 'diagnostics', CLOCK: 'sensor',
     SIM_TRUTH: 'sensor', SIM_COLLISION: 'latched', SIM_PORT: 'latched', SIM_SCENARIO: 'latched',
     SIM_OUTCOME: 'decision', SIM_SUMMARY: 'latched', SIM_TASK: 'decision',
-    SIM_PERTURBING: 'decision', SIM_DRIVEN: 'command',
+    SIM_PERTURBING: 'decision', SIM_DRIVEN: 'command', SIM_RC_OVERRIDE: 'latched',
 }
 # Every topic of the stack, in the order above.
 TOPICS = tuple(QOS)

@@ -99,6 +99,9 @@ CASES = {
     'sim hybrid foxglove': ({'mode': 'sim', 'hybrid': 'true', 'foxglove': 'true'},
                             ['sim', '--hybrid', '--foxglove']),
     'sim namespace': ({'mode': 'sim', 'namespace': 'car1'}, ['sim', '--namespace', 'car1']),
+    'sim hybrid flight recorder': (
+        {'mode': 'sim', 'hybrid': 'true', 'flight_recorder': '/data/snapshots'},
+        ['sim', '--hybrid', '--flight-recorder', '/data/snapshots']),
     'robot with drivers': (
         {'mode': 'robot', 'map_file': '/maps/track.yaml', 'graph_file': '/maps/track.geojson',
          'overlay': f'{ROOT}/config/realsense_d435i.yaml {ROOT}/config/hokuyo_ust20lx.yaml'},
@@ -118,7 +121,8 @@ def test_the_launch_file_starts_what_up_starts(case, monkeypatch, tmp_path, caps
     up = _up_lines(capsys, argv)
     assert _normalised(lines, [folder]) == _normalised(up, [])
     expected = stack.mode_nodes(args['mode'], hybrid='hybrid' in args,
-                                foxglove='foxglove' in args)
+                                foxglove='foxglove' in args,
+                                flight_recorder='flight_recorder' in args)
     if 'overlay' in args:       # the RealSense driver publishes the camera: no camera node
         expected = tuple(n for n in expected if n != 'camera')
     assert [n.kwargs['name'] for n in nodes] == list(expected)

@@ -296,6 +296,17 @@ class BagWriter:
         self._topics[name] = spec
         self._connections[name] = conn
 
+    def set_custom_data(self, key, value):
+        """Set ``key`` to the string ``value`` in metadata.yaml's ``custom_data`` (at close)."""
+        self._require_open()
+        if not isinstance(key, str) or not isinstance(value, str):
+            raise BagError(f'{self.path}: custom_data keys and values are strings, got '
+                           f'{key!r}: {value!r}')
+        try:
+            self._writer.set_custom_data(key, value)
+        except WriterError as exc:
+            raise BagError(f'{self.path}: cannot set custom_data {key!r}: {exc}') from None
+
     def write(self, topic, stamp_ns, msg):
         """Write one message (raw CDR bytes or a typestore object) with bag time ``stamp_ns``."""
         self._require_open()

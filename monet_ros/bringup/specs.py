@@ -15,8 +15,8 @@ from monet_ros.bringup.namespaces import in_namespace, namespaced_params_file, r
 from monet_ros.bringup.params import (check_parameters, config_dir, overlays, param_text,
                                       TOPIC_OPTIONS, UP_SECTION, up_settings)
 from monet_ros.bringup.replay_plan import replay_setup
-from monet_ros.bringup.stack import (BRIDGE_NODE, BRIDGE_REMAP, FINITE_NODES, mode_nodes,
-                                     MODE_PARAMS)
+from monet_ros.bringup.stack import (BRIDGE_NODE, BRIDGE_REMAP, FINITE_NODES,
+                                     FLIGHT_RECORDER_NODE, mode_nodes, MODE_PARAMS)
 
 
 @dataclasses.dataclass
@@ -64,14 +64,16 @@ class NodePlan:
 
 
 def node_plans(mode, *, params=None, overlay=None, cfg_dir=None, nodes=None, map_dir=None,
-               namespace=None, params_dir=None, hybrid=False, foxglove=False, remaps=()):
+               namespace=None, params_dir=None, hybrid=False, foxglove=False, remaps=(),
+               flight_recorder=False):
     """Build the NodePlans of ``mode``; ``params`` maps node -> {param: value} overrides.
 
     ``nodes`` narrows the mode's node set (replay leaves out what the bag makes unnecessary).
     ``hybrid`` adds the controller and the arbiter and remaps the bridge's monet/command to
     hybrid/command (BRIDGE_REMAP, the bridge's command line only); ``foxglove`` adds the
-    Foxglove server (``mode_nodes``). ``remaps`` ('from:=to' rules) go on every node's
-    command line (``up robot`` on the drivers' topics: ``robot_setup``).
+    Foxglove server and ``flight_recorder`` the flight recorder (``mode_nodes``). ``remaps``
+    ('from:=to' rules) go on every node's command line (``up robot`` on the drivers' topics:
+    ``robot_setup``).
     Unknown parameters (misspelt names, in ``params`` or the ``overlay`` file), a missing or
     unreadable overlay and a parameter the mode sets itself (``LOCKED``) raise ValueError in
     one line before anything starts. The mode's own settings (``MODE_PARAMS``) go last.
@@ -81,7 +83,8 @@ def node_plans(mode, *, params=None, overlay=None, cfg_dir=None, nodes=None, map
     the namespace, written into ``params_dir`` (``namespaced_params_file``); a namespace that
     breaks the ROS name rules is a ValueError in one line.
     """
-    names = list(mode_nodes(mode, hybrid=hybrid, foxglove=foxglove, nodes=nodes))
+    names = list(mode_nodes(mode, hybrid=hybrid, foxglove=foxglove, nodes=nodes,
+                            flight_recorder=flight_recorder))
     namespace = ros_namespace(namespace)
     if namespace is not None and params_dir is None:
         raise ValueError('a namespace needs a folder for the namespaced params files '
@@ -153,13 +156,14 @@ class StackPlan:
 
 def stack_plan(mode, *, params=None, overlay=None, bag=None, goal=None, namespace=None,
                map_dir=None, params_dir=None, hybrid=False, foxglove=False, cfg_dir=None,
-               camera_topic=None, scan_topic=None, odom_topic=None):
+               camera_topic=None, scan_topic=None, odom_topic=None, flight_recorder=None):
     """Plan ``mode`` whole, as ``monet-ros up`` and the launch file (monet.launch.py) run it.
 
     replay: the bag's inputs, topics and maps (``replay_setup``); robot: the drivers' topics
     (``robot_setup``) and the car's own map and graph (``check_robot_maps``); sim: the sim's
     world as map files. Then ``node_plans``. Every refusal is a ValueError in one line before
     anything starts; nothing here starts a process or touches the ROS graph.
+    ``flight_recorder`` (a folder) adds the flight recorder writing its snapshots there.
     """
     params = {node: dict(values) for node, values in (params or {}).items()}
     namespace = ros_namespace(namespace)
@@ -185,9 +189,15 @@ def stack_plan(mode, *, params=None, overlay=None, bag=None, goal=None, namespac
         if given:
             raise ValueError(f'{", ".join(given)}: name the drivers\' topics (up robot) or '
                              f"the bag's (up replay); up {mode} runs its own")
+    if flight_recorder:
+        recorder = params.setdefault(FLIGHT_RECORDER_NODE, {})
+        recorder['output_dir'] = str(flight_recorder)
+        if mode == 'replay':
+            recorder.setdefault('use_sim_time', True)     # bag time, as the replayed nodes
     plans = node_plans(mode, params=params, overlay=overlay, cfg_dir=cfg_dir, nodes=nodes,
                        map_dir=map_dir, namespace=namespace, params_dir=params_dir,
-                       hybrid=hybrid, foxglove=foxglove, remaps=remaps)
+                       hybrid=hybrid, foxglove=foxglove, remaps=remaps,
+                       flight_recorder=bool(flight_recorder))
     if mode == 'robot':
         check_robot_maps(params, overlay, cfg_dir=cfg_dir)
     return StackPlan(nodes=plans, env=env, notes=list(notes))

@@ -26,9 +26,12 @@ BRIDGE_NODE = 'serial_bridge'
 BRIDGE_REMAP = ('-r', f'{topics.COMMAND}:={topics.HYBRID_COMMAND}')
 # `up --foxglove`: the Foxglove WebSocket server, after the stack's nodes.
 FOXGLOVE_NODE = 'foxglove_server'
+# `up --flight-recorder DIR`: the flight recorder (docs/flight_recorder.md), after the stack's
+# nodes; off by default.
+FLIGHT_RECORDER_NODE = 'flight_recorder'
 # Every node `up` can start, in any mode and with any option.
 ALL_NODES = tuple(sorted({n for names in MODES.values() for n in names}
-                         | set(HYBRID_NODES) | {FOXGLOVE_NODE}))
+                         | set(HYBRID_NODES) | {FOXGLOVE_NODE, FLIGHT_RECORDER_NODE}))
 # Nodes `up` never starts, run by hand (`ros2 run monet_ros record`).
 HAND_NODES = ('record',)
 # Every node of the package: each is monet_ros/nodes/<name>.py with a console script <name>
@@ -40,13 +43,13 @@ SIM_NODES = ('sim',)
 CAR_NODES = tuple(n for n in NODES if n not in SIM_NODES)
 
 
-def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None):
+def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None, flight_recorder=False):
     """Return the names of the nodes ``up MODE`` starts, in start order.
 
     ``nodes`` narrows the mode's own node set (replay leaves out what the bag makes
     unnecessary); ``hybrid`` inserts HYBRID_NODES before the bridge, ``foxglove`` appends the
-    Foxglove server. An unknown mode, or ``hybrid`` in a mode without a bridge, is a
-    ValueError in one line.
+    Foxglove server, ``flight_recorder`` the flight recorder. An unknown mode, or ``hybrid``
+    in a mode without a bridge, is a ValueError in one line.
     """
     if mode not in MODES:
         raise ValueError(f'unknown mode {mode!r}; choose one of {sorted(MODES)}')
@@ -60,6 +63,8 @@ def mode_nodes(mode, *, hybrid=False, foxglove=False, nodes=None):
         names[k:k] = HYBRID_NODES
     if foxglove:
         names.append(FOXGLOVE_NODE)
+    if flight_recorder:
+        names.append(FLIGHT_RECORDER_NODE)
     return tuple(names)
 
 

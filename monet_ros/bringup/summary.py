@@ -37,6 +37,7 @@ SUMMARY_COUNTERS = {
                                                         'stale_odometry')),
     'arbiter': (('decisions', 'scans'), ('published',), ('invalid_commands',)),
     'foxglove_server': (('messages_in',), ('messages_out',), ('rejected', 'refused_origins')),
+    'flight_recorder': (('received',), ('snapshots',), ('dropped', 'failed')),
 }
 _LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
 

@@ -31,7 +31,7 @@ folder that ``up`` removes when it ends.
 monet/command, which the arbiter reads), and the bridge's override, arming and stale-command
 rules stay above the arbiter. ``up replay --hybrid`` is refused: replay runs no bridge, so there
 is nothing for the arbiter to drive. ``--foxglove`` (every mode) adds the ``foxglove_server``
-node.
+node, ``--flight-recorder DIR`` the ``flight_recorder`` (docs/flight_recorder.md).
 
 However ``up`` ends, its nodes end with it: each gets SIGTERM from the kernel when ``up`` dies
 (Linux PR_SET_PDEATHSIG, ``spawn``), SIGKILL and a crash included, and takes its normal stop path
@@ -107,6 +107,10 @@ def add_arguments(parser):
                              "the arbiter's choice between MoNet and the controller")
     parser.add_argument('--foxglove', action='store_true',
                         help='also start the Foxglove WebSocket server (foxglove_server)')
+    parser.add_argument('--flight-recorder', metavar='DIR',
+                        help='also start the flight recorder (flight_recorder): the last '
+                             'seconds of the stack in memory, a snapshot bag into DIR around '
+                             'each trigger (docs/flight_recorder.md; monet-ros snapshots DIR)')
     parser.add_argument('--camera-topic', metavar='TOPIC',
                         help="replay: the bag's camera stream (an Image or CompressedImage "
                              "topic) where it has several; robot: the camera driver's image "
@@ -205,7 +209,8 @@ def _checked_run(args, map_dir, temporary, params_dir, env, held):
         topics = {key: getattr(args, key, None) for key in TOPIC_OPTIONS}
         plan = stack_plan(args.mode, params=params, overlay=args.overlay, bag=args.bag,
                           goal=args.goal, namespace=namespace, map_dir=map_dir,
-                          params_dir=params_dir, hybrid=hybrid, foxglove=foxglove, **topics)
+                          params_dir=params_dir, hybrid=hybrid, foxglove=foxglove,
+                          flight_recorder=getattr(args, 'flight_recorder', None), **topics)
         env.update(plan.env)
         for line in plan.notes:
             print(f'monet-ros up: {line}', file=sys.stderr if line.startswith('warning')

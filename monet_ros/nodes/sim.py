@@ -4,7 +4,9 @@ One thread steps sim.realtime.RealtimeCar at the physics rate against the wall c
 publishes /scan, /sim/ground_truth_pose (and /localization/pose if asked) with stamps of the
 node clock; camera frames are rendered in a worker (newest pose wins) and published on
 /camera/image_raw. The car follows /monet/command (stale -> neutral) or, in bridge-in-the-loop
-mode, the PWM of a virtual Arduino on a pty that the serial_bridge node drives.
+mode, the PWM of a virtual Arduino on a pty that the serial_bridge node drives; there
+/sim/rc_override (std_msgs/Bool, latched) flips the board's RC override switch, its receiver
+reading neutral pulses, as a human taking the car with the transmitter (a test's hook).
 In scenario mode (parameter ``scenarios``) sim.scenario_runner runs scripted scenarios one after
 another: the start pose goes out on /initialpose, the goal on /route/goal, each outcome (judged
 by the offline evaluator's rules) on /sim/outcome, and at the end a summary on /sim/summary.
@@ -51,6 +53,9 @@ LOCALIZATION_TOPIC = topics.POSE
 COLLISION_TOPIC = topics.SIM_COLLISION
 COMMAND_TOPIC = topics.COMMAND
 PORT_TOPIC = topics.SIM_PORT
+RC_OVERRIDE_TOPIC = topics.SIM_RC_OVERRIDE
+# The RC receiver's pulses while /sim/rc_override holds the switch: both sticks centred.
+RC_NEUTRAL_US = 1500
 INITIAL_POSE_TOPIC = topics.INITIAL_POSE
 GOAL_TOPIC = topics.GOAL
 SCENARIO_TOPIC = topics.SIM_SCENARIO
@@ -294,6 +299,14 @@ class SimNode(Node):
         self._port_pub = self.create_publisher(String, PORT_TOPIC, qos.LATCHED)
         self._port_pub.publish(String(data=port))
         self._diag.set('port', port)
+        self.create_subscription(Bool, RC_OVERRIDE_TOPIC, self._on_rc_override, qos.LATCHED)
+
+    def _on_rc_override(self, msg):
+        on = bool(msg.data)
+        self._arduino.set_rc(steering_us=RC_NEUTRAL_US, throttle_us=RC_NEUTRAL_US, override=on)
+        self._diag.count('rc_override_switches')
+        self.get_logger().info(f'RC override switch {"on" if on else "off"} '
+                               f'({RC_OVERRIDE_TOPIC})')
 
     # ----- commands ------------------------------------------------------------------------
     def _on_command(self, msg):
