@@ -21,6 +21,14 @@ split:
   val_fraction: 0.2              # share of frames in val, in whole blocks
   block_s: 10.0                  # blocks of this many seconds go to train or val whole
   seed: 0                        # seeds the rule that picks the val blocks
+label:
+  source: command                # command (topics.command) or executed (what the car executed)
+  handover: monet                # executed, hybrid controller driving: monet, controller or drop
+  monet_command: /monet/command  # executed: armed, MoNet (or, in a hand-over, the controller)
+  controller_command: /controller/command
+  rc_command: /rc/command        # executed: the person's command during an RC override
+  vehicle_mode: /vehicle/mode    # String (latched): rc_override, armed, disarmed, ...
+  hybrid_source: /hybrid/source  # String (latched): '<source>: <why>'; absent -> no arbiter
 map_source: auto                 # auto (topic if present, else render), topic or render
 world: ''                        # world whose road graph renders maps (name or YAML path)
 min_route_ahead_m: 12.0          # rendering: drop frames with less driven route ahead (bag end)

@@ -28,6 +28,7 @@ data:
   synthetic_val_size: 1024
   num_workers: 0
   balance_tasks: false # equal draws per task label (simulator labels; sampling only)
+  intervention_weight: 1.0 # draw intervention frames (build-dataset --label executed) this often
   augment:
     # Random horizontal shift with steering correction (Bojarski et al. 2016), near-straight
     # samples only. Shift px are of the stored model-input image; the gain is uncalibrated.

@@ -10,7 +10,12 @@ Matching, per camera frame at stamp t (header stamps by default):
   road graph of ``world``, along the route the car drove in hindsight (see ``DrivenRoute``);
 - command: the latest command at or before t, at most ``command_tolerance_s`` old;
 - task: the /sim/task label nearest t (bag time, String has no header), -1 when absent;
-- perturbation: frames the sim driver flagged on /sim/perturbing are dropped (configurable).
+- perturbation: frames the sim driver flagged on /sim/perturbing are dropped (configurable);
+- with ``label.source: executed`` the command is the one the car executed at t (``LabelConfig``:
+  the person's /rc/command while /vehicle/mode says rc_override, the controller's during a
+  hand-over when asked, else MoNet's), and the frame is flagged as an intervention when the
+  label is not MoNet's. Every frame also carries its bag's snapshot trigger ('' for a bag that
+  is no flight-recorder snapshot, bags/snapshots.py).
 Frames that miss a match are dropped and counted by reason. The train/val split assigns whole
 blocks of ``block_s`` seconds (never single frames) to val with a seeded rule (``split_blocks``).
 """
@@ -25,7 +30,9 @@ import numpy as np
 import yaml
 
 from monet_ros import configio
+from monet_ros import topics as stack_topics
 from monet_ros.bags import messages as bagmsg
+from monet_ros.bags import snapshots
 from monet_ros.bags.poses import PoseSource, PoseSourceError, STATIC_TF_TOPIC
 from monet_ros.bags.reader import BagError, open_bag
 from monet_ros.hashing import file_sha256
@@ -39,12 +46,22 @@ from monet_ros.sensors.preprocess import preprocess_image, PreprocessConfig, to_
 from monet_ros.sim.collect import RECORDING_FILE, RecordingTopics
 from monet_ros.training.data import TASK_NAMES
 from monet_ros.training.shards import ShardError, ShardWriter
+from monet_ros.vehicle.protocol import Mode
 
 MAP_SOURCES = ('auto', 'topic', 'render')
 STAMP_SOURCES = ('header', 'bag')
 SOURCE_HASHES = ('sha256', 'stat')
 DROP_REASONS = ('no_map', 'no_pose', 'route_ends', 'no_command', 'stale_command',
-                'bad_command', 'perturbation', 'bad_image', 'bad_map')
+                'bad_command', 'perturbation', 'bad_image', 'bad_map', 'no_mode', 'not_driven',
+                'no_source', 'handover')
+LABEL_SOURCES = ('command', 'executed')
+HANDOVER_LABELS = ('monet', 'controller', 'drop')
+# /vehicle/mode texts (the serial bridge's, bridge_core.vehicle_mode): the person drives in the
+# first, the stack in the second; in any other mode (disarmed, failsafe, ...) nothing drives.
+RC_OVERRIDE_MODE = Mode.RC_OVERRIDE.name.lower()
+ARMED_MODE = Mode.ARMED.name.lower()
+# The arbiter's source names (control/arbiter.py; /hybrid/source is '<source>: <why>').
+CONTROLLER_SOURCE = 'controller'
 _NS = 1_000_000_000
 
 
@@ -101,12 +118,43 @@ class SplitConfig:
 
 
 @dataclass
+class LabelConfig:
+    """Which command labels a frame (docs/model.md, "Interventions as labels")."""
+
+    # 'command': topics.command at every frame (a sim recording's expert, /rc/command).
+    # 'executed': what the car executed: the person's rc_command while vehicle_mode is
+    # rc_override, the stack's monet_command while armed (the controller's during a hand-over
+    # with handover: controller); frames in another mode are dropped (not_driven).
+    source: str = 'command'
+    # Frames where hybrid_source names the controller: 'monet' labels them with MoNet's own
+    # command (no intervention), 'controller' with the controller's (an intervention), 'drop'
+    # drops them (handover).
+    handover: str = 'monet'
+    monet_command: str = stack_topics.absolute(stack_topics.COMMAND)
+    controller_command: str = stack_topics.absolute(stack_topics.CONTROLLER_COMMAND)
+    rc_command: str = stack_topics.absolute(stack_topics.RC_COMMAND)
+    # std_msgs/String, latched: the board's mode and the arbiter's source. A frame takes the
+    # last one at or before it (bag time); before the first it has none (no_mode, no_source).
+    # A bag without hybrid_source ran no arbiter: MoNet drove whenever the car was armed.
+    vehicle_mode: str = stack_topics.absolute(stack_topics.VEHICLE_MODE)
+    hybrid_source: str = stack_topics.absolute(stack_topics.HYBRID_SOURCE)
+
+    def __post_init__(self):
+        if self.source not in LABEL_SOURCES:
+            raise ValueError(f'label.source {self.source!r} is not one of {LABEL_SOURCES}')
+        if self.handover not in HANDOVER_LABELS:
+            raise ValueError(f'label.handover {self.handover!r} is not one of '
+                             f'{HANDOVER_LABELS}')
+
+
+@dataclass
 class DatasetConfig:
     """Everything build-dataset needs; the resolved copy goes into the manifest."""
 
     topics: TopicsConfig = field(default_factory=TopicsConfig)
     match: MatchConfig = field(default_factory=MatchConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
+    label: LabelConfig = field(default_factory=LabelConfig)
     # 'auto': the map topic when the bag has it, else render from poses; 'topic'; 'render'.
     map_source: str = 'auto'
     # World (shipped name or YAML path) whose road graph renders maps from poses, or a road-graph
@@ -392,6 +440,9 @@ class _Plan:
     splits: list = None
     unknown_labels: dict = field(default_factory=dict)
     camera_info: object = None  # Intrinsics from the bag's CameraInfo, or None
+    interventions: np.ndarray = None  # (F,) bool: the label is a person's or the controller's
+    trigger: str = ''           # the snapshot's trigger ('' for a bag that is no snapshot)
+    snapshot: dict = field(default_factory=dict)  # its monet_ros.snapshot.* custom_data
 
 
 def _task_ids(labels):
@@ -407,10 +458,14 @@ def _task_ids(labels):
 
 def _plan_bag(path, cfg, graph):
     """Pass 1: read stamps and small messages of one bag and match every camera frame."""
-    topics, match = cfg.topics, cfg.match
+    topics, match, label = cfg.topics, cfg.match, cfg.label
+    executed = label.source == 'executed'
     with open_bag(path) as bag:
         have = bag.topics
-        for role, name in (('camera', topics.camera), ('command', topics.command)):
+        needed = [('camera', topics.camera)]
+        needed += ([('MoNet command', label.monet_command), ('vehicle mode', label.vehicle_mode)]
+                   if executed else [('command', topics.command)])
+        for role, name in needed:
             if name not in have:
                 raise DatasetError(f'{path}: no {role} topic {name!r} (the bag has '
                                    f'{sorted(have)}); set the topic name option')
@@ -439,7 +494,20 @@ def _plan_bag(path, cfg, graph):
                 raise DatasetError(f'{path}: {exc}') from None
         has_task = topics.task in have
         has_flag = cfg.drop_perturbed and topics.perturbing in have
-        wanted = [topics.camera, topics.command]
+        # Each command topic read, by its role: 'command' (label.source command) or the
+        # executed roles 'monet', 'rc', 'controller' (those the bag has).
+        roles = ({'monet': label.monet_command, 'rc': label.rc_command,
+                  'controller': label.controller_command} if executed
+                 else {'command': topics.command})
+        roles = {role: name for role, name in roles.items() if name in have}
+        states = ({'mode': label.vehicle_mode, 'source': label.hybrid_source}
+                  if executed else {})
+        states = {role: name for role, name in states.items() if name in have}
+        for name in states.values():
+            if have[name].msgtype != bagmsg.STRING:
+                raise DatasetError(f'{path}: {name} is {have[name].msgtype}, not a '
+                                   f'{bagmsg.STRING} (the bridge mode or the arbiter source)')
+        wanted = [topics.camera, *sorted(set(roles.values()) | set(states.values()))]
         wanted += [topics.topology_map] if map_mode == 'topic' else [topics.pose]
         # A TF pose topic needs the static edges too (base_footprint -> base_link, say).
         static_tf = (map_mode == 'render' and pose_source.is_tf
@@ -448,18 +516,25 @@ def _plan_bag(path, cfg, graph):
         wanted += [topics.task] if has_task else []
         wanted += [topics.perturbing] if has_flag else []
         use_header = match.stamps == 'header'
-        cam, maps, cmd, cmd_t, cmd_ok, poses, pose_t, task_t, labels, flag_t, flags = (
-            [] for _ in range(11))
+        cam, cam_bag, maps, poses, pose_t, task_t, labels, flag_t, flags = (
+            [] for _ in range(9))
+        commands = {name: ([], [], []) for name in roles.values()}  # values, stamps, valid
+        state_msgs = {name: ([], []) for name in states.values()}   # bag stamps, texts
         for m in bag.messages(wanted):
             if m.topic == topics.camera:
                 cam.append(header_stamp_ns(m.data) if use_header else m.stamp_ns)
+                cam_bag.append(m.stamp_ns)
             elif m.topic == topics.topology_map:
                 maps.append(header_stamp_ns(m.data) if use_header else m.stamp_ns)
-            elif m.topic == topics.command:
+            elif m.topic in commands:
+                cmd, cmd_t, cmd_ok = commands[m.topic]
                 steer, throttle, stamp = bagmsg.msg_to_command(m.decode())
                 cmd.append((steer, throttle))
                 cmd_t.append(stamp if use_header else m.stamp_ns)
                 cmd_ok.append(all(math.isfinite(v) and abs(v) <= 1.0 for v in (steer, throttle)))
+            elif m.topic in state_msgs:
+                state_msgs[m.topic][0].append(m.stamp_ns)
+                state_msgs[m.topic][1].append(str(m.decode().data))
             elif m.topic == topics.pose or m.topic == STATIC_TF_TOPIC:
                 for x, y, yaw, stamp in pose_source.poses(
                         m.decode(), static=m.topic != topics.pose):
@@ -477,10 +552,17 @@ def _plan_bag(path, cfg, graph):
     n = stamps.size
     reasons = [''] * n
     tol = lambda s: int(round(s * _NS))  # noqa: E731 - local shorthand
-    cmd_arr = np.asarray(cmd, dtype=np.float64).reshape(-1, 2)
-    ci, creason = match_latest(stamps, cmd_t, tol(match.command_tolerance_s))
+    # Which role labels each frame ('' where none may), and why not.
+    role_of, role_reason = _label_roles(
+        np.asarray(cam_bag, dtype=np.int64), label,
+        {role: state_msgs[name] for role, name in states.items()})
+    matched = {}  # role -> (index, reason, values, valid) of its command topic
+    for role in set(role_of) - {''}:
+        cmd, cmd_t, cmd_ok = commands.get(roles.get(role), ([], [], []))
+        ci, creason = match_latest(stamps, cmd_t, tol(match.command_tolerance_s))
+        matched[role] = (ci, creason, np.asarray(cmd, dtype=np.float64).reshape(-1, 2),
+                         np.asarray(cmd_ok, dtype=bool))
     actions = np.zeros((n, 2), dtype=np.float32)
-    cmd_ok = np.asarray(cmd_ok, dtype=bool)
     map_index = np.full(n, -1, dtype=np.int64)
     pose_out = np.zeros((n, 3))
     route = None
@@ -503,26 +585,91 @@ def _plan_bag(path, cfg, graph):
             reasons[i] = 'no_map' if map_mode == 'topic' else 'no_pose'
         elif map_mode == 'render' and short[i]:
             reasons[i] = 'route_ends'
-        elif creason[i] == 1:
+        elif not role_of[i]:
+            reasons[i] = role_reason[i]
+        elif matched[role_of[i]][1][i] == 1:
             reasons[i] = 'no_command'
-        elif creason[i] == 2:
+        elif matched[role_of[i]][1][i] == 2:
             reasons[i] = 'stale_command'
-        elif not cmd_ok[ci[i]]:
-            reasons[i] = 'bad_command'
-        elif perturbed[i]:
-            reasons[i] = 'perturbation'
         else:
-            actions[i] = cmd_arr[ci[i]]
+            ci, _, cmd_arr, cmd_ok = matched[role_of[i]]
+            if not cmd_ok[ci[i]]:
+                reasons[i] = 'bad_command'
+            elif perturbed[i]:
+                reasons[i] = 'perturbation'
+            else:
+                actions[i] = cmd_arr[ci[i]]
+    interventions = np.array([r in ('rc', 'controller') for r in role_of], dtype=bool)
     tasks = np.full(n, -1, dtype=np.int64)
     unknown = {}
     if has_task and labels:
         ids, unknown = _task_ids(labels)
         ti = match_nearest(stamps, task_t, tol(match.task_tolerance_s))
         tasks[ti >= 0] = ids[ti[ti >= 0]]
+    snapshot = _snapshot_data(path)
     return _Plan(path=pathlib.Path(path), map_mode=map_mode, has_task=has_task, stamps=stamps,
                  reasons=reasons, actions=actions, tasks=tasks, map_index=map_index,
                  poses=pose_out, route=route, unknown_labels=unknown,
-                 camera_info=camera_info)
+                 camera_info=camera_info, interventions=interventions,
+                 trigger=snapshot.get(snapshots.TRIGGER, ''), snapshot=snapshot)
+
+
+def _latest_text(queries, msgs):
+    """Return the text of the latest (bag stamp, text) message at or before each query."""
+    stamps, texts = msgs
+    index, _ = match_latest(queries, stamps, np.iinfo(np.int64).max)
+    return [texts[k] if k >= 0 else None for k in index]
+
+
+def label_roles(modes, sources, handover):
+    """Return (role, drop reason) per frame from its vehicle mode and hybrid source (pure).
+
+    ``modes`` and ``sources`` hold per frame the /vehicle/mode text and the arbiter's source name
+    in force (None: none seen yet; ``sources`` None as a whole: the bag ran no arbiter). The
+    role is 'rc' (the person drives), 'controller' or 'monet', or '' with the drop reason.
+    """
+    out = []
+    for k, mode in enumerate(modes):
+        source = 'monet' if sources is None else sources[k]
+        if mode is None:
+            out.append(('', 'no_mode'))
+        elif mode == RC_OVERRIDE_MODE:
+            out.append(('rc', ''))
+        elif mode != ARMED_MODE:
+            out.append(('', 'not_driven'))
+        elif source == CONTROLLER_SOURCE and handover == 'controller':
+            out.append(('controller', ''))
+        elif source == CONTROLLER_SOURCE and handover == 'drop':
+            out.append(('', 'handover'))
+        elif source is None and handover != 'monet':
+            out.append(('', 'no_source'))
+        else:
+            out.append(('monet', ''))
+    return out
+
+
+def _label_roles(cam_bag, label, states):
+    """Per frame the role whose command labels it ('' and a drop reason where none may)."""
+    n = cam_bag.size
+    if label.source != 'executed':
+        return ['command'] * n, [''] * n
+    modes = _latest_text(cam_bag, states['mode'])
+    sources = None
+    if 'source' in states:
+        # '<source>: <why>' (docs/hybrid.md); the source name is what comes before the colon.
+        sources = [None if t is None else t.split(':', 1)[0].strip()
+                   for t in _latest_text(cam_bag, states['source'])]
+    pairs = label_roles(modes, sources, label.handover)
+    return [r for r, _ in pairs], [why for _, why in pairs]
+
+
+def _snapshot_data(path):
+    """Return the monet_ros.snapshot.* custom_data of a bag directory ({} for no snapshot)."""
+    path = pathlib.Path(path)
+    if not (path / 'metadata.yaml').is_file():
+        return {}
+    custom = snapshots.read_custom_data(path)
+    return {k: v for k, v in custom.items() if k.startswith(snapshots.KEY_PREFIX)}
 
 
 def _assign_splits(plans, split_cfg):
@@ -552,9 +699,9 @@ class _Batches:
         self.size = size
         self.rows = {'train': [], 'val': []}
 
-    def add(self, split, image, topology_map, action, stamp, task):
+    def add(self, split, image, topology_map, action, stamp, task, intervention, trigger):
         rows = self.rows[split]
-        rows.append((image, topology_map, action, stamp, task))
+        rows.append((image, topology_map, action, stamp, task, intervention, trigger))
         if len(rows) >= self.size:
             self.flush(split)
 
@@ -563,11 +710,13 @@ class _Batches:
             rows = self.rows[s]
             if not rows:
                 continue
-            images, maps, actions, stamps, tasks = zip(*rows)
+            images, maps, actions, stamps, tasks, interventions, triggers = zip(*rows)
             self.writer.append_batch(s, images=np.stack(images), maps=np.stack(maps),
                                      actions=np.stack(actions),
                                      stamps=np.asarray(stamps, dtype=np.int64),
-                                     tasks=np.asarray(tasks))
+                                     tasks=np.asarray(tasks),
+                                     interventions=np.asarray(interventions, dtype=bool),
+                                     triggers=np.asarray(triggers, dtype=np.int8))
             self.rows[s] = []
 
 
@@ -600,9 +749,10 @@ def _map(msg, size):
     return bagmsg.image_to_numpy(msg, encoding='rgb8', height=size, width=size)
 
 
-def _write_bag(plan, cfg, graph, batches, counts, first_errors):
+def _write_bag(plan, cfg, graph, batches, counts, first_errors, trigger_names):
     """Pass 2: decode, preprocess and write the kept frames of one bag, in bag order."""
     topics = cfg.topics
+    trigger = trigger_names.index(plan.trigger)
     pre, tm = cfg.preprocess, cfg.topology_map
     kept = [i for i, r in enumerate(plan.reasons) if not r]
     wanted = [topics.camera] + ([topics.topology_map] if plan.map_mode == 'topic' else [])
@@ -623,9 +773,13 @@ def _write_bag(plan, cfg, graph, batches, counts, first_errors):
 
     def emit(i, image, topology_map):
         split = plan.splits[i]
+        intervention = bool(plan.interventions[i])
         batches.add(split, image, topology_map, plan.actions[i], int(plan.stamps[i]),
-                    int(plan.tasks[i]))
+                    int(plan.tasks[i]), intervention, trigger)
         counts[split][int(plan.tasks[i])] = counts[split].get(int(plan.tasks[i]), 0) + 1
+        counts['interventions'][split] += intervention
+        by_trigger = counts['triggers'][split]
+        by_trigger[plan.trigger] = by_trigger.get(plan.trigger, 0) + 1
 
     def release(i):
         m = int(plan.map_index[i])
@@ -675,15 +829,40 @@ def _write_bag(plan, cfg, graph, batches, counts, first_errors):
                            f'{frame} frames, the first {plan.stamps.size})')
 
 
+def _is_bag(path):
+    return path.is_file() or (path / 'metadata.yaml').is_file() or any(
+        path.glob('*.mcap')) or any(path.glob('*.db3'))
+
+
+def expand_bags(paths, log=None):
+    """Return ``paths`` with each folder of bags (a folder of snapshots) replaced by its bags.
+
+    A directory that is no bag itself (no metadata.yaml, no .mcap or .db3 file) stands for
+    every sub-directory of it that is one, in name order (a snapshot's name starts with its
+    UTC time, so that is oldest first). A bag left unfinished by a killed recorder is one
+    too, so it fails as a single bag would, naming ``monet-ros recover-bag``.
+    """
+    out = []
+    for path in map(pathlib.Path, paths):
+        subs = [] if not path.is_dir() or _is_bag(path) else sorted(
+            p for p in path.iterdir() if p.is_dir() and _is_bag(p))
+        if subs and log is not None:
+            log(f'{path}: a folder of {len(subs)} bags')
+        out.extend(subs or [path])
+    return out
+
+
 def build_dataset(bags, out_dir, cfg=None, *, overwrite=False, log=None):
     """Build a shard directory at ``out_dir`` from the rosbag2 ``bags``; return its manifest meta.
+
+    ``bags`` may name folders of bags (a flight recorder's snapshots, ``expand_bags``).
 
     Raises DatasetError (bad settings or topics), BagError (an unreadable bag: the text names
     the file and byte offset) or ShardError (output exists); nothing is left at ``out_dir`` then.
     """
     cfg = cfg or DatasetConfig()
     log = log or (lambda text: None)
-    bags = [pathlib.Path(b) for b in bags]
+    bags = expand_bags(bags, log)
     if not bags:
         raise DatasetError('no bags given')
     out_dir = pathlib.Path(out_dir)
@@ -707,17 +886,23 @@ def build_dataset(bags, out_dir, cfg=None, *, overwrite=False, log=None):
     plans = []
     for path in bags:
         plans.append(_plan_bag(path, cfg, graph))
-        log(f'{path}: {plans[-1].stamps.size} camera frames, maps from {plans[-1].map_mode}')
+        trigger = f', snapshot trigger {plans[-1].trigger}' if plans[-1].trigger else ''
+        log(f'{path}: {plans[-1].stamps.size} camera frames, maps from {plans[-1].map_mode}'
+            f'{trigger}')
     chosen = _assign_splits(plans, cfg.split)
-    counts = {'train': {}, 'val': {}}
+    counts = {'train': {}, 'val': {}, 'interventions': {'train': 0, 'val': 0},
+              'triggers': {'train': {}, 'val': {}}}
     first_errors = {}
+    # The known triggers first, then any other a snapshot names (a newer recorder's).
+    seen = {p.trigger for p in plans} - {''} - set(snapshots.TRIGGERS)
+    trigger_names = ['', *snapshots.TRIGGERS, *sorted(seen)]
     writer = ShardWriter(out_dir, image_size=cfg.preprocess.output_size,
                          map_size=cfg.topology_map.output_size, task_names=list(TASK_NAMES),
-                         overwrite=overwrite)
+                         overwrite=overwrite, trigger_names=trigger_names)
     with writer:
         batches = _Batches(writer, cfg.write_batch)
         for plan in plans:
-            _write_bag(plan, cfg, graph, batches, counts, first_errors)
+            _write_bag(plan, cfg, graph, batches, counts, first_errors, trigger_names)
             log(f'{plan.path}: written')
         batches.flush()
         meta = _summary(plans, cfg, counts, chosen, first_errors)
@@ -753,6 +938,9 @@ def _summary(plans, cfg, counts, chosen, first_errors):
             'frames_in': int(plan.stamps.size),
             'frames_out': int(sum(1 for r in plan.reasons if not r)),
             'dropped': mine, 'map_source': plan.map_mode, 'has_task': plan.has_task,
+            'trigger': plan.trigger, 'snapshot': plan.snapshot,
+            'interventions': int(sum(1 for r, v in zip(plan.reasons, plan.interventions)
+                                     if v and not r)),
             'first_stamp_ns': int(plan.stamps.min()) if plan.stamps.size else None,
             'last_stamp_ns': int(plan.stamps.max()) if plan.stamps.size else None,
         })
@@ -761,7 +949,9 @@ def _summary(plans, cfg, counts, chosen, first_errors):
     return {
         'sources': sources,
         'frames_in': int(sum(p.stamps.size for p in plans)),
-        'counts': {s: {'total': int(sum(counts[s].values())), 'tasks': names(counts[s])}
+        'counts': {s: {'total': int(sum(counts[s].values())), 'tasks': names(counts[s]),
+                       'interventions': int(counts['interventions'][s]),
+                       'triggers': dict(sorted(counts['triggers'][s].items()))}
                    for s in ('train', 'val')},
         'dropped': dropped,
         'first_drop_reasons': first_errors,

@@ -15,7 +15,9 @@ TOPIC_OPTIONS = {'camera': ('camera', topics.CAMERA), 'map': ('topology_map', to
 
 def add_arguments(parser):
     """Register the build-dataset subcommand's arguments."""
-    parser.add_argument('bags', nargs='+', metavar='BAG', help='rosbag2 directories or files')
+    parser.add_argument('bags', nargs='+', metavar='BAG',
+                        help='rosbag2 directories or files, or folders of them (a folder of '
+                             'flight-recorder snapshots: every bag in it)')
     parser.add_argument('--out', required=True, help='shard directory to create')
     parser.add_argument('--config', default=None,
                         help='DatasetConfig YAML (e.g. config/dataset.yaml); defaults if omitted')
@@ -28,6 +30,14 @@ def add_arguments(parser):
     for role, (_, name) in TOPIC_OPTIONS.items():
         parser.add_argument(f'--{role}-topic', default=None, metavar='TOPIC',
                             help=f'{role} topic (default {topics.absolute(name)})')
+    parser.add_argument('--label', choices=('command', 'executed'), default=None,
+                        help='label frames with --command-topic (default), or with the command '
+                             "the car executed: the RC during an override, else MoNet's "
+                             '(label.source)')
+    parser.add_argument('--label-handover', choices=('monet', 'controller', 'drop'),
+                        default=None,
+                        help='with --label executed, frames the hybrid controller drove: '
+                             "MoNet's own command (default), the controller's, or dropped")
     parser.add_argument('--map-source', choices=('auto', 'topic', 'render'), default=None,
                         help='maps from the map topic, or rendered from the poses (auto: the '
                              'topic when the bag has it)')
@@ -69,6 +79,8 @@ def _overrides(args):
     put(('split', 'seed'), args.split_seed)
     for role, (key, _) in TOPIC_OPTIONS.items():
         put(('topics', key), getattr(args, f'{role}_topic'))
+    put(('label', 'source'), args.label)
+    put(('label', 'handover'), args.label_handover)
     put(('map_source',), args.map_source)
     put(('world',), args.world)
     put(('preprocess', 'output_size'), args.image_size)
@@ -103,7 +115,8 @@ def run(args):
         return fail(f'{exc.filename or args.out}: {exc.strerror or exc}')
     dropped = ', '.join(f'{k} {v}' for k, v in meta['dropped'].items() if v) or 'none'
     train, val = meta['counts']['train']['total'], meta['counts']['val']['total']
+    interventions = sum(meta['counts'][s]['interventions'] for s in ('train', 'val'))
     print(f'{args.out}: {meta["frames_in"]} frames in, {train} train + {val} val out '
-          f'(val {val / max(1, train + val):.3f}), dropped: {dropped}; '
-          f'{_size_on_disk(args.out) / 1e6:.1f} MB, {meta["build_s"]:.1f} s')
+          f'(val {val / max(1, train + val):.3f}, {interventions} interventions), dropped: '
+          f'{dropped}; {_size_on_disk(args.out) / 1e6:.1f} MB, {meta["build_s"]:.1f} s')
     return 0

@@ -4,6 +4,7 @@ Loaded with monet_ros.configio: dataclass defaults, then config/train.yaml (or a
 then ``-o key.sub=value`` overrides; unknown keys are an error.
 """
 from dataclasses import dataclass, field
+import math
 import typing
 
 from monet_ros import configio
@@ -74,6 +75,11 @@ class DataConfig:
     # With balance_tasks: multiply a task's share of the balanced draw by this weight, e.g.
     # {CA: 2} draws CA twice as often as each other task (names of samples.TASK_NAMES).
     task_weights: dict = field(default_factory=dict)
+    # Draw frames flagged as interventions (build-dataset --label executed: the person's or the
+    # controller's command) this many times as often as other frames of their task; the task
+    # shares stay as they are. 1: every frame alike (no weighted draw at all without
+    # balance_tasks). Needs a shard directory (docs/model.md, "Interventions as labels").
+    intervention_weight: float = 1.0
 
     def __post_init__(self):
         if self.num_workers < 0:
@@ -89,6 +95,10 @@ class DataConfig:
         if self.task_weights and not self.balance_tasks:
             raise ValueError('data.task_weights weights the balanced draw: it needs '
                              'data.balance_tasks: true')
+        if isinstance(self.intervention_weight, bool) or not self.intervention_weight > 0 \
+                or not math.isfinite(self.intervention_weight):
+            raise ValueError(f'data.intervention_weight must be a positive number, got '
+                             f'{self.intervention_weight!r}')
         if self.synthetic_train_size < 1 or self.synthetic_val_size < 1:
             raise ValueError('data.synthetic_train_size and synthetic_val_size must be >= 1')
 

@@ -8,6 +8,13 @@ Layout (``build-dataset`` writes it, the trainer reads it)::
     DIR/<split>/actions.npy        float32 (N, 2)       [steer, throttle], each in [-1, 1]
     DIR/<split>/stamps.npy         int64 (N,)           camera stamp, ns
     DIR/<split>/tasks.npy          int8 (N,)            task id for evaluation only, -1 unknown
+    DIR/<split>/interventions.npy  uint8 (N,)           1: the label is a person's or the
+                                                        controller's command (an intervention)
+    DIR/<split>/triggers.npy       int8 (N,)            index into the manifest's
+                                                        trigger_names; 0 ('') not a snapshot
+
+Version 2 added interventions and triggers; a version-1 directory still loads, as frames that
+are no intervention and come from no snapshot.
 
 Images are stored as uint8 and scaled back to [-1, 1] at load: a 1/255 quantisation of the
 [0, 1] range (2/255 in [-1, 1]). preprocess_image itself produces exactly these levels (it scales
@@ -25,7 +32,11 @@ import numpy as np
 from monet_ros.training.samples import AugmentedDataset, make_sample
 
 FORMAT = 'monet_ros.shards'
-VERSION = 1
+VERSION = 2
+# Versions this code reads (1: before interventions and triggers).
+READS_VERSIONS = (1, 2)
+# Arrays a version-1 directory lacks, and the value each of its rows reads as.
+_ADDED_IN_2 = {'interventions': 0, 'triggers': 0}
 SPLITS = ('train', 'val')
 MANIFEST = 'manifest.json'
 # Fixed .npy header size, so the header can be rewritten in place with the final row count.
@@ -44,6 +55,8 @@ def _array_specs(image_size, map_size):
         'actions': (np.dtype(np.float32), (2,)),
         'stamps': (np.dtype(np.int64), ()),
         'tasks': (np.dtype(np.int8), ()),
+        'interventions': (np.dtype(np.uint8), ()),
+        'triggers': (np.dtype(np.int8), ()),
     }
 
 
@@ -91,13 +104,20 @@ class ShardWriter:
     """
 
     def __init__(self, out_dir, *, image_size=224, map_size=64, task_names=None, meta=None,
-                 overwrite=False):
+                 overwrite=False, trigger_names=('',)):
         self.out_dir = pathlib.Path(out_dir)
         if self.out_dir.exists() and not overwrite:
             raise ShardError(f'{self.out_dir}: already exists (pass overwrite=True to replace)')
         self.image_size = int(image_size)
         self.map_size = int(map_size)
         self.task_names = list(task_names) if task_names is not None else None
+        # triggers.npy holds indices into these; the first is '' (no snapshot).
+        self.trigger_names = [str(t) for t in trigger_names]
+        if not self.trigger_names or self.trigger_names[0] != '' or \
+                len(set(self.trigger_names)) != len(self.trigger_names) or \
+                len(self.trigger_names) > 128:
+            raise ShardError(f"trigger_names must start with '' and be at most 128 distinct "
+                             f'names, got {self.trigger_names}')
         self.meta = dict(meta or {})
         self.overwrite = overwrite
         self.specs = _array_specs(self.image_size, self.map_size)
@@ -117,15 +137,24 @@ class ShardWriter:
                 for name, (dtype, shape) in self.specs.items()}
         return self._files[split]
 
-    def append_batch(self, split, *, images, maps, actions, stamps, tasks=None):
-        """Append N samples: images uint8 (N,S,S), maps uint8 (N,M,M,3), actions (N,2), stamps."""
+    def append_batch(self, split, *, images, maps, actions, stamps, tasks=None,
+                     interventions=None, triggers=None):
+        """Append N samples: images uint8 (N,S,S), maps uint8 (N,M,M,3), actions (N,2), stamps.
+
+        ``interventions`` (N,) bool and ``triggers`` (N,) indices into ``trigger_names``
+        default to no intervention and no snapshot.
+        """
         if self._closed:
             raise ShardError('ShardWriter is closed')
         images = np.asarray(images)
         n = images.shape[0] if images.ndim else 0
         tasks = np.full(n, -1) if tasks is None else np.asarray(tasks)
+        interventions = np.zeros(n, bool) if interventions is None else \
+            np.asarray(interventions)
+        triggers = np.zeros(n, np.int8) if triggers is None else np.asarray(triggers)
         arrays = {'images': images, 'maps': np.asarray(maps), 'actions': np.asarray(actions),
-                  'stamps': np.asarray(stamps), 'tasks': tasks}
+                  'stamps': np.asarray(stamps), 'tasks': tasks,
+                  'interventions': interventions, 'triggers': triggers}
         for name, (dtype, shape) in self.specs.items():
             a = arrays[name]
             if a.shape != (n, *shape):
@@ -138,17 +167,25 @@ class ShardWriter:
             raise ShardError('actions must be finite and within [-1, 1]')
         if np.any(tasks < -1) or np.any(tasks > 127):
             raise ShardError('tasks must be in [-1, 127] (-1 = unknown)')
+        if not np.all((interventions == 0) | (interventions == 1)):
+            raise ShardError('interventions must be booleans (0 or 1)')
+        if np.any(triggers < 0) or np.any(triggers >= len(self.trigger_names)):
+            raise ShardError(f'triggers must index trigger_names (0 to '
+                             f'{len(self.trigger_names) - 1})')
         files = self._split_files(split)
         for name, a in arrays.items():
             files[name].append(a)
 
-    def append(self, split, *, image, topology_map, action, stamp, task=-1):
+    def append(self, split, *, image, topology_map, action, stamp, task=-1,
+               intervention=False, trigger=0):
         """Append one sample (image uint8 (S,S), topology_map uint8 (M,M,3), action (2,))."""
         self.append_batch(split, images=np.asarray(image)[None],
                           maps=np.asarray(topology_map)[None],
                           actions=np.asarray(action, dtype=np.float32)[None],
                           stamps=np.asarray([stamp], dtype=np.int64),
-                          tasks=np.asarray([task]))
+                          tasks=np.asarray([task]),
+                          interventions=np.asarray([bool(intervention)]),
+                          triggers=np.asarray([trigger]))
 
     def close(self):
         """Finalise: fix headers, write the manifest, fsync, then rename into place."""
@@ -165,6 +202,7 @@ class ShardWriter:
             'format': FORMAT, 'version': VERSION,
             'image_size': self.image_size, 'map_size': self.map_size,
             'splits': splits, 'task_names': self.task_names,
+            'trigger_names': self.trigger_names,
             'created_unix': time.time(), 'meta': self.meta,
         }
         # The manifest is written last: its presence marks the directory complete.
@@ -216,9 +254,9 @@ def read_manifest(shard_dir):
         raise ShardError(f'{path}: unreadable manifest ({exc})') from None
     if not isinstance(manifest, dict) or manifest.get('format') != FORMAT:
         raise ShardError(f'{path}: not a {FORMAT} manifest')
-    if manifest.get('version') != VERSION:
+    if manifest.get('version') not in READS_VERSIONS:
         raise ShardError(f'{path}: unsupported version {manifest.get("version")!r} '
-                         f'(this code reads version {VERSION})')
+                         f'(this code reads versions {", ".join(map(str, READS_VERSIONS))})')
     for key in ('image_size', 'map_size', 'splits'):
         if key not in manifest:
             raise ShardError(f'{path}: missing key {key!r}')
@@ -239,9 +277,13 @@ class ShardDataset(AugmentedDataset):
         self.image_size = int(self.manifest['image_size'])
         self.map_size = int(self.manifest['map_size'])
         self.task_names = self.manifest.get('task_names')
+        self.trigger_names = self.manifest.get('trigger_names') or ['']
         count = int(self.manifest['splits'][split]['count'])
         self.arrays = {}
         for name, (dtype, shape) in _array_specs(self.image_size, self.map_size).items():
+            if self.manifest['version'] == 1 and name in _ADDED_IN_2:
+                self.arrays[name] = np.full(count, _ADDED_IN_2[name], dtype=dtype)
+                continue
             path = self.shard_dir / split / f'{name}.npy'
             try:
                 a = np.load(path, mmap_mode='r', allow_pickle=False)
@@ -261,6 +303,16 @@ class ShardDataset(AugmentedDataset):
     def tasks(self):
         """Task id per sample (int8, -1 unknown), for evaluation hooks."""
         return self.arrays['tasks']
+
+    @property
+    def interventions(self):
+        """Per sample, whether its label is an intervention's (uint8 0/1), for the sampler."""
+        return self.arrays['interventions']
+
+    @property
+    def triggers(self):
+        """The snapshot trigger of each sample's bag ('' for none), as an array of names."""
+        return np.asarray(self.trigger_names, dtype=object)[np.asarray(self.arrays['triggers'])]
 
     def __getitem__(self, index):
         if not 0 <= index < len(self):

@@ -197,34 +197,53 @@ class Trainer:
         self.sampler.set_epoch(epoch)
         if hasattr(self.train_set, 'set_epoch'):
             self.train_set.set_epoch(epoch)
-        indices = self._balanced(epoch) if self.cfg.data.balance_tasks else list(self.sampler)
+        weighted = self.cfg.data.balance_tasks or self.cfg.data.intervention_weight != 1.0
+        indices = self._balanced(epoch) if weighted else list(self.sampler)
         b = self.rank_batch
         batches = [indices[i * b:(i + 1) * b] for i in range(self.steps_per_epoch)]
         return self._loader(self.train_set, batches[skip:])
 
     def _balanced(self, epoch):
-        """Return this rank's indices of an epoch, drawn with equal weight per task label.
+        """Return this rank's indices of an epoch, drawn with replacement by weight.
 
-        ``data.task_weights`` multiplies the share of the tasks it names.
+        With ``data.balance_tasks`` every task label has an equal share, which
+        ``data.task_weights`` multiplies for the tasks it names; without it every frame has
+        the same weight. ``data.intervention_weight`` then multiplies the weight of the frames
+        flagged as interventions, normalised within each task (without balance_tasks: within
+        the whole set), so the task shares stay as they were.
 
         Seeded by (seed, epoch), so a resumed run draws the same samples; every rank draws the
         same global list and takes every W-th entry.
         """
         import numpy as np
-        tasks = getattr(self.train_set, 'tasks', None)
-        if tasks is None:
-            raise TrainingError('data.balance_tasks needs a data set with task labels')
-        tasks = np.asarray(tasks)
-        labels, inverse, counts = np.unique(tasks, return_inverse=True, return_counts=True)
-        weights = 1.0 / counts[inverse]
-        # data.task_weights scales a task's share; labels are ids into the names (-1 unknown).
-        names = getattr(self.train_set, 'task_names', None) or DEFAULT_TASK_NAMES
-        scale = np.array([self.cfg.data.task_weights.get(
-            names[int(t)] if 0 <= int(t) < len(names) else '', 1.0) for t in labels])
-        weights = weights * scale[inverse]
+        data = self.cfg.data
+        if data.balance_tasks:
+            tasks = getattr(self.train_set, 'tasks', None)
+            if tasks is None:
+                raise TrainingError('data.balance_tasks needs a data set with task labels')
+            tasks = np.asarray(tasks)
+            labels, inverse, counts = np.unique(tasks, return_inverse=True, return_counts=True)
+            weights = 1.0 / counts[inverse]
+            # data.task_weights scales a task's share; labels are ids into the names (-1 unknown).
+            names = getattr(self.train_set, 'task_names', None) or DEFAULT_TASK_NAMES
+            scale = np.array([data.task_weights.get(
+                names[int(t)] if 0 <= int(t) < len(names) else '', 1.0) for t in labels])
+            weights = weights * scale[inverse]
+        else:
+            inverse = np.zeros(len(self.train_set), dtype=np.int64)
+            weights = np.ones(len(self.train_set))
+        if data.intervention_weight != 1.0:
+            flags = getattr(self.train_set, 'interventions', None)
+            if flags is None:
+                raise TrainingError('data.intervention_weight needs a data set with intervention '
+                                    'flags (a shard directory from build-dataset)')
+            frame = np.where(np.asarray(flags, dtype=bool), data.intervention_weight, 1.0)
+            # Normalised per task: within a task, an intervention is drawn w times as often.
+            mean = np.bincount(inverse, weights=frame) / np.bincount(inverse)
+            weights = weights * frame / mean[inverse]
         rng = np.random.default_rng([self.cfg.seed, epoch, 7])
         total = len(self.sampler) * self.world_size
-        drawn = rng.choice(len(tasks), size=total, replace=True, p=weights / weights.sum())
+        drawn = rng.choice(len(weights), size=total, replace=True, p=weights / weights.sum())
         return drawn[self.rank::self.world_size].tolist()
 
     # ---- one step ---------------------------------------------------------------------------
