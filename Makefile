@@ -43,8 +43,10 @@ lint: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/monet-ros demo
 
+# Every section, kept on file as bench_results/<CPU model>_<date>/bench.json (never overwritten:
+# a second run that day is bench-2.json); BENCH_ARGS adds options, e.g. --note 'machine shared'.
 bench: $(STAMP)
-	$(BIN)/monet-ros bench
+	$(BIN)/monet-ros bench --results bench_results $(BENCH_ARGS)
 
 # The Arduino firmware (firmware/): Debian packages (installed when missing and root), the
 # Nano build (build/firmware/monet_nano.elf, .hex) and flashing through avrdude.

@@ -11,6 +11,13 @@ camera:
     wait_for_subscriber: false
     # Append each published frame (stamp, time) to this file (monet-ros bench; empty: off)
     trace_file: ''
+    # Image encoding published: 'mono8', or 'rgb8' (the grey frame in three channels)
+    encoding: mono8
+    # 'raw' (sensor_msgs/Image on camera/image_raw) or 'compressed' (sensor_msgs/CompressedImage
+    #   JPEG on camera/image_raw/compressed, as image_transport names it)
+    transport: raw
+    # JPEG quality with transport 'compressed' [1, 100]
+    jpeg_quality: 95
     # --- CaptureConfig
     # Device index or /dev/videoN, a video file, or a folder of images
     source: '0'

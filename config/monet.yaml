@@ -2,12 +2,15 @@
 # Do not edit: change a default in the dataclass, then run `monet-ros write-config`.
 monet:
   ros__parameters:
-    # Trained policy: a .pt checkpoint, an .onnx export, or "reference" for the shipped model
-    #   (checked against its SHA256SUMS)
+    # Trained policy: a .pt checkpoint, an .onnx export, an engine, a folder of exports of one
+    #   model, or "reference" for the shipped folder (checked against its SHA256SUMS)
     model_path: reference
-    # Expected SHA-256 of the model file; a file of another hash is refused (empty: any)
+    # Expected SHA-256 of the model file; a file of another hash is refused (empty: any). With a
+    #   folder it names the file of the folder to load
     model_sha256: ''
-    # Runtime, one of auto, torch, onnx, tensorrt (auto: by the file suffix)
+    # Runtime, one of auto, torch, onnx, tensorrt (auto: for a file by its suffix; for a folder the
+    #   export measured fastest here among those that agree with fp32, cached per machine; an
+    #   explicit backend loads the folder's file of that kind)
     backend: auto
     # CPU threads of the runtime (0: the library default). One keeps up (ONNX ~3 ms/frame) and
     #   leaves the other cores to the sensors; more made the worker drop frames in bursts [0, 64]
@@ -37,3 +40,7 @@ monet:
     # Append each frame's arrival, its command's publication and any refusal to this file (monet-
     #   ros bench; empty: off)
     trace_file: ''
+    # Resize the source window under the model crop once, straight to the model input
+    #   (sensors/camera_input.py to_model_crop), instead of to the 640x480 training view and then
+    #   the crop; the same view to within resampling (docs/performance.md)
+    direct_crop: true

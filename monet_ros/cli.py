@@ -15,6 +15,9 @@ SUBCOMMANDS = {
     'bench': ('monet_ros.bench.cli',
               'Time the onboard pieces (model backends incl. int8, localisation, map, decoder, '
               'replay) beside their baselines; table + JSON'),
+    'bench-tables': ('monet_ros.bench.tables',
+                     'Rebuild the speed tables in README.md and docs/performance.md from the '
+                     'result files under bench_results/; --check compares instead'),
     'fit-decoder': ('monet_ros.interpret.cli_fit_decoder',
                     'Fit the latent-decision -> task-probability decoder (SVM + Platt) to JSON'),
     'train': ('monet_ros.training.cli_train',
@@ -28,6 +31,9 @@ SUBCOMMANDS = {
                       'Turn rosbag2 recordings into training shards (matched, time-block split)'),
     'evaluate': ('monet_ros.sim.evaluate',
                  'Closed-loop success rate per task (ST/SI/LT/RT/CA) on scripted scenarios'),
+    'promote': ('monet_ros.study.promote',
+                'Gate a candidate model: held-out closed loop against the shipped one, task by '
+                'task; refused (exit 1) if it loses on any; --install DIR copies it if it passes'),
     'up': ('monet_ros.bringup.up', 'Start the stack (robot, sim, replay BAG): a process per node'),
     'extract-features': ('monet_ros.interpret.features',
                          'Latent features of a checkpoint over a dataset split, with RSM scores'),
@@ -41,6 +47,8 @@ SUBCOMMANDS = {
     'recover-bag': ('monet_ros.bags.cli_recover',
                     'Rewrite a bag whose recorder was killed (SIGKILL, crash, power loss) as a '
                     'closed bag beside it'),
+    'snapshots': ('monet_ros.bags.cli_snapshots',
+                  "List the flight recorder's snapshots in a folder: when, why, how long"),
 }
 
 
@@ -59,7 +67,9 @@ def build_parser():
 def main(argv=None):
     """Parse ``argv`` and run the chosen subcommand; return its exit status."""
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args._argv = argv    # the exact command line, for what a run records (bench results)
     if not getattr(args, 'command', None):
         parser.print_help()
         return 2

@@ -7,7 +7,11 @@
    hosting a virtual Arduino), pose, topology_map, monet, interpreter and serial_bridge talking
    to the virtual Arduino over a pseudo-terminal, with record writing the run to a bag;
 4. a report from that bag: success per task through the stack, command latency, and a Fig. 7
-   style PNG (camera + saliency, probabilities, entropy, steering over time);
+   style PNG (camera + saliency, probabilities, entropy, steering over time); and, from the
+   nodes' trace files (nodes/trace.py), the latency hop by hop (sim render, sim publish ->
+   monet receive -> command publish -> serial write) and the share of the frames due after the
+   first decision that were decided, with the reason for every one that was not, by the
+   bench's own figure code (bench/stack.py ``stack_figures``, docs/performance.md);
 5. the same scenarios through the hybrid stack (``up sim --hybrid``, docs/hybrid.md): the
    conventional controller and the arbiter beside MoNet, the bridge driving the arbiter's
    /hybrid/command; its report (hybrid/) marks the hand-overs on its Fig. 7 timeline.
@@ -86,6 +90,68 @@ def step_evaluate(out, model_path, per_task):
     return data
 
 
+# Trace files of the nodes on the command path, by the roles of bench/stack.py STACK_HOPS (the
+# sim is the camera).
+TRACE_ROLES = {'camera': 'sim', 'monet': 'monet', 'serial_bridge': 'serial_bridge'}
+# Frames due in the run's last second may still be on their way when the sim ends the run.
+TRACE_END_GRACE_S = 1.0
+
+
+def trace_paths(out, prefix=''):
+    """Return {role: trace file} of a demo stack run under ``out``."""
+    return {role: out / f'{prefix}trace_{node}.txt' for role, node in TRACE_ROLES.items()}
+
+
+def stack_hops(paths):
+    """Return the demo run's latency hop by hop and its decided share, from the trace files.
+
+    The window opens at the frame of the first command (from then on every frame should be
+    decided) and closes TRACE_END_GRACE_S before the last frame due. Returns the figures of
+    bench/stack.py ``stack_figures`` plus ``decided`` (commands), ``due``, ``decided_share``
+    and ``not_decided`` ({reason: frames}: not rendered by the sim, lost between the sim and
+    monet, each monet refusal, and any frame monet received but neither commanded nor
+    refused), or None when no frame was commanded.
+    """
+    from monet_ros.bench.stack import read_trace, stack_figures
+    traces = {role: read_trace(path) for role, path in paths.items()}
+    camera = traces['camera']
+    due = camera.get('due') or camera.get('publish') or {}
+    commands = traces['monet'].get('command', {})
+    stamps = [s for s in commands if s in due]
+    if not stamps or not due:
+        return None
+    t0 = due[min(stamps, key=lambda s: due[s])]
+    t1 = max(due.values()) - int(TRACE_END_GRACE_S * 1e9)
+    if t1 <= t0:
+        t1 = max(due.values()) + 1
+    fig = stack_figures([(traces, t0, t1)])
+    frames, refused = fig['frames'], fig['monet_refusals']
+    not_decided = {'not rendered by the sim (its renderer was still busy)': fig['not_rendered'],
+                   'lost between the sim and monet': frames['published'] - frames['received']}
+    not_decided.update({f'monet: {kind}': n for kind, n in refused.items()})
+    not_decided['monet: received, no command or refusal'] = (
+        frames['received'] - frames['commanded'] - sum(refused.values()))
+    fig.update({'due': frames['due'], 'decided': frames['commanded'],
+                'decided_share': frames['commanded'] / frames['due'] if frames['due'] else 0.0,
+                'not_decided': {k: n for k, n in not_decided.items() if n}})
+    return fig
+
+
+def hop_lines(hops):
+    """Return the hop-by-hop report of ``stack_hops`` as lines, as the bench prints hops."""
+    if hops is None:
+        return ['latency hop by hop: no frame was commanded']
+    lines = ['latency hop by hop (trace files; ms p50 / p99, frames after the first decision):']
+    for r in hops['rows']:
+        if r.get('samples'):
+            lines.append(f'  {r["name"]}: {r["p50_ms"]:.2f} / {r["p99_ms"]:.2f} '
+                         f'({r["samples"]} frames)')
+    why = ', '.join(f'{k} {n}' for k, n in hops['not_decided'].items()) or 'none'
+    lines.append(f'decided after the first decision: {hops["decided"]} of {hops["due"]} frames '
+                 f'due ({100 * hops["decided_share"]:.1f}%); not decided: {why}')
+    return lines
+
+
 def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
     """Run the ROS stack closed loop on the held-out world and record it; return the bag path.
 
@@ -100,7 +166,8 @@ def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
     # up sim's map files of the sim's world, kept beside the run: pose and topology_map read
     # only files (the scenarios place their own boxes, so the map has none of the random ones).
     maps = out / f'{prefix}stack_maps'
-    for p in (port_file, bag, maps):
+    traces = trace_paths(out, prefix)
+    for p in (port_file, bag, maps, *traces.values()):
         if p.is_dir():
             shutil.rmtree(p)
         elif p.exists():
@@ -108,10 +175,11 @@ def step_stack(out, refs, scenario_names, timeout_s, *, hybrid=False):
     params = {
         'sim': {'world': 'heldout', 'seed': 0, 'scenarios': 'heldout',
                 'scenario_names': scenario_names, 'exit_when_done': True, 'bridge': True,
-                'port_file': str(port_file)},
-        'monet': {'model_path': str(refs['monet_ref.onnx'])},
+                'port_file': str(port_file), 'trace_file': str(traces['camera'])},
+        'monet': {'model_path': str(refs['monet_ref.onnx']),
+                  'trace_file': str(traces['monet'])},
         'interpreter': {'decoder_path': str(refs['decoder.json'])},
-        'serial_bridge': {'arm_on_start': True},
+        'serial_bridge': {'arm_on_start': True, 'trace_file': str(traces['serial_bridge'])},
     }
     if hybrid:
         # --hybrid sets the bridge itself (bringup.HYBRID_LOCKED): the car is always driven
@@ -176,6 +244,7 @@ def run(args):
         report['stack'] = {k: stack[k] for k in ('success_per_task', 'command_latency',
                                                  'camera_frames', 'decisions', 'figure')
                            if k in stack}
+        report['stack']['hops'] = stack_hops(trace_paths(out))
     if 'hybrid' not in skip:
         try:
             bag = step_stack(out, refs, args.stack_scenarios, args.stack_timeout, hybrid=True)
@@ -189,6 +258,7 @@ def run(args):
         report['hybrid'] = {k: stack[k] for k in ('success_per_task', 'command_latency',
                                                   'camera_frames', 'decisions', 'figure',
                                                   'handovers') if k in stack}
+        report['hybrid']['hops'] = stack_hops(trace_paths(out, 'hybrid_'))
     report['wall_s'] = time.monotonic() - t0
     (out / 'demo_report.json').write_text(json.dumps(report, indent=2))
     _print_summary(report, out)
@@ -215,6 +285,8 @@ def _print_summary(report, out):
                          f'{lat["median_ms"]:.1f} ms, p95 {lat["p95_ms"]:.1f} ms '
                          f'({lat["count"]} commands)')
         lines.append(f'decisions for {s["decisions"]} of {s["camera_frames"]} camera frames')
+        if 'hops' in s:
+            lines += hop_lines(s['hops'])
         if 'figure' in s:
             lines.append(f'figure: {s["figure"]}')
     if 'hybrid' in report:
@@ -226,6 +298,8 @@ def _print_summary(report, out):
         hand = h.get('handovers', {})
         lines.append(f'hand-overs: {hand.get("switches", 0)} switches, '
                      f'{hand.get("to_controller", 0)} to the controller')
+        if 'hops' in h:
+            lines += hop_lines(h['hops'])
         if 'figure' in h:
             lines.append(f'figure: {h["figure"]}')
     lines.append(f'report: {out / "demo_report.json"} ({report["wall_s"]:.0f} s)')

@@ -36,11 +36,11 @@ LAYERS = (
     ('nodes', 'bringup', 'demo', 'study', 'bench', 'cli'),
 )
 LAYER_OF = {name: k for k, names in enumerate(LAYERS) for name in names}
-# Top-layer peers that do call each other on purpose: the demo runs the stack (bringup), the
-# cli dispatches to every subcommand (write-config is nodes.config_files), the bench reads the
-# config folder bringup finds.
-PEER_EDGES = {('demo', 'bringup'), ('cli', 'bringup'), ('cli', 'demo'), ('cli', 'study'),
-              ('cli', 'bench'), ('cli', 'nodes'), ('bench', 'bringup')}
+# Top-layer peers that do call each other on purpose: the demo runs the stack (bringup) and
+# reports its hops by the bench's figure code, the cli dispatches to every subcommand
+# (write-config is nodes.config_files), the bench reads the config folder bringup finds.
+PEER_EDGES = {('demo', 'bringup'), ('demo', 'bench'), ('cli', 'bringup'), ('cli', 'demo'),
+              ('cli', 'study'), ('cli', 'bench'), ('cli', 'nodes'), ('bench', 'bringup')}
 # The car's own nodes never import the simulator: a world reaches them as map files.
 CAR_NODES = stack.CAR_NODES
 # Dynamic imports whose module the checker cannot tell statically:

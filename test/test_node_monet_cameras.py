@@ -2,7 +2,8 @@
 
 The node is fed what realsense-ros publishes (rgb8 1280x720 with its CameraInfo, mono8 848x480
 infrared without one, jpeg on image_transport's ``.../compressed``); each command must equal the
-policy on the training view that the one camera rule (sensors/camera_input.py) makes of it.
+policy on the model crop that the one camera rule (sensors/camera_input.py ``to_model_crop``,
+the training view's crop resized once) makes of it.
 """
 import time
 
@@ -15,9 +16,11 @@ import test_node_monet
 from test_node_monet import _assert_command, _map, CMD, Rig
 
 from monet_ros.model.inference import Policy
+from monet_ros.navigation.topology_map import to_model_input
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.sensors import camera_input as ci
+from monet_ros.sensors.preprocess import to_model_range
 
 # Every test here starts nodes or processes, or takes seconds: not in make test-fast.
 pytestmark = pytest.mark.slow
@@ -45,6 +48,13 @@ def _drive(rig, send, topology_map, timeout=40.0):
         if rig.probe.wait_for(lambda: rig.stamped(CMD, stamp), 0.5):
             return stamp, rig.stamped(CMD, stamp)[0]
     raise AssertionError('no /monet/command within the timeout')
+
+
+def _on_crop(policy, pixels, encoding, source, topology_map):
+    """The policy on the model crop the node makes (direct_crop, its default): one resize."""
+    crop = ci.to_model_crop(pixels, encoding, ci.view_map(source), policy.preprocess_cfg)
+    return policy.run_prepared(to_model_range(crop)[None, None],
+                               to_model_input(topology_map)[None])
 
 
 def _value(probe, key):
@@ -86,7 +96,7 @@ def test_raw_streams_of_any_encoding_and_size_drive_through_the_camera_rule(mode
             conv.numpy_to_image(rgb, stamp_ns=s, frame_id='camera')), _map(0))
         source = ci.Intrinsics.from_camera_info(1280, 720, info.k)
         view = ci.to_training_view(ci.to_grey(rgb, 'rgb8'), ci.view_map(source))
-        _assert_command(cmd, policy(view, _map(0)), stamp)
+        _assert_command(cmd, _on_crop(policy, rgb, 'rgb8', source, _map(0)), stamp)
         # Without the CameraInfo it would have been the 69 deg default: a different view.
         default = ci.to_training_view(grey, ci.view_map(ci.Intrinsics.from_hfov(1280, 720, 69.)))
         assert np.abs(default.astype(int) - view).mean() > 2.0
@@ -94,8 +104,8 @@ def test_raw_streams_of_any_encoding_and_size_drive_through_the_camera_rule(mode
         infra = _scene(480, 848, 2)
         stamp, cmd = _drive(rig, lambda s: rig.image_pub.publish(
             conv.numpy_to_image(infra, stamp_ns=s, frame_id='camera')), _map(1))
-        view = ci.to_training_view(infra, ci.view_map(ci.Intrinsics.from_hfov(848, 480, 87.0)))
-        _assert_command(cmd, policy(view, _map(1)), stamp)
+        _assert_command(cmd, _on_crop(policy, infra, 'mono8',
+                                      ci.Intrinsics.from_hfov(848, 480, 87.0), _map(1)), stamp)
         assert 'covers 100%' in node.output
     assert 'Traceback' not in node.output
 

@@ -38,13 +38,17 @@ def test_tampered_missing_and_unlisted_files_are_refused(fake_ref):
 
 
 def test_shipped_files_verify_and_belong_together():
-    """The shipped checkpoint, its ONNX export and the decoder all name the same checkpoint."""
+    """The shipped checkpoint, its ONNX exports and the decoder all name the same checkpoint."""
     import onnx
 
     paths = reference.verify()
-    assert set(paths) == {'monet_ref.pt', 'monet_ref.onnx', 'decoder.json'}
+    assert set(paths) == {'monet_ref.pt', 'monet_ref.onnx', 'monet_ref.int8.onnx', 'decoder.json'}
     ckpt_sha = file_sha256(paths['monet_ref.pt'])
     decoder = json.loads(paths['decoder.json'].read_text())
     assert decoder['checkpoint']['sha256'] == ckpt_sha
-    meta = {p.key: p.value for p in onnx.load(str(paths['monet_ref.onnx'])).metadata_props}
-    assert meta['checkpoint_sha256'] == ckpt_sha
+    for name in ('monet_ref.onnx', 'monet_ref.int8.onnx'):
+        meta = {p.key: p.value for p in onnx.load(str(paths[name])).metadata_props}
+        assert meta['checkpoint_sha256'] == ckpt_sha
+    # The int8 file was quantised from the shipped fp32 export (reference/README.md).
+    assert json.loads(meta['quantization'])['source_sha256'] == file_sha256(
+        paths['monet_ref.onnx'])

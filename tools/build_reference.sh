@@ -238,6 +238,9 @@ ckpt['source_checkpoint_sha256'] = file_sha256(sys.argv[1])
 save_checkpoint(ckpt, sys.argv[2])
 PY
     $BIN/monet-ros export-onnx "$OUT/monet_ref.pt" --out "$OUT/monet_ref.onnx"
+    # The int8 export beside it, so the node's backend auto has both to time (docs/performance.md,
+    # "The backend auto picks"); it records the same checkpoint SHA-256.
+    $BIN/monet-ros export-onnx "$OUT/monet_ref.onnx" --int8 --calibration sim
     # shellcheck disable=SC2086
     dataset "$W/ds_stage4" $CA_BAGS $D1 $D2
     $BIN/monet-ros extract-features "$OUT/monet_ref.pt" --data "$W/ds_stage4" --split val \
@@ -246,7 +249,8 @@ PY
         --checkpoint "$OUT/monet_ref.pt" --out "$OUT/decoder.json" --seed 0
     cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/metrics.csv" "$OUT/metrics.csv"
     cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/config.yaml" "$OUT/train_config.yaml"
-    (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx decoder.json > SHA256SUMS)
+    (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx monet_ref.int8.onnx decoder.json \
+        > SHA256SUMS)
     cat "$OUT/SHA256SUMS"
     mark_done ship "$t0" "$OUT/monet_ref.pt" "$LAST"
     rm -rf "$W/ds_stage4"

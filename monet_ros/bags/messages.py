@@ -14,6 +14,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import get_typestore, Stores
 
 IMAGE = 'sensor_msgs/msg/Image'
+COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
 LASER_SCAN = 'sensor_msgs/msg/LaserScan'
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 TWIST_STAMPED = 'geometry_msgs/msg/TwistStamped'
@@ -102,6 +103,17 @@ def numpy_to_image(pixels, *, stamp_ns, frame_id, encoding=None, types=None):
         header=header(stamp_ns, frame_id, types=t), height=height, width=width,
         encoding=encoding, is_bigendian=0, step=width * _CHANNELS[encoding],
         data=t.uint8_array(pixels.reshape(-1)))  # (H, W[, 3]) -> (H * W * C,)
+
+
+def compressed_image(data, *, fmt, stamp_ns, frame_id, types=None):
+    """Build a sensor_msgs/CompressedImage of encoded ``data`` (bytes) and its ``format`` text.
+
+    ``fmt`` as image_transport's compressed plugin writes it, e.g. 'rgb8; jpeg compressed
+    bgr8' (sensors/camera_input.py ``decode_compressed`` reads it back).
+    """
+    t = _types(types)
+    return t[COMPRESSED_IMAGE](header=header(stamp_ns, frame_id, types=t), format=str(fmt),
+                               data=t.uint8_array(np.frombuffer(bytes(data), dtype=np.uint8)))
 
 
 def image_to_numpy(msg, *, encoding=None, height=None, width=None):

@@ -40,7 +40,9 @@ sections, as a list; another section adds one entry to ``SECTIONS``.
 Where each part lives: ``harness`` (timing, summaries, machine and versions), ``settings``,
 ``model``, ``per_frame`` (camera, localisation, topology_map, interpreter), ``replay``,
 ``stack``, ``report`` (the table) and ``cli`` (SECTIONS, ``benchmark``, the command line). The
-names below are re-exported from those modules.
+names below are re-exported from those modules. ``results`` names the files ``--results`` keeps
+under the committed ``bench_results/``, and ``tables`` (``monet-ros bench-tables``) builds the
+docs' speed tables from them.
 """
 from monet_ros.bench.cli import add_arguments, benchmark, run, SECTIONS
 from monet_ros.bench.harness import (CAMERA_PERIOD_MS, DEFAULT_OUT, INT8_TARGET_SPEEDUP,

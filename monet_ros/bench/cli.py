@@ -5,6 +5,7 @@ import inspect
 import json
 import os
 import pathlib
+import shlex
 import sys
 import time
 
@@ -15,8 +16,11 @@ from monet_ros.bench.per_frame import (camera_section, interpreter_section, loca
                                        topology_map_section)
 from monet_ros.bench.replay import replay_section
 from monet_ros.bench.report import format_table
+from monet_ros.bench.results import (cpu_flags, git_commit, result_path, run_name,
+                                     write_new)
 from monet_ros.bench.settings import BenchSettings
-from monet_ros.bench.stack import STACK_CAMERAS, STACK_NODE_SETS, stack_section, STACK_VARIANTS
+from monet_ros.bench.stack import (STACK_CAMERAS, STACK_FORMS, STACK_NODE_SETS, stack_section,
+                                   STACK_VARIANTS)
 
 
 SECTIONS = (
@@ -100,17 +104,31 @@ def add_arguments(parser):
     parser.add_argument('--stack-variants', nargs='+', metavar='NAME',
                         help='stack: only these variants '
                              f'({", ".join(v.key for v in STACK_VARIANTS)})')
+    parser.add_argument('--stack-forms', nargs='+', metavar='FORM',
+                        help='stack: camera forms the camera node publishes '
+                             f'({", ".join(f.key for f in STACK_FORMS)}; default the training '
+                             'camera, mono8_640x480)')
     parser.add_argument('--stack-nodes', choices=STACK_NODE_SETS, default='minimal',
                         help='stack: minimal (sim, topology_map, monet, serial_bridge; the sim '
                              'publishes the true pose) or full (as up sim: pose and '
                              'interpreter too); default minimal')
-    parser.add_argument('--out', default=DEFAULT_OUT, metavar='FILE.json',
-                        help=f'JSON results (default {DEFAULT_OUT})')
+    parser.add_argument('--out', metavar='FILE.json',
+                        help=f'JSON results (default {DEFAULT_OUT}, or none with --results)')
+    parser.add_argument('--results', metavar='DIR',
+                        help='also keep the JSON on file: DIR/<CPU model>_<date>/<name>.json, '
+                             'never overwriting (a second run gets -2, -3, ...); make bench '
+                             'passes bench_results (bench/results.py)')
+    parser.add_argument('--name', metavar='NAME',
+                        help='the result file name under --results (default: the sections '
+                             'joined by +, or bench for all)')
+    parser.add_argument('--note', metavar='TEXT',
+                        help='a note kept in the result (e.g. the machine was shared)')
 
 
 def run(args):
     """Run the benchmark, print the table, write the JSON; 0, or 2 on bad settings."""
     try:
+        stem = run_name(tuple(args.sections or ()), getattr(args, 'name', None))
         settings = BenchSettings(repeats=args.repeats, frames=args.frames, block=args.block,
                                  threads=args.threads,
                                  model=args.model, calibration=args.calibration,
@@ -122,15 +140,30 @@ def run(args):
                                  stack_camera=args.stack_camera,
                                  stack_rate_hz=args.stack_rate,
                                  stack_variants=tuple(args.stack_variants or ()),
+                                 stack_forms=tuple(args.stack_forms or ()),
                                  stack_nodes=args.stack_nodes)
         result = benchmark(settings, log=lambda text: print(text, file=sys.stderr, flush=True))
     except (ValueError, RuntimeError, OSError) as exc:
         # ShardError, QuantizeError, PolicyError, ReferenceError: one line naming the problem.
         print(f'monet-ros bench: {exc}', file=sys.stderr)
         return 2
+    argv = getattr(args, '_argv', None)
+    result['run'] = {
+        'command': shlex.join(['monet-ros', *argv] if argv is not None else sys.argv),
+        'git_commit': git_commit(), 'name': stem, 'note': getattr(args, 'note', None)}
+    result['machine']['cpu_flags'] = cpu_flags(result['machine'].get('isa'))
     print(format_table(result))
-    out = pathlib.Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
-    print(f'wrote {out}')
+    results = getattr(args, 'results', None)
+    if args.out or not results:
+        out = pathlib.Path(args.out or DEFAULT_OUT)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2) + '\n', encoding='utf-8')
+        print(f'wrote {out}')
+    if results:
+        try:
+            kept = write_new(result_path(results, result, stem), result)
+        except OSError as exc:
+            print(f'monet-ros bench: {exc}', file=sys.stderr)
+            return 2
+        print(f'wrote {kept}')
     return 0

@@ -1,7 +1,8 @@
 """The model section: the network per frame beside its baseline and the compute floor.
 
 Eager torch (baseline), ONNX Runtime fp32, fp32 with I/O binding, int8, and the
-preprocessing; FLOPs per frame over the GEMM rates measured here.
+preprocessing; FLOPs per frame over the GEMM rates measured here; and what backend ``auto``
+picks (``model.backend_choice``) with each candidate's figures.
 """
 import pathlib
 import tempfile
@@ -52,6 +53,20 @@ def _model_files(settings, tmp):
     return ckpt, out, 'exported here from the checkpoint'
 
 
+def _auto_choice(settings, fp32_path, int8_path, threads):
+    """Return backend auto's choice record, measured now.
+
+    For the shipped model: its folder, as the monet node sees it, and the machine's cache is
+    updated. For another checkpoint: this run's fp32 and int8 files, not cached.
+    """
+    from monet_ros import reference
+    from monet_ros.model import backend_choice
+    if settings.model == 'reference':
+        reference.verify()
+        return backend_choice.choose(reference.HERE, num_threads=threads, refresh=True)
+    return backend_choice.choose([fp32_path, int8_path], num_threads=threads, use_cache=False)
+
+
 def model_section(settings):
     """Time the network per frame on each backend, beside eager torch and the compute floor."""
     from monet_ros.model.inference import Policy
@@ -85,6 +100,7 @@ def model_section(settings):
             'onnx_fp32_io_binding': network(bound), 'onnx_int8': network(int8),
             'preprocess': lambda i: fp32.prepare(*raw[i % len(raw)]),
         }, settings)
+        auto = _auto_choice(settings, fp32_path, int8_path, threads)
     from monet_ros.model.checkpoint import load_model
     flops, conv_flops = model_flops(load_model(ckpt)[0], cfg)
     rates = gemm_rates(threads)
@@ -126,4 +142,5 @@ def model_section(settings):
                  'action_error_vs_fp32': errors, 'evaluation_source': eval_source,
                  'speedup_vs_onnx_fp32': speedup, 'target_speedup': INT8_TARGET_SPEEDUP,
                  'target_met': bool(speedup >= INT8_TARGET_SPEEDUP)},
+        'auto': auto,
     }

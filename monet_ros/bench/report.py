@@ -76,7 +76,21 @@ def _model_notes(section):
         f'{e["steering"]["max_abs"]:.4f}, throttle mean {e["throttle"]["mean_abs"]:.4f} max '
         f'{e["throttle"]["max_abs"]:.4f}',
         f'calibration: {q["quantization"]["calibration_source"]}',
-    ]
+    ] + (_auto_notes(section['auto']) if 'auto' in section else [])
+
+
+def _auto_notes(auto):
+    """Return what backend auto picked and each candidate's figures (model/backend_choice.py)."""
+    lines = [f'backend auto: {auto["chosen"]} ({auto["kind"]}), the fastest p50 within '
+             f'{auto["tolerance"]:g} of fp32; {auto["calls"]} calls each after '
+             f'{auto["warmup"]} warm-up, {auto["threads"]} thread(s), load '
+             f'{_load(auto["loadavg"])}; {auto["cache"]["status"]}']
+    for c in auto['candidates']:
+        figures = (f'p50 {c["p50_ms"]:.3f} ms, p99 {c["p99_ms"]:.3f} ms'
+                   if c['p50_ms'] is not None else 'not timed')
+        error = '' if c['action_error'] is None else f', action error {c["action_error"]:.4f}'
+        lines.append(f'    {c["kind"]} {c["file"]}: {figures}{error}; {c["reason"]}')
+    return lines
 
 
 def _stack_notes(section):
@@ -104,4 +118,7 @@ def _stack_notes(section):
             f'    CPU (cores): {cpu}',
             f'    target: p99 {"met" if t["latency_met"] else "NOT met"}, no drop '
             f'{"met" if t["no_drop_met"] else "NOT met"}']
+    if section.get('verdicts'):
+        lines += ['per run (hops p50/p99 ms; the model p50 timed before and after it):']
+        lines += [f'  {line}' for line in section['verdicts']]
     return lines

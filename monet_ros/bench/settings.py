@@ -2,7 +2,7 @@
 import dataclasses
 
 
-from monet_ros.bench.stack import STACK_CAMERAS, STACK_NODE_SETS, STACK_VARIANTS
+from monet_ros.bench.stack import STACK_CAMERAS, STACK_FORMS, STACK_NODE_SETS, STACK_VARIANTS
 
 
 @dataclasses.dataclass
@@ -25,6 +25,7 @@ class BenchSettings:
     stack_repeats: int = 1            # runs of every variant, in rotating order
     stack_rate_hz: float = 30.0       # the camera's rate (the D435i's 30 Hz)
     stack_variants: tuple = ()        # keys of STACK_VARIANTS (empty: all)
+    stack_forms: tuple = ()           # keys of STACK_FORMS (empty: the training camera)
     stack_nodes: str = 'minimal'      # one of STACK_NODE_SETS
     stack_camera: str = 'node'        # one of STACK_CAMERAS
     stack_world: str = 'env1'
@@ -51,6 +52,10 @@ class BenchSettings:
         unknown = sorted(set(self.stack_variants) - set(known))
         if unknown:
             raise ValueError(f'unknown stack variant(s) {unknown}; variants are {known}')
+        forms = [f.key for f in STACK_FORMS]
+        unknown = sorted(set(self.stack_forms) - set(forms))
+        if unknown:
+            raise ValueError(f'unknown camera form(s) {unknown}; forms are {forms}')
         if self.stack_nodes not in STACK_NODE_SETS:
             raise ValueError(f'--stack-nodes must be one of {STACK_NODE_SETS}, '
                              f'got {self.stack_nodes!r}')

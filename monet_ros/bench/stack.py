@@ -55,6 +55,48 @@ STACK_CAMERAS = ('node', 'sim')
 # `monet-ros up sim` runs (monet_ros/bringup/stack.py MODES), pose and interpreter included.
 STACK_NODE_SETS = ('minimal', 'full')
 STACK_FRAMES = 30                # distinct frames the camera node plays, in a loop
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraForm:
+    """A camera stream as the car has it: the frames the camera node plays, and how they go.
+
+    The frames are the sim's renders at the stream's size and field of view (sensors/
+    camera_input.py D435I_HFOV_DEG), made before the run; the camera node publishes them in
+    ``camera`` parameters' form, and the monet node converts each to its input (``monet``).
+    """
+
+    key: str
+    label: str
+    width: int
+    height: int
+    hfov_deg: float
+    camera: dict = dataclasses.field(default_factory=dict)   # camera node parameters
+    monet: dict = dataclasses.field(default_factory=dict)    # monet node parameters
+
+    @property
+    def frame_bytes(self):
+        """Bytes of one raw frame on the wire (0 for JPEG: it fits any transport)."""
+        if self.camera.get('transport') == 'compressed':
+            return 0
+        return self.width * self.height * (3 if self.camera.get('encoding') == 'rgb8' else 1)
+
+
+# The training camera (the sim's own 640x480, passed through) and the D435i's streams as
+# realsense-ros publishes them: infra1 mono8, colour rgb8, and colour through image_transport's
+# compressed plugin (JPEG at its default quality 95, format 'rgb8; jpeg compressed bgr8').
+STACK_FORMS = (
+    CameraForm('mono8_640x480', 'mono8 640x480 (the training camera)', 640, 480, 87.0),
+    CameraForm('mono8_848x480', 'mono8 848x480 (D435i infra1, 87 deg)', 848, 480, 87.0,
+               camera={'encoding': 'mono8'}),
+    CameraForm('rgb8_1280x720', 'rgb8 1280x720 (D435i colour, 69 deg)', 1280, 720, 69.0,
+               camera={'encoding': 'rgb8'}),
+    CameraForm('jpeg_1280x720', 'jpeg 1280x720 (D435i colour, image_transport compressed)',
+               1280, 720, 69.0,
+               camera={'encoding': 'rgb8', 'transport': 'compressed', 'jpeg_quality': 95},
+               monet={'image_transport': 'compressed'}),
+)
+DEFAULT_FORM = 'mono8_640x480'
 # monet_ros/nodes/runner.py reads the executor from this variable (EXECUTOR_ENV there).
 EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
 DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
@@ -80,20 +122,28 @@ class StackVariant:
     executor: typing.Optional[str] = 'single'        # 'single' or 'events'
     send_on_command: typing.Optional[bool] = False   # the bridge writes a new command at once
     io_binding: typing.Optional[bool] = False        # ONNX Runtime on bound buffers
-    dds: str = 'builtin'                             # 'builtin' or a key of DDS_PROFILES
+    # 'builtin', a key of DDS_PROFILES, or 'auto': what `monet-ros up` picks for the frame
+    # size (bringup/transport.py: shared memory with 4 MiB segments for frames over 512 KiB)
+    dds: str = 'builtin'
+    direct_crop: typing.Optional[bool] = False       # the camera rule straight to the crop
+    flight_recorder: bool = False                    # the flight recorder runs beside the stack
 
     def params(self):
         """Return {node: {parameter: value}} this variant sets."""
         out = {}
         if self.send_on_command is not None:
             out['serial_bridge'] = {'send_on_command': self.send_on_command}
-        if self.io_binding is not None:
-            out['monet'] = {'io_binding': self.io_binding}
+        monet = {key: value for key, value in (('io_binding', self.io_binding),
+                                               ('direct_crop', self.direct_crop))
+                 if value is not None}
+        if monet:
+            out['monet'] = monet
         return out
 
     def env(self, config):
         """Return {variable: value, or None to unset it} this variant sets for every node."""
-        profile = str(config / DDS_PROFILES[self.dds]) if self.dds != 'builtin' else None
+        profile = (str(config / DDS_PROFILES[self.dds]) if self.dds in DDS_PROFILES
+                   else None)
         return {EXECUTOR_ENV: self.executor, DDS_PROFILE_ENV: profile}
 
 
@@ -110,8 +160,22 @@ STACK_VARIANTS = (
                  dds='shm'),
     StackVariant('udp', 'Fast DDS UDP on loopback only (config/fastdds_udp_loopback.xml)',
                  dds='udp'),
-    StackVariant('shipped', 'as shipped (node defaults)', executor=None, send_on_command=None,
-                 io_binding=None),
+    StackVariant('direct_crop', "camera rule straight to the model's crop (issue 24)",
+                 direct_crop=True),
+    StackVariant('two_step_view', 'as shipped but the two-step camera view (before issue 24)',
+                 executor=None, send_on_command=None, io_binding=None, direct_crop=False,
+                 dds='auto'),
+    StackVariant('shipped', 'as shipped (node defaults, the transport `up` picks)',
+                 executor=None, send_on_command=None, io_binding=None, direct_crop=None,
+                 dds='auto'),
+    StackVariant('shipped_shm', 'as shipped, Fast DDS shared memory with 4 MiB segments (an '
+                                'rgb8 1280x720 frame is 2.7 MB)', executor=None,
+                 send_on_command=None, io_binding=None, direct_crop=None, dds='shm'),
+    # Issue 25: what keeping the stack's topics in memory costs the control path (beside
+    # 'shipped'; docs/flight_recorder.md).
+    StackVariant('flight_recorder', 'as shipped, with the flight recorder keeping every stack '
+                                    'topic in memory', executor=None, send_on_command=None,
+                 io_binding=None, direct_crop=None, flight_recorder=True, dds='auto'),
 )
 
 
@@ -326,24 +390,43 @@ def stack_environment(variant, config, domain_id=None):
     return env
 
 
-def _camera_frames(settings, folder):
-    """Write STACK_FRAMES sim frames as PNG files for the camera node; return the folder."""
+def _camera_frames(settings, folder, form=None):
+    """Write STACK_FRAMES sim frames as PNG files for the camera node; return the folder.
+
+    With a ``form`` other than the training camera, each pose is rendered at the form's size
+    and field of view (the sim camera, principal point at the centre).
+    """
     import cv2
 
+    from monet_ros.sim.camera import Camera, CameraConfig
     from monet_ros.sim.realtime import RealtimeCar
     from monet_ros.sim.world import load_world
     world = load_world(settings.stack_world, seed=settings.seed)
     car = RealtimeCar(world, start_pose=world.spawn_pose('start'), seed=settings.seed)
+    camera = None
+    if form is not None and form.key != DEFAULT_FORM:
+        camera = Camera(world, CameraConfig(width=form.width, height=form.height,
+                                            hfov_deg=form.hfov_deg,
+                                            horizon_row=form.height / 2))
     folder.mkdir(parents=True, exist_ok=True)
     for k in range(STACK_FRAMES):
         for _ in range(4):
             car.step(0.2 * math.sin(k / 5.0), 0.3)
-        if not cv2.imwrite(str(folder / f'frame_{k:03d}.png'), car.render(car.pose)):
+        pixels = car.render(car.pose) if camera is None else camera.render(car.pose)
+        if not cv2.imwrite(str(folder / f'frame_{k:03d}.png'), pixels):
             raise OSError(f'cannot write {folder / f"frame_{k:03d}.png"}')
     return folder
 
 
-def run_stack(variant, settings, folder, *, log=None):
+def form_by_key(key):
+    """Return the CameraForm of ``key`` (a KeyError names the known ones)."""
+    for form in STACK_FORMS:
+        if form.key == key:
+            return form
+    raise KeyError(f'camera form {key!r}: one of {", ".join(f.key for f in STACK_FORMS)}')
+
+
+def run_stack(variant, settings, folder, *, log=None, form=None):
     """Run the stack once in ``variant`` for ``settings.stack_duration`` s; return the segment.
 
     The nodes start with their traces in ``folder``; the window opens ``stack_settle_s`` after
@@ -354,9 +437,13 @@ def run_stack(variant, settings, folder, *, log=None):
     """
     from monet_ros.bringup.specs import node_plans
     log = log or (lambda text: None)
+    form = form_by_key(DEFAULT_FORM) if form is None else form
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     config = bringup.config_dir()
+    if form.key != DEFAULT_FORM and settings.stack_camera != 'node':
+        raise ValueError(f'camera form {form.key} needs --stack-camera node (the sim renders '
+                         'the training camera only)')
     names = stack_node_names(settings.stack_nodes, settings.stack_camera)
     camera = 'camera' if settings.stack_camera == 'node' else 'sim'
     trace = {'camera': folder / f'{camera}.trace', 'monet': folder / 'monet.trace',
@@ -367,15 +454,15 @@ def run_stack(variant, settings, folder, *, log=None):
     params = {
         'sim': {'world': settings.stack_world, 'seed': settings.seed,
                 'publish_localization': 'pose' not in names},
-        'monet': {'trace_file': str(trace['monet'])},
+        'monet': {'trace_file': str(trace['monet']), **form.monet},
         'serial_bridge': {'trace_file': str(trace['serial_bridge'])},
     }
     if camera == 'camera':
         params['sim']['publish_camera'] = False
-        params['camera'] = {'source': str(_camera_frames(settings, folder / 'frames')),
+        params['camera'] = {'source': str(_camera_frames(settings, folder / 'frames', form)),
                             'kind': 'folder', 'loop': True,
                             'rate_hz': settings.stack_rate_hz,
-                            'trace_file': str(trace['camera'])}
+                            'trace_file': str(trace['camera']), **form.camera}
     else:
         params['sim'].update({'camera_rate_hz': settings.stack_rate_hz,
                               'trace_file': str(trace['camera'])})
@@ -389,8 +476,17 @@ def run_stack(variant, settings, folder, *, log=None):
     if tuple(plan.name for plan in plans) != names:
         raise RuntimeError(f'bench: the stack description plans {[p.name for p in plans]} '
                            f'for {names}')
+    if variant.flight_recorder:     # started last, as `up --flight-recorder`; not timed itself
+        plans += node_plans('sim', params={'flight_recorder': {
+            'output_dir': str(folder / 'snapshots')}}, nodes=(), flight_recorder=True)
     env = stack_environment(variant, config)
-    log(f'bench: stack {variant.key}: {", ".join(names)} on ROS_DOMAIN_ID='
+    if variant.dds == 'auto':
+        from monet_ros.bringup.transport import large_frame_transport
+        extra, note = large_frame_transport(form.frame_bytes, config, env)
+        env.update(extra)
+        if note:
+            log(f'bench: {note}')
+    log(f'bench: stack {variant.key}, {form.key}: {", ".join(names)} on ROS_DOMAIN_ID='
         f'{env["ROS_DOMAIN_ID"]}')
     with _Stack(plans, env, folder) as stack:
         def check(when):
@@ -478,8 +574,8 @@ def _image_copy_rows(settings):
                 ratios={'image_copy': ratio(runs['copy'], runs['view'])})]
 
 
-def _model_p50_ms(settings):
-    """Return the shipped ONNX fp32 model's p50 per frame here, now (the target's base)."""
+def _model_timer(settings):
+    """Return a function that times the shipped ONNX fp32 model's p50 per frame, now."""
     from monet_ros import reference
     from monet_ros.model.inference import Policy
     from monet_ros.training.cli_export import sim_frames
@@ -487,9 +583,12 @@ def _model_p50_ms(settings):
                          num_threads=settings.threads)
     prepared = [policy.prepare(f, m) for f, m in sim_frames(4, worlds=('heldout',),
                                                             seed=settings.seed)]
-    runs = interleaved({'fp32': lambda i: policy.run_prepared(*prepared[i % len(prepared)])},
-                       settings)
-    return summarise(runs['fp32'])['p50_ms']
+
+    def p50_ms():
+        runs = interleaved({'fp32': lambda i: policy.run_prepared(
+            *prepared[i % len(prepared)])}, settings)
+        return summarise(runs['fp32'])['p50_ms']
+    return p50_ms
 
 
 def _end_to_end(figures):
@@ -515,39 +614,66 @@ def _baseline_ratio(base, figures):
     return {'median': b['p50_ms'] / r['p50_ms'], 'spread': spread}
 
 
+def run_key(variant_key, form_key):
+    """Return the key of a (variant, camera form) run: the variant's for the training camera."""
+    return variant_key if form_key == DEFAULT_FORM else f'{variant_key}.{form_key}'
+
+
 def stack_section(settings, *, log=None):
-    """Run the stack over DDS in each variant: hop latencies, drops, CPU, levers by baseline."""
+    """Run the stack over DDS in each variant and camera form: hop latencies, drops, CPU.
+
+    Each run's target (issues 11 and 24: end-to-end p99 <= model p50 + 5 ms, no drop) takes the
+    model p50 timed in this process right before and right after that run (their mean), so a
+    load that changes over the section moves both sides alike.
+    """
     known = {v.key: v for v in STACK_VARIANTS}
     variants = [known[k] for k in (list(settings.stack_variants) or list(known))]
-    model_p50 = _model_p50_ms(settings)
+    forms = [form_by_key(k) for k in (list(settings.stack_forms) or [DEFAULT_FORM])]
+    policy_timer = _model_timer(settings)
+    model_p50 = policy_timer()
     target_ms = model_p50 + STACK_TARGET_MARGIN_MS
-    runs = {v.key: [] for v in variants}
+    pairs = [(v, f) for f in forms for v in variants]
+    runs = {run_key(v.key, f.key): [] for v, f in pairs}
+    around = {key: [] for key in runs}     # the model p50 before and after each run
     with tempfile.TemporaryDirectory(prefix='monet_bench_stack_') as tmp:
+        before = model_p50
         for k in range(settings.stack_repeats):
             # The order rotates per repeat: no variant always runs first, or last.
-            shift = k % len(variants)
-            for variant in variants[shift:] + variants[:shift]:
-                runs[variant.key].append(run_stack(
-                    variant, settings, pathlib.Path(tmp) / f'{variant.key}_{k}', log=log))
-    results = {v.key: variant_figures(v, runs[v.key]) for v in variants}
+            shift = k % len(pairs)
+            for variant, form in pairs[shift:] + pairs[:shift]:
+                key = run_key(variant.key, form.key)
+                runs[key].append(run_stack(
+                    variant, settings, pathlib.Path(tmp) / f'{key}_{k}', log=log, form=form))
+                after = policy_timer()
+                around[key].append([before, after])
+                before = after
+    results = {}
+    for variant, form in pairs:
+        key = run_key(variant.key, form.key)
+        results[key] = variant_figures(variant, runs[key])
+        results[key].update({'variant': variant.key, 'form': form.key, 'form_label': form.label,
+                             'model_p50_ms_around': around[key]})
     rows = []
-    base = results.get('baseline')
     for key, figures in results.items():
+        base = results.get(run_key('baseline', figures['form']))
+        run_model = float(np.mean(figures['model_p50_ms_around']))
+        run_target = run_model + STACK_TARGET_MARGIN_MS
         for r in figures['rows']:
             if r['key'] == 'render' and not r.get('samples'):
                 continue    # the camera node renders nothing
             entry = dict(r, key=f'{key}.{r["key"]}', name=f'{key}: {r["name"]}')
             if r['key'] == 'end_to_end':
-                entry['target_ms'] = target_ms
-                if base is not None and key != 'baseline':
+                entry['target_ms'] = run_target
+                if base is not None and base is not figures:
                     found = _baseline_ratio(base, figures)
                     if found is not None:
                         entry['ratios'] = {'baseline': found}
             rows.append(entry)
         e2e = _end_to_end(figures)
         figures['target'] = {
-            'p99_ms_max': target_ms, 'p99_ms': e2e.get('p99_ms'),
-            'latency_met': bool(e2e.get('samples') and e2e['p99_ms'] <= target_ms),
+            'model_p50_ms': run_model, 'p99_ms_max': run_target, 'p99_ms': e2e.get('p99_ms'),
+            'p50_ms': e2e.get('p50_ms'),
+            'latency_met': bool(e2e.get('samples') and e2e['p99_ms'] <= run_target),
             'no_drop_met': figures['dropped'] == 0 and figures['frames']['published'] > 0}
     rows += _image_copy_rows(settings)
     names = stack_node_names(settings.stack_nodes, settings.stack_camera)
@@ -555,10 +681,31 @@ def stack_section(settings, *, log=None):
               else 'sim camera')
     return {
         'title': f'stack over DDS on loopback: {camera} at {settings.stack_rate_hz:g} Hz, '
-                 f'{settings.stack_repeats} x {settings.stack_duration:g} s per variant '
-                 f'({", ".join(names)})',
+                 f'{settings.stack_repeats} x {settings.stack_duration:g} s per variant and '
+                 f'camera form ({", ".join(names)}; forms {", ".join(f.key for f in forms)})',
         'rows': rows, 'variants': results, 'model_p50_ms': model_p50,
+        'verdicts': verdicts(results),
         'target': {'p99_ms_max': target_ms, 'rule': 'end-to-end p99 <= model p50 (ONNX fp32, '
-                   f'measured here) + {STACK_TARGET_MARGIN_MS:g} ms, and no published frame '
-                   'dropped'},
+                   f'timed here before and after each run) + {STACK_TARGET_MARGIN_MS:g} ms, '
+                   'and no published frame dropped'},
     }
+
+
+def verdicts(results):
+    """One line per run: form, variant, frames, drops, end to end, model p50, the verdict."""
+    lines = []
+    for key, fig in results.items():
+        t, f = fig['target'], fig['frames']
+        hops = {r['key']: r for r in fig['rows'] if r.get('samples')}
+        hop_text = ', '.join(f'{k} {hops[k]["p50_ms"]:.2f}/{hops[k]["p99_ms"]:.2f}'
+                             for k in ('camera_to_monet', 'monet_to_command',
+                                       'command_to_serial') if k in hops)
+        e2e = ('no samples' if t['p99_ms'] is None
+               else f'e2e p50/p99 {t["p50_ms"]:.2f}/{t["p99_ms"]:.2f} ms')
+        met = t['latency_met'] and t['no_drop_met']
+        lines.append(
+            f'{key}: due {f["due"]}, published {f["published"]}, written {f["written"]}, '
+            f'dropped {fig["dropped"]}; {hop_text}; {e2e} against model p50 '
+            f'{t["model_p50_ms"]:.2f} + {STACK_TARGET_MARGIN_MS:g} = {t["p99_ms_max"]:.2f} ms: '
+            f'{"MET" if met else "NOT MET"}')
+    return lines

@@ -398,12 +398,15 @@ class Policy:
     hash of the checkpoint it came from (the file itself for .pt, the export's record for
     .onnx and for an engine's .onnx, None if the export has none): the decoder is bound to that
     one. ``quantization`` is the int8 file's record (``model.quantize``), None for fp32.
+    ``choice`` is the record of ``model.backend_choice`` when backend 'auto' chose this file
+    from a folder, else None.
     """
 
     def __init__(self, *, runner, model_cfg, path, backend, sha256, checkpoint_sha256=None,
-                 quantization=None):
+                 quantization=None, choice=None):
         self._runner = runner
         self.quantization = quantization
+        self.choice = choice
         self.model_cfg = model_cfg
         self.path = pathlib.Path(path)
         self.backend = backend
@@ -422,8 +425,16 @@ class Policy:
         CPU threads (0 leaves the library's default; TensorRT runs on the GPU and ignores it).
         ``io_binding`` runs ONNX Runtime on preallocated, bound input and output buffers (the
         other backends ignore it; TensorRT keeps its device buffers anyway).
+
+        ``path`` may be a folder of exports of one model. With ``expected_sha256`` the file of
+        that hash is loaded; with an explicit backend its one file (torch: the .pt, onnx: the
+        fp32 .onnx, tensorrt: the engine); with 'auto' the export ``model.backend_choice``
+        measures fastest here, its record in ``choice``.
         """
         path = pathlib.Path(path)
+        if path.is_dir():
+            return cls._load_folder(path, expected_sha256=expected_sha256, backend=backend,
+                                    num_threads=num_threads, io_binding=io_binding)
         backend = _resolve_backend(path, backend)
         trt = _import_tensorrt(path) if backend == 'tensorrt' else None
         if not path.is_file():
@@ -445,6 +456,23 @@ class Policy:
             runner, cfg, source_sha, quantization = _load_tensorrt(path, trt)
         return cls(runner=runner, model_cfg=cfg, path=path, backend=backend, sha256=sha,
                    checkpoint_sha256=source_sha, quantization=quantization)
+
+    @classmethod
+    def _load_folder(cls, folder, *, expected_sha256, backend, num_threads, io_binding):
+        from monet_ros.model import backend_choice
+        if backend not in BACKENDS:
+            raise PolicyError(f'{folder}: backend must be one of {BACKENDS}, got {backend!r}')
+        options = {'num_threads': num_threads, 'io_binding': io_binding}
+        if expected_sha256:
+            path = backend_choice.file_with_sha256(folder, expected_sha256)
+            return cls.load(path, expected_sha256=expected_sha256, backend=backend, **options)
+        if backend != 'auto':
+            path = backend_choice.file_for_backend(folder, backend)
+            return cls.load(path, backend=backend, **options)
+        record = backend_choice.choose(folder, **options)
+        policy = cls.load(folder / record['chosen'], backend=record['backend'], **options)
+        policy.choice = record
+        return policy
 
     @property
     def image_size(self):

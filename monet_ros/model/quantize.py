@@ -51,6 +51,9 @@ QUANTISED_OPS = ('Conv', 'Relu', 'MaxPool')
 SPACE_TO_DEPTH_MAX_CHANNELS = 4
 # Frames per calibration batch (the graph's batch axis is dynamic).
 CALIBRATION_BATCH = 8
+# Largest steering or throttle difference from fp32 an int8 file may show on any evaluation
+# frame (export-onnx --max-action-error; the backend choice keeps an export to it too).
+MAX_ACTION_ERROR = 0.1
 # Slack on the input ranges: preprocessed images are in [-1, 1], maps in [0, 1].
 _RANGE_SLACK = 1e-3
 

@@ -4,13 +4,20 @@ Capture runs in its own thread (monet_ros/sensors/capture.py); a timer publishes
 at ``rate_hz``. Live frames are stamped when captured, file frames when published. With
 ``trace_file`` each publication is recorded (nodes/trace.py: the camera end of monet-ros bench's
 per-hop latencies, on the car).
+
+``encoding`` rgb8 publishes the grey frame as rgb8 (three equal channels), and ``transport``
+'compressed' publishes sensor_msgs/CompressedImage JPEG on camera/image_raw/compressed with
+image_transport's format text ('<encoding>; jpeg compressed bgr8'): the forms a D435i's
+realsense-ros stream takes, for monet-ros bench (docs/performance.md "Three camera forms").
+A looping image folder's message of each frame is built once and only restamped after that.
 """
 from dataclasses import dataclass, field
 import sys
 
+import cv2
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CompressedImage, Image
 
 from monet_ros import topics
 from monet_ros.nodes import conversions as conv
@@ -19,10 +26,15 @@ from monet_ros.nodes.diagnostics import Diagnostics
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.nodes.trace import Trace
-from monet_ros.sensors.capture import CaptureConfig, CaptureError, Grabber, open_source
+from monet_ros.sensors.capture import (CaptureConfig, CaptureError, FolderSource, Grabber,
+                                       open_source)
 
 NODE_NAME = 'camera'
 TOPIC = topics.CAMERA
+COMPRESSED_TOPIC = topics.CAMERA_COMPRESSED
+ENCODINGS = ('mono8', 'rgb8')
+TRANSPORTS = ('raw', 'compressed')
+MAX_BUILT = 512      # messages kept for a looping folder's frames
 
 
 @dataclass
@@ -36,6 +48,13 @@ class CameraParams:
         'Files: hold the first frame until a subscriber is matched (none is published unseen)'))
     trace_file: str = field(default='', metadata=param(
         'Append each published frame (stamp, time) to this file (monet-ros bench; empty: off)'))
+    encoding: str = field(default='mono8', metadata=param(
+        "Image encoding published: 'mono8', or 'rgb8' (the grey frame in three channels)"))
+    transport: str = field(default='raw', metadata=param(
+        "'raw' (sensor_msgs/Image on camera/image_raw) or 'compressed' (sensor_msgs/"
+        'CompressedImage JPEG on camera/image_raw/compressed, as image_transport names it)'))
+    jpeg_quality: int = field(default=95, metadata=param(
+        "JPEG quality with transport 'compressed'", range=(1, 100)))
 
 
 PARAMS = (CameraParams, CaptureConfig)
@@ -56,9 +75,20 @@ class CameraNode(Node):
         except StartupError:
             self._source.close()
             raise
+        if p.encoding not in ENCODINGS or p.transport not in TRANSPORTS:
+            self._source.close()
+            raise StartupError(f'camera: encoding {p.encoding!r} / transport {p.transport!r}: '
+                               f'choose one of {", ".join(ENCODINGS)} / '
+                               f'{", ".join(TRANSPORTS)}')
         self._diag = Diagnostics(self)
         self._diag.set('source', self._source.describe())
-        self._pub = self.create_publisher(Image, TOPIC, qos.SENSOR)
+        if p.transport == 'compressed':
+            self._pub = self.create_publisher(CompressedImage, COMPRESSED_TOPIC, qos.SENSOR)
+        else:
+            self._pub = self.create_publisher(Image, TOPIC, qos.SENSOR)
+        # A looping folder returns the same arrays every pass: each one's message, built once.
+        self._built = {} if isinstance(self._source, FolderSource) and self._source.cfg.loop \
+            else None
         self._grabber = Grabber(self._source, clock=self._now_ns).start()
         self._errors_seen = 0
         self._finished_reported = False
@@ -91,11 +121,34 @@ class CameraNode(Node):
             return
         # A file frame "happens" when it is shown; a live frame when the sensor delivered it.
         stamp_ns = frame.stamp_ns if self._source.live else self._now_ns()
-        msg = conv.numpy_to_image(frame.pixels, stamp_ns=stamp_ns, frame_id=self.params.frame_id)
+        msg = self._message(frame.pixels, stamp_ns)
         if self._trace is not None:
             self._trace.event('publish', stamp_ns)
         self._pub.publish(msg)
         self._diag.count('frames')
+
+    def _message(self, pixels, stamp_ns):
+        built = self._built.get(id(pixels)) if self._built is not None else None
+        if built is not None and built[0] is pixels:
+            msg = built[1]
+            msg.header.stamp = conv.ns_to_stamp(stamp_ns)
+            return msg
+        p = self.params
+        if p.transport == 'compressed':
+            bgr = cv2.cvtColor(pixels, cv2.COLOR_GRAY2BGR)
+            ok, data = cv2.imencode('.jpg', bgr, [cv2.IMWRITE_JPEG_QUALITY, p.jpeg_quality])
+            if not ok:
+                raise RuntimeError('camera: JPEG encoding failed')
+            msg = conv.compressed_image(data.tobytes(), fmt=f'{p.encoding}; jpeg compressed bgr8',
+                                        stamp_ns=stamp_ns, frame_id=p.frame_id)
+        elif p.encoding == 'rgb8':
+            msg = conv.numpy_to_image(cv2.cvtColor(pixels, cv2.COLOR_GRAY2RGB),
+                                      stamp_ns=stamp_ns, frame_id=p.frame_id)
+        else:
+            msg = conv.numpy_to_image(pixels, stamp_ns=stamp_ns, frame_id=p.frame_id)
+        if self._built is not None and len(self._built) < MAX_BUILT:
+            self._built[id(pixels)] = (pixels, msg)   # the array kept: its id stays its own
+        return msg
 
     def destroy_node(self):
         """Stop the capture thread (it closes the device or file), then the node."""

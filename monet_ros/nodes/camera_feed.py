@@ -3,7 +3,8 @@
 ``CameraFeed`` subscribes ``camera/image_raw`` (sensor_msgs/Image) or, with transport
 'compressed', ``camera/image_raw/compressed`` (sensor_msgs/CompressedImage), as image_transport
 names them, plus the stream's sensor_msgs/CameraInfo, and turns a frame into the training
-camera's 640x480 mono8 view by sensors/camera_input.py. The monet node and the interpreter's
+camera's 640x480 mono8 view by sensors/camera_input.py (``training_view``), or straight into the
+model's crop (``model_crop``: the monet node's path). The monet node and the interpreter's
 live view share it, so both see the frame the same way.
 
 The source camera's field of view: ``hfov_deg`` when set, else the latest CameraInfo of the
@@ -112,6 +113,24 @@ class CameraFeed:
         else:
             view = self._camera.from_image(msg.encoding, msg.height, msg.width, msg.step,
                                            msg.data)
+        self._log_view()
+        return view
+
+    def model_crop(self, msg, preprocess):
+        """Return a frame message as the model's (S, S) uint8 crop, resized once.
+
+        The same camera rule as ``training_view`` then the crop (sensors/camera_input.py,
+        ``to_model_crop``), without the 640x480 view in between; ValueError if it cannot be.
+        """
+        if self.transport == 'compressed':
+            crop = self._camera.model_crop_from_compressed(msg.format, msg.data, preprocess)
+        else:
+            crop = self._camera.model_crop_from_image(msg.encoding, msg.height, msg.width,
+                                                      msg.step, msg.data, preprocess)
+        self._log_view()
+        return crop
+
+    def _log_view(self):
         vmap = self._camera.last_view_map
         if vmap not in self._views_logged:
             self._views_logged.add(vmap)
@@ -124,4 +143,3 @@ class CameraFeed:
                     'gives it its trained view')
             else:
                 self._node.get_logger().info(text)
-        return view

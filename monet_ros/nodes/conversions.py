@@ -53,6 +53,12 @@ def numpy_to_image(pixels, *, stamp_ns, frame_id, encoding=None):
                                  encoding=encoding, types=RCLPY)
 
 
+def compressed_image(data, *, fmt, stamp_ns, frame_id):
+    """Build a sensor_msgs/CompressedImage of encoded ``data`` and its image_transport format."""
+    return bagmsg.compressed_image(data, fmt=fmt, stamp_ns=int(stamp_ns), frame_id=frame_id,
+                                   types=RCLPY)
+
+
 def command_to_msg(steering, throttle, *, stamp_ns, frame_id='base_link'):
     """Build a command TwistStamped: angular.z = steering (+ left), linear.x = throttle."""
     return bagmsg.command_to_msg(steering, throttle, stamp_ns=int(stamp_ns), frame_id=frame_id,

@@ -34,6 +34,11 @@ published as another type (a CompressedImage under camera/image_raw), or refused
 frame for 5 s (counted as ``camera_refused_<reason>``, reason rejected, stale or no_map, and
 ``topology_map_refused_rejected``); a frame counts as accepted when it gives a command.
 
+With ``model_path`` reference (or a folder of exports of one model) and ``backend`` auto the
+node runs the export measured fastest on this machine among those whose actions agree with fp32
+(``model/backend_choice.py``, cached per machine); one INFO line gives every candidate's
+figures and /diagnostics ``backend_choice`` the chosen one.
+
 With ``trace_file`` the node records, per camera stamp, the frame's arrival, the command's
 publication and any refusal (nodes/trace.py, for monet-ros bench).
 """
@@ -50,7 +55,9 @@ from std_msgs.msg import Float32MultiArray, String
 from monet_ros import reference, topics
 from monet_ros.handoff import LatestWorker
 from monet_ros.interpret.saliency import saliency_mono8
+from monet_ros.model import backend_choice
 from monet_ros.model.inference import BACKENDS, MapBuffer, Policy, PolicyError
+from monet_ros.navigation.topology_map import to_model_input as map_to_model_input
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes.camera_feed import CameraFeed, DEFAULT_CAMERA_INFO_TOPIC
@@ -62,6 +69,7 @@ from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.nodes.stamps import stamp_dimension
 from monet_ros.nodes.trace import Trace
 from monet_ros.sensors import camera_input
+from monet_ros.sensors.preprocess import to_model_range
 
 MAP_TOPIC = topics.MAP
 COMMAND_TOPIC = topics.COMMAND
@@ -75,12 +83,15 @@ class MonetParams:
     """Parameters of the monet node (read once at start-up)."""
 
     model_path: str = field(default='reference', metadata=param(
-        'Trained policy: a .pt checkpoint, an .onnx export, or "reference" for the shipped '
-        'model (checked against its SHA256SUMS)'))
+        'Trained policy: a .pt checkpoint, an .onnx export, an engine, a folder of exports of '
+        'one model, or "reference" for the shipped folder (checked against its SHA256SUMS)'))
     model_sha256: str = field(default='', metadata=param(
-        'Expected SHA-256 of the model file; a file of another hash is refused (empty: any)'))
+        'Expected SHA-256 of the model file; a file of another hash is refused (empty: any). '
+        'With a folder it names the file of the folder to load'))
     backend: str = field(default='auto', metadata=param(
-        f'Runtime, one of {", ".join(BACKENDS)} (auto: by the file suffix)'))
+        f'Runtime, one of {", ".join(BACKENDS)} (auto: for a file by its suffix; for a folder '
+        'the export measured fastest here among those that agree with fp32, cached per '
+        "machine; an explicit backend loads the folder's file of that kind)"))
     num_threads: int = field(default=1, metadata=param(
         'CPU threads of the runtime (0: the library default). One keeps up (ONNX ~3 ms/frame) '
         'and leaves the other cores to the sensors; more made the worker drop frames in bursts',
@@ -113,9 +124,22 @@ class MonetParams:
     trace_file: str = field(default='', metadata=param(
         "Append each frame's arrival, its command's publication and any refusal to this file "
         '(monet-ros bench; empty: off)'))
+    direct_crop: bool = field(default=True, metadata=param(
+        'Resize the source window under the model crop once, straight to the model input '
+        '(sensors/camera_input.py to_model_crop), instead of to the 640x480 training view and '
+        'then the crop; the same view to within resampling (docs/performance.md)'))
 
 
 PARAMS = MonetParams
+
+
+def _choice_text(choice):
+    """Return the diagnostics value of backend auto's choice (or why there was none)."""
+    if choice is None:
+        return 'none (a file or an explicit backend)'
+    chosen = next(c for c in choice['candidates'] if c['file'] == choice['chosen'])
+    return (f'{chosen["kind"]} {chosen["file"]}, {chosen["p50_ms"]:.2f} ms p50 of '
+            f'{len(choice["candidates"])} candidates ({choice["cache"]["status"]})')
 
 
 # Every key is registered at start-up: the worker thread then only updates existing entries
@@ -146,7 +170,11 @@ class MonetNode(Node):
             raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
                                'an .onnx export)')
         try:
-            p.model_path = reference.resolve(p.model_path, 'monet_ref.onnx')
+            if p.model_path == 'reference':
+                # The shipped folder: backend auto chooses between its exports
+                # (model/backend_choice.py), an explicit backend or model_sha256 names one.
+                reference.verify()
+                p.model_path = str(reference.HERE)
         except reference.ReferenceError as exc:
             self.destroy_node()
             raise StartupError(f'monet: model_path reference: {exc}') from None
@@ -170,7 +198,9 @@ class MonetNode(Node):
         self.diag = Diagnostics(self)
         for key in _COUNTERS:
             self.diag.count(key, 0)
+        choice = self.policy.choice
         for key, value in (('model', str(self.policy.path)), ('backend', self.policy.backend),
+                           ('backend_choice', _choice_text(choice)),
                            ('model_sha256', self.policy.sha256),
                            ('checkpoint_sha256', self.policy.checkpoint_sha256 or
                             'not recorded (announcing the file hash)'),
@@ -207,6 +237,8 @@ class MonetNode(Node):
         # One thread runs the network on the newest frame (drop-oldest, like BufferQueue).
         self._worker = LatestWorker(self._process, name='monet-inference',
                                     on_error=self._on_worker_error).start()
+        if choice is not None:
+            self.get_logger().info(backend_choice.describe(choice))
         self.get_logger().info(f'loaded {self.policy.model_cfg.variant} from '
                                f'{self.policy.path} ({self.policy.backend}, sha256 '
                                f'{self.policy.sha256[:12]})')
@@ -258,7 +290,10 @@ class MonetNode(Node):
     def _process(self, msg):
         stamp_ns = conv.stamp_to_ns(msg.header.stamp)
         try:
-            frame = self._camera.training_view(msg)
+            if self.params.direct_crop:
+                frame = self._camera.model_crop(msg, self.policy.preprocess_cfg)
+            else:
+                frame = self._camera.training_view(msg)
         except ValueError as exc:
             self._refused('rejected', stamp_ns)
             self.diag.count('rejected_frames')
@@ -287,7 +322,12 @@ class MonetNode(Node):
             return
         map_stamp_ns, topology_map = match
         t0 = time.perf_counter()
-        out = self.policy(frame, topology_map)
+        if self.params.direct_crop:
+            # The crop is the model's input already: only the scaling and the map remain.
+            out = self.policy.run_prepared(to_model_range(frame)[None, None],
+                                           map_to_model_input(topology_map)[None])
+        else:
+            out = self.policy(frame, topology_map)
         inference_ms = (time.perf_counter() - t0) * 1e3
         if not conv.command_is_valid(out.steering, out.throttle):
             # Never clipped: a network that outputs NaN or |a| > 1 is broken, not saturated.

@@ -35,6 +35,16 @@ Both D435i streams cover the model's whole crop; the training view's edges outsi
 preprocessing crops away) are repeated edge pixels.
 A frame already of the training camera's size with the training intrinsics is passed through
 untouched (no copy).
+
+**Straight to the model's crop** (``to_model_crop``, ``CameraInput.model_crop_from_image`` /
+``model_crop_from_compressed``: the monet node's path, docs/performance.md "Three camera
+forms"). The training view is only ever cropped (rows 70-310, columns 100-540) and resized to
+the model's input, so the source window under that crop is resized once, straight to the
+model's input, instead of twice (source -> 640x480 view -> crop). A colour frame is turned grey
+only inside that window, and a JPEG is decoded at 1/2, 1/4 or 1/8 of its size (libjpeg's DCT
+scaling) while the window is still at least the model's input in both directions. A source
+that covers less than the whole crop goes the two-step way, so its repeated edges stay as
+they are.
 """
 from dataclasses import dataclass
 import math
@@ -199,12 +209,58 @@ def to_grey(pixels, encoding):
     return cv2.cvtColor(pixels, code)
 
 
+def _compressed_buffer(data):
+    if isinstance(data, np.ndarray):
+        buf = np.asarray(data, dtype=np.uint8).reshape(-1)
+    else:
+        try:
+            buf = np.frombuffer(data, dtype=np.uint8)    # bytes, array.array: no copy
+        except TypeError:
+            buf = np.frombuffer(bytes(data), dtype=np.uint8)
+    if buf.size == 0:
+        raise ValueError('compressed image has no data')
+    return buf
+
+
 def decode_compressed(fmt, data):
     """Return (H, W) uint8 grey from a CompressedImage's ``format`` and ``data`` (jpeg, png).
 
     image_transport writes ``format`` as 'jpeg', 'png', or 'bgr8; jpeg compressed bgr8'; the
     codec is the word before 'compressed' (or the whole text). Depth formats are refused.
     """
+    codec = compressed_codec(fmt)
+    buf = _compressed_buffer(data)
+    grey = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
+    if grey is None:
+        raise ValueError(f'compressed image ({codec}, {buf.size} bytes) could not be decoded')
+    return grey
+
+
+def _jpeg_size(buf):
+    """Return (width, height) from a JPEG's start-of-frame marker, or None."""
+    data = memoryview(buf)
+    n, i = len(data), 2
+    if n < 4 or data[0] != 0xFF or data[1] != 0xD8:
+        return None
+    while i + 9 < n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:      # fill byte
+            i += 1
+            continue
+        length = (data[i + 2] << 8) | data[i + 3]
+        # SOF0-SOF15, without DHT (C4), JPG (C8) and DAC (CC).
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            height = (data[i + 5] << 8) | data[i + 6]
+            width = (data[i + 7] << 8) | data[i + 8]
+            return width, height
+        i += 2 + length
+    return None
+
+
+def compressed_codec(fmt):
+    """Return the codec ('jpeg', 'png') of a CompressedImage ``format``; ValueError if none."""
     text = str(fmt).strip().lower()
     if 'compresseddepth' in text.replace(' ', ''):
         raise ValueError(f'compressed image format {fmt!r} is a depth image, not a camera frame')
@@ -215,14 +271,7 @@ def decode_compressed(fmt, data):
     if codec not in COMPRESSED_FORMATS:
         raise ValueError(f'unsupported compressed image format {fmt!r} (supported: '
                          f'{", ".join(COMPRESSED_FORMATS)})')
-    buf = np.frombuffer(bytes(data), dtype=np.uint8) if not isinstance(data, np.ndarray) else (
-        np.asarray(data, dtype=np.uint8).reshape(-1))
-    if buf.size == 0:
-        raise ValueError('compressed image has no data')
-    grey = cv2.imdecode(buf, cv2.IMREAD_GRAYSCALE)
-    if grey is None:
-        raise ValueError(f'compressed image ({codec}, {buf.size} bytes) could not be decoded')
-    return grey
+    return codec
 
 
 def compressed_kind(fmt):
@@ -314,6 +363,81 @@ def to_training_view(grey, vmap):
     return cv2.copyMakeBorder(fitted, y0, th - y1, x0, tw - x1, cv2.BORDER_REPLICATE)
 
 
+def crop_window(vmap, preprocess=PreprocessConfig()):
+    """Return the source window (u0, u1, v0, v1), source pixels, under the model's crop."""
+    s, t = vmap.source, vmap.target
+    sx, sy = s.fx / t.fx, s.fy / t.fy
+    x0, y0 = preprocess.crop_x, preprocess.crop_y
+    x1, y1 = x0 + preprocess.crop_width, y0 + preprocess.crop_height
+    return (s.cx + (x0 - t.cx) * sx, s.cx + (x1 - t.cx) * sx,
+            s.cy + (y0 - t.cy) * sy, s.cy + (y1 - t.cy) * sy)
+
+
+def _window(vmap, preprocess, scale_x=1.0, scale_y=1.0):
+    u0, u1, v0, v1 = crop_window(vmap, preprocess)
+    return (int(round(u0 * scale_x)), int(round(u1 * scale_x)), int(round(v0 * scale_y)),
+            int(round(v1 * scale_y)))
+
+
+def _direct(vmap):
+    # The one-resize path needs a source that covers the whole crop (else: repeated edges).
+    return not vmap.identity and vmap.coverage >= 0.999
+
+
+def _crop_resize(grey, preprocess):
+    """Return the model's crop of a training view, resized (preprocess_image's steps)."""
+    x, y = preprocess.crop_x, preprocess.crop_y
+    crop = grey[y:y + preprocess.crop_height, x:x + preprocess.crop_width]
+    side = preprocess.output_size
+    return cv2.resize(crop, (side, side), interpolation=cv2.INTER_AREA)
+
+
+def _area_to(grey, side):
+    """Resize ``grey`` to (side, side) by area: halvings first, then one INTER_AREA.
+
+    A halving is OpenCV's fast integer INTER_AREA (a 2x2 mean), taken while both sides stay at
+    least twice ``side``.
+
+    OpenCV's INTER_AREA at a non-integer factor costs by the source's size: a 1216x662 window
+    straight to 224x224 took 6.9 ms here, a halving and then the rest 1.3 ms (AMD EPYC, one
+    thread; docs/performance.md "Three camera forms").
+    """
+    while min(grey.shape[0], grey.shape[1]) >= 2 * side:
+        h, w = grey.shape[0] // 2 * 2, grey.shape[1] // 2 * 2
+        grey = cv2.resize(grey[:h, :w], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
+    return cv2.resize(grey, (side, side), interpolation=cv2.INTER_AREA)
+
+
+def to_model_crop(pixels, encoding, vmap, preprocess=PreprocessConfig()):
+    """Return the (S, S) uint8 model crop of ``image_pixels``' array, resized once.
+
+    The source window under the model's crop is resized straight to the model's input; a
+    colour frame is turned grey only inside it. The training camera itself, and a source that
+    covers less than the whole crop, take the two-step rule (``to_training_view``, then the
+    crop), as ``preprocess_image`` would.
+    """
+    src = vmap.source
+    if pixels.shape[:2] != (src.height, src.width):
+        raise ValueError(f'frame is {pixels.shape[0]}x{pixels.shape[1]} (HxW), the camera '
+                         f'{src.height}x{src.width}')
+    if not _direct(vmap):
+        return _crop_resize(to_training_view(to_grey(pixels, encoding), vmap), preprocess)
+    u0, u1, v0, v1 = _window(vmap, preprocess)
+    if encoding in _WINDOW_FIRST:
+        grey = to_grey(pixels[v0:v1, u0:u1], encoding)   # per-pixel: commutes with the crop
+    else:
+        grey = to_grey(pixels, encoding)[v0:v1, u0:u1]
+    return _area_to(grey, preprocess.output_size)
+
+
+# Encodings whose grey conversion is per pixel (no 4:2:2 pairs, no bayer blocks, no mono16
+# shift to a new array): converted inside the crop window only.
+_WINDOW_FIRST = ('mono8', '8UC1', 'rgb8', 'bgr8', '8UC3', 'rgba8', 'bgra8')
+# libjpeg's DCT scaling (OpenCV IMREAD_REDUCED_GRAYSCALE_n), largest first.
+_JPEG_REDUCED = ((8, cv2.IMREAD_REDUCED_GRAYSCALE_8), (4, cv2.IMREAD_REDUCED_GRAYSCALE_4),
+                 (2, cv2.IMREAD_REDUCED_GRAYSCALE_2))
+
+
 class CameraInput:
     """Frames of one camera stream -> training views, the ViewMap kept per intrinsics.
 
@@ -364,6 +488,40 @@ class CameraInput:
         grey = decode_compressed(fmt, data)
         height, width = grey.shape
         return to_training_view(grey, self._view_map(compressed_kind(fmt), width, height))
+
+    def model_crop_from_image(self, encoding, height, width, step, data,
+                              preprocess=PreprocessConfig()):
+        """Return the (S, S) uint8 model crop of a raw Image's fields (``to_model_crop``)."""
+        pixels = image_pixels(encoding, height, width, step, data)
+        vmap = self._view_map(encoding_kind(encoding), int(width), int(height))
+        return to_model_crop(pixels, encoding, vmap, preprocess)
+
+    def model_crop_from_compressed(self, fmt, data, preprocess=PreprocessConfig()):
+        """Return the (S, S) uint8 model crop of a CompressedImage's fields.
+
+        A JPEG is decoded at the smallest libjpeg scale (1/8, 1/4, 1/2) at which the window
+        under the model's crop is still at least the model's input in both directions.
+        """
+        codec = compressed_codec(fmt)
+        buf = _compressed_buffer(data)
+        size = _jpeg_size(buf) if codec == 'jpeg' else None
+        if size is not None:
+            vmap = self._view_map(compressed_kind(fmt), *size)
+            if _direct(vmap):
+                u0, u1, v0, v1 = crop_window(vmap, preprocess)
+                side = preprocess.output_size
+                for factor, flag in _JPEG_REDUCED:
+                    if min(u1 - u0, v1 - v0) / factor >= side:
+                        grey = cv2.imdecode(buf, flag)
+                        if grey is None:
+                            break
+                        h, w = grey.shape
+                        x0, x1, y0, y1 = _window(vmap, preprocess, w / size[0], h / size[1])
+                        return _area_to(grey[y0:y1, x0:x1], side)
+        grey = decode_compressed(fmt, buf)
+        height, width = grey.shape
+        vmap = self._view_map(compressed_kind(fmt), width, height)
+        return to_model_crop(grey, 'mono8', vmap, preprocess)
 
 
 IMAGE = 'sensor_msgs/msg/Image'

@@ -19,6 +19,8 @@ from monet_ros.configio import field_internal as _internal, field_param as _para
 from monet_ros.handoff import LatestSlot
 
 KINDS = ('auto', 'device', 'video', 'folder')
+# A looping image folder keeps its decoded frames up to this many bytes (FolderSource).
+LOOP_CACHE_BYTES = 256 * 1024 * 1024
 IMAGE_SUFFIXES = ('.png', '.jpg', '.jpeg', '.bmp', '.pgm', '.ppm', '.tif', '.tiff')
 
 
@@ -119,6 +121,11 @@ class FolderSource(FrameSource):
             raise CaptureError(f'image folder {path} holds no images '
                                f'({", ".join(IMAGE_SUFFIXES)})')
         self.index = 0
+        # A looping folder is decoded once: its frames are kept (up to LOOP_CACHE_BYTES) and
+        # every later pass returns the same arrays, so a reader can key what it derives from
+        # a frame (the camera node its message) by the array.
+        self._kept = {}
+        self._kept_bytes = 0
 
     def read(self):
         if self.index >= len(self.files):
@@ -127,10 +134,18 @@ class FolderSource(FrameSource):
             self.index = 0
         path = self.files[self.index]
         self.index += 1
+        kept = self._kept.get(path)
+        if kept is not None:
+            return kept
         image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
         if image is None:
             raise ReadError(f'cannot read image {path}')
-        return _resized(to_mono8(image), self.cfg)
+        frame = _resized(to_mono8(image), self.cfg)
+        if self.cfg.loop and self._kept_bytes + frame.nbytes <= LOOP_CACHE_BYTES:
+            frame.setflags(write=False)
+            self._kept[path] = frame
+            self._kept_bytes += frame.nbytes
+        return frame
 
     def describe(self):
         return f'folder {self.path} ({len(self.files)} images)'

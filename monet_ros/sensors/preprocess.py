@@ -42,6 +42,11 @@ def preprocess_image(frame, cfg=PreprocessConfig()):
                  cfg.crop_x:cfg.crop_x + cfg.crop_width]
     # INTER_AREA averages when shrinking, so the result does not alias across the crop.
     resized = cv2.resize(crop, (cfg.output_size, cfg.output_size), interpolation=cv2.INTER_AREA)
+    return to_model_range(resized)
+
+
+def to_model_range(resized):
+    """Scale an (S, S) uint8 crop, already resized to the model's input, to float32 [-1, 1]."""
     return resized.astype(np.float32) * (2.0 / 255.0) - 1.0
 
 

@@ -9,6 +9,8 @@ measured on the held-out world). The source may then also be an existing .onnx e
 import math
 import sys
 
+from monet_ros.model.quantize import MAX_ACTION_ERROR
+
 # Training worlds for simulator calibration frames; the held-out world for the error check.
 SIM_CALIBRATION_WORLDS = ('env1', 'env2')
 SIM_EVALUATION_WORLDS = ('heldout',)
@@ -45,9 +47,9 @@ def add_arguments(parser):
     q.add_argument('--int8-out', default=None, metavar='FILE',
                    help='int8 file (default: beside the fp32 export, .int8.onnx for cpu, '
                         '.trt_int8.onnx for tensorrt)')
-    q.add_argument('--max-action-error', type=float, default=0.1, metavar='X',
+    q.add_argument('--max-action-error', type=float, default=MAX_ACTION_ERROR, metavar='X',
                    help='refuse the int8 file if steering or throttle differ from fp32 by more '
-                        'than this on any evaluation frame (default 0.1)')
+                        f'than this on any evaluation frame (default {MAX_ACTION_ERROR:g})')
     q.add_argument('--seed', type=int, default=0,
                    help='simulator seed for --calibration sim (default 0)')
 
