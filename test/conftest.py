@@ -64,6 +64,9 @@ FILE_SECONDS = {
     'test_scenario_runner.py': 18, 'test_node_controller.py': 16,
     'test_node_foxglove_server.py': 16, 'test_pose_mount_core.py': 16, 'test_bags_rosbag2.py': 16,
     'test_hybrid_trouble_label.py': 15, 'test_node_record.py': 14,
+    # measured alone, 2026-12-23 (issue 24 and 25 files)
+    'test_promote.py': 100, 'test_up_sim_flight_recorder.py': 45, 'test_backend_choice.py': 30,
+    'test_bench_camera_forms.py': 30, 'test_node_flight_recorder.py': 20,
 }
 
 
