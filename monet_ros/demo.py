@@ -19,6 +19,7 @@ Everything is written under --out (default out/demo), the map and road graph tha
 topology_map run on included (stack_maps/, the held-out world as map files). DDS stays on
 loopback.
 """
+import datetime
 import json
 import pathlib
 import shutil
@@ -260,6 +261,10 @@ def run(args):
                                                   'handovers') if k in stack}
         report['hybrid']['hops'] = stack_hops(trace_paths(out, 'hybrid_'))
     report['wall_s'] = time.monotonic() - t0
+    # Where the figures were made (the bench's own record: CPU, ISA, cores, library versions).
+    from monet_ros.bench.harness import machine_info, versions
+    report['machine'], report['versions'] = machine_info(), versions()
+    report['date'] = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
     (out / 'demo_report.json').write_text(json.dumps(report, indent=2))
     _print_summary(report, out)
     return 0

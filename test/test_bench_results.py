@@ -54,6 +54,11 @@ def test_result_files_are_small_and_say_where_they_come_from():
         assert path.stat().st_size < MAX_BYTES, f'{rel}: {path.stat().st_size} bytes'
         result = json.loads(path.read_text(encoding='utf-8'))
         assert rel in named, f'{rel} is behind no figure of {sorted(tables.DOCUMENTS)}'
+        if 'stack' in result and 'offline_evaluation' in result:   # monet-ros demo's report
+            assert {'cpu', 'isa', 'cpu_count'} <= set(result['machine'])
+            assert {'python', 'numpy', 'torch', 'onnxruntime'} <= set(result['versions'])
+            assert 'hops' in result['stack'] and 'date' in result
+            continue
         if 'schema' not in result:      # monet-ros bench-model's JSON
             assert {'torch_version', 'threads', 'cpu_count', 'date', 'rows'} <= set(result)
             continue
