@@ -35,7 +35,10 @@ def test_bench_writes_every_section_with_ratios(tmp_path, capsys):
             assert r['p50_spread_ms'][0] <= r['p50_ms'] <= r['p50_spread_ms'][1]
     model = {r['key']: r for r in sections['model']['rows']}
     assert set(model) == {'torch_eager', 'onnx_fp32', 'onnx_fp32_io_binding', 'onnx_int8',
-                          'preprocess'}
+                          'preprocess', 'onnx_fp32_paced', 'onnx_int8_paced'}
+    # Paced as the node runs it, beside the back-to-back row of the same network.
+    assert set(model['onnx_fp32_paced']['ratios']) == {'onnx_fp32'}
+    assert set(model['onnx_int8_paced']['ratios']) == {'onnx_int8'}
     assert set(model['onnx_int8']['ratios']) == {'torch_eager', 'onnx_fp32'}
     assert set(model['onnx_fp32']['ratios']) == {'torch_eager'}
     assert set(model['onnx_fp32_io_binding']['ratios']) == {'onnx_fp32'}

@@ -33,7 +33,8 @@ def test_stack_hops_counts_every_frame_and_times_every_hop(tmp_path):
         if k in (50, 60):
             monet.append(('superseded' if k == 50 else 'stale', stamp, t + 22 * MS))
             continue
-        monet.append(('command', stamp, t + 30 * MS))
+        monet += [('take', stamp, t + 22 * MS), ('inferred', stamp, t + 29 * MS),
+                  ('command', stamp, t + 30 * MS)]
         bridge += [('receive', stamp, t + 31 * MS), ('write', stamp, t + 32 * MS)]
     _write(paths, {'camera': sim, 'monet': monet, 'serial_bridge': bridge})
     hops = demo.stack_hops(paths)

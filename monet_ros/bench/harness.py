@@ -50,6 +50,29 @@ def interleaved(fns, settings):
     return runs
 
 
+def paced(fns, settings, period_s, calls=60):
+    """Time each ``fn(i)`` once every ``period_s`` (sleeping between), the functions alternating.
+
+    The way a node runs the network: one frame per camera period, the CPU idle in between. On
+    the 2-core AMD EPYC VM an fp32 call after a 33 ms sleep took 7.47 ms p50 where back-to-back
+    calls took 4.94 ms (docs/performance.md, "The model in the stack"). Returns what
+    ``interleaved`` returns, ``settings.repeats`` arrays of ``calls`` each.
+    """
+    names = list(fns)
+    runs = {name: [] for name in names}
+    for repeat in range(settings.repeats):
+        current = {name: np.empty(calls) for name in names}
+        for j in range(calls):
+            for name in names[repeat % len(names):] + names[:repeat % len(names)]:
+                time.sleep(period_s)
+                start = time.perf_counter()
+                fns[name](j)
+                current[name][j] = (time.perf_counter() - start) * 1e3
+        for name in names:
+            runs[name].append(current[name])
+    return runs
+
+
 def summarise(runs):
     """Return p50/p99 (median over repeats), their spread over repeats and the mean, in ms."""
     p50 = [float(np.percentile(r, 50)) for r in runs]

@@ -9,7 +9,8 @@ import tempfile
 import time
 
 
-from monet_ros.bench.harness import gemm_rates, INT8_TARGET_SPEEDUP, interleaved, ratio, row
+from monet_ros.bench.harness import (gemm_rates, INT8_TARGET_SPEEDUP, interleaved, paced, ratio,
+                                     row)
 
 
 def model_flops(model, cfg):
@@ -100,6 +101,9 @@ def model_section(settings):
             'onnx_fp32_io_binding': network(bound), 'onnx_int8': network(int8),
             'preprocess': lambda i: fp32.prepare(*raw[i % len(raw)]),
         }, settings)
+        # As the node runs it: one call a camera period, idle between (stack_rate_hz).
+        paced_runs = paced({'onnx_fp32': network(fp32), 'onnx_int8': network(int8)}, settings,
+                           1.0 / settings.stack_rate_hz, calls=min(settings.frames, 60))
         auto = _auto_choice(settings, fp32_path, int8_path, threads)
     from monet_ros.model.checkpoint import load_model
     flops, conv_flops = model_flops(load_model(ckpt)[0], cfg)
@@ -122,6 +126,14 @@ def model_section(settings):
             ratios={'onnx_fp32': ratio(runs['onnx_fp32'], runs['onnx_fp32_io_binding'])}),
         row('preprocess', 'preprocessing (crop, resize, scale; map to float)',
             runs['preprocess']),
+        row('onnx_fp32_paced', f'ONNX Runtime fp32, one call every '
+            f'{1e3 / settings.stack_rate_hz:.0f} ms (as the node runs it)',
+            paced_runs['onnx_fp32'],
+            ratios={'onnx_fp32': ratio(runs['onnx_fp32'], paced_runs['onnx_fp32'])}),
+        row('onnx_int8_paced', f'ONNX Runtime int8, one call every '
+            f'{1e3 / settings.stack_rate_hz:.0f} ms (as the node runs it)',
+            paced_runs['onnx_int8'],
+            ratios={'onnx_int8': ratio(runs['onnx_int8'], paced_runs['onnx_int8'])}),
     ]
     for r in rows:
         if 'floor_ms' in r:

@@ -31,6 +31,14 @@ STACK_HOPS = (
      ('monet', 'receive')),
     ('monet_to_command', 'monet receive -> command publish', ('monet', 'receive'),
      ('monet', 'command')),
+    # Within monet: the hand-over to its inference thread, the frame's conversion and the
+    # network, and the command's making (nodes/monet.py's take and inferred events).
+    ('monet_handoff', '  monet: receive -> inference thread takes it', ('monet', 'receive'),
+     ('monet', 'take')),
+    ('monet_infer', '  monet: taken -> network done (conversion + model)', ('monet', 'take'),
+     ('monet', 'inferred')),
+    ('monet_publish', '  monet: network done -> command publish', ('monet', 'inferred'),
+     ('monet', 'command')),
     ('command_to_serial', 'command publish -> serial write', ('monet', 'command'),
      ('serial_bridge', 'write')),
     ('end_to_end', 'camera publish -> serial write', ('camera', 'publish'),

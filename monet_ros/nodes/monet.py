@@ -289,6 +289,8 @@ class MonetNode(Node):
 
     def _process(self, msg):
         stamp_ns = conv.stamp_to_ns(msg.header.stamp)
+        if self._trace is not None:
+            self._trace.event('take', stamp_ns)
         try:
             if self.params.direct_crop:
                 frame = self._camera.model_crop(msg, self.policy.preprocess_cfg)
@@ -329,6 +331,8 @@ class MonetNode(Node):
         else:
             out = self.policy(frame, topology_map)
         inference_ms = (time.perf_counter() - t0) * 1e3
+        if self._trace is not None:
+            self._trace.event('inferred', stamp_ns)
         if not conv.command_is_valid(out.steering, out.throttle):
             # Never clipped: a network that outputs NaN or |a| > 1 is broken, not saturated.
             self._refused('invalid', stamp_ns)
