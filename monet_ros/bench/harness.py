@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 
+from monet_ros import machine
+
 
 DEFAULT_OUT = 'out/bench/bench.json'
 SCHEMA = 'monet_ros.bench/1'
@@ -109,19 +111,7 @@ CPU_FLAGS = ('avx2', 'fma', 'avx512f', 'avx512_vnni', 'avx_vnni', 'avx512_bf16',
 
 def machine_info():
     """Return the CPU model, cores, the relevant ISA flags and the load average."""
-    model, flags = platform.processor() or platform.machine(), set()
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                key, _, value = line.partition(':')
-                key = key.strip()
-                generic = model in ('', platform.machine(), platform.processor())
-                if key in ('model name', 'Model') and generic:
-                    model = value.strip()
-                elif key in ('flags', 'Features'):
-                    flags.update(value.split())
-    except OSError:
-        pass
+    model, flags = machine.cpu_model(), machine.cpu_flags()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:

@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 
+from monet_ros import machine
 from monet_ros.hashing import file_sha256
 from monet_ros.model.inference import ENGINE_SUFFIXES, Policy, PolicyError
 from monet_ros.model.quantize import MAX_ACTION_ERROR
@@ -108,30 +109,14 @@ def probe_frames(raw_size=(480, 640), map_size=64):
 
 # ----- the machine -----------------------------------------------------------------------------
 def cpu_model():
-    """Return the CPU's model name (/proc/cpuinfo), else what the platform module says."""
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                key, _, value = line.partition(':')
-                if key.strip() in ('model name', 'Model', 'Hardware') and value.strip():
-                    return value.strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine() or 'unknown'
+    """Return the CPU's model name (monet_ros/machine.py)."""
+    return machine.cpu_model()
 
 
 def cpu_flags():
     """Return the flags of ``CPU_FLAGS`` this CPU has (x86 ``flags``, Arm ``Features``)."""
-    try:
-        with open('/proc/cpuinfo', encoding='utf-8') as f:
-            for line in f:
-                key, _, value = line.partition(':')
-                if key.strip() in ('flags', 'Features'):
-                    have = set(value.split())
-                    return [flag for flag in CPU_FLAGS if flag in have]
-    except OSError:
-        pass
-    return []
+    have = machine.cpu_flags()
+    return [flag for flag in CPU_FLAGS if flag in have]
 
 
 def _version(name):

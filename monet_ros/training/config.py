@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import math
 import typing
 
-from monet_ros import configio
+from monet_ros import configio, machine
 from monet_ros.model.config import ModelConfig
 from monet_ros.model.losses import LossConfig
 from monet_ros.training.augment import AugmentConfig
@@ -109,18 +109,13 @@ PRECISIONS = ('fp32', 'bf16', 'auto')
 NATIVE_BF16_FLAGS = ('avx512_bf16', 'amx_bf16')
 
 
-def native_bf16(cpuinfo='/proc/cpuinfo'):
+def native_bf16(cpuinfo=machine.CPUINFO):
     """Whether this CPU computes bfloat16 natively (AVX-512 BF16 or AMX); False if unknown."""
-    try:
-        with open(cpuinfo, encoding='utf-8', errors='replace') as f:
-            flags = next((line.split(':', 1)[1].split() for line in f
-                          if line.startswith('flags')), [])
-    except OSError:
-        return False
+    flags = machine.cpu_flags(cpuinfo)
     return any(flag in flags for flag in NATIVE_BF16_FLAGS)
 
 
-def resolve_precision(precision, cpuinfo='/proc/cpuinfo'):
+def resolve_precision(precision, cpuinfo=machine.CPUINFO):
     """'auto' becomes 'bf16' on a CPU with native bf16 and 'fp32' elsewhere; others stay."""
     if precision != 'auto':
         return precision
