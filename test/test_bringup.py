@@ -430,7 +430,7 @@ def test_up_sim_keeps_map_files_only_as_long_as_the_run(capsys, monkeypatch):
     seen = {}
 
     class FakeSupervisor:
-        def __init__(self, specs, env=None):
+        def __init__(self, specs, env=None, stop_timeout_s=None):
             seen['domain'] = (env or {}).get('ROS_DOMAIN_ID')
             pose = _args(next(s for s in specs if s.name == 'pose'))
             seen['map_file'] = pathlib.Path(pose['map_file'])
@@ -972,3 +972,27 @@ def test_the_launch_file_has_hybrid_and_foxglove_arguments(monkeypatch, tmp_path
     with pytest.raises(RuntimeError, match='hybrid:=true chooses the command'):
         launch._mode_nodes({'mode': 'replay', 'bag': str(bag), 'hybrid': 'true'},
                            str(tmp_path / 'r'))
+
+
+def test_sigterm_timeout_is_checked_and_reaches_the_supervisor(capsys, monkeypatch):
+    """`--sigterm-timeout S`: S > 0 seconds, refused otherwise in argparse's one line; the
+    supervisor's stop waits that long (10 s when not given)."""
+    from monet_ros import cli
+    for bad in ('0', '-1', 'nan', 'soon'):
+        with pytest.raises(SystemExit) as done:
+            cli.main(['up', 'sim', '--sigterm-timeout', bad, '--print'])
+        assert done.value.code == 2
+        assert 'expected seconds > 0' in capsys.readouterr().err
+    seen = []
+
+    class Recording(bringup.Supervisor):
+        def __init__(self, specs, **kwargs):
+            seen.append(kwargs['stop_timeout_s'])
+            raise SystemExit(0)     # stop before any node starts
+
+    import monet_ros.bringup.up as up_module
+    monkeypatch.setattr(up_module, 'Supervisor', Recording)
+    for argv, want in (([], 10.0), (['--sigterm-timeout', '2.5'], 2.5)):
+        with pytest.raises(SystemExit):
+            cli.main(['up', 'sim', *argv, '--duration', '1'])
+        assert seen[-1] == want

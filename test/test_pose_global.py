@@ -51,6 +51,12 @@ SPEED_MPS = (1.0, 0.8)
 HALL_START = (72.0, 16.5, 0.0)
 LOST_SCANS = 20                           # global_lost_scans: 0.5 s at 40 Hz
 TOL_M, TOL_DEG = 0.3, 5.0
+# The bags play at a quarter of their pace. pose localises the newest scan (the car's choice),
+# so what it finds by a bag stamp depends on the CPU it got: quiet, the search takes 1.5 s of
+# bag time and 0.5 s CPU; on a CI machine starved to 14% of a core it took 12.7 s, past the
+# kidnap (7 s), and the lost detector's 20 scans came too late too. At 0.25 the same starvation
+# still leaves about 4 s CPU before the kidnap.
+REPLAY_RATE = 0.25
 
 
 @pytest.fixture(scope='module')
@@ -144,7 +150,8 @@ def play_into_pose(map_yaml, bag, *, convergences, **replay):
                                   and probe.node.count_publishers(POSE) > 0, 30.0), pose.output
             replay_params = {'bag': str(bag), 'topics': '/scan,/tf_static,/odom,/tf',
                              'publish_clock': True, 'wait_for_subscribers': 1,
-                             'wait_for_topics': POSE, 'delay_s': 1.0, **replay}
+                             'wait_for_topics': POSE, 'delay_s': 1.0, 'rate': REPLAY_RATE,
+                             **replay}
             with NodeProcess('replay', params=replay_params) as replay:
                 code = replay.wait(180.0)
             last = [-1]

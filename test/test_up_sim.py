@@ -41,7 +41,10 @@ class Up:
 
     def __init__(self, *argv):
         self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'monet_ros.cli', 'up', 'sim', *argv],
+            # A node on a starved CI machine may need more than the 10 s a user gets to end
+            # after its SIGTERM; a node that never ends is still killed, and the test fails.
+            [sys.executable, '-m', 'monet_ros.cli', 'up', 'sim', '--sigterm-timeout', '45',
+             *argv],
             env=dict(os.environ, PYTHONUNBUFFERED='1', ROS_DOMAIN_ID=os.environ['ROS_DOMAIN_ID']),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, text=True,
@@ -67,7 +70,7 @@ class Up:
             time.sleep(0.1)
         return text in self.output
 
-    def ctrl_c(self, timeout=60.0):
+    def ctrl_c(self, timeout=120.0):
         """SIGINT `monet-ros up` (not the nodes); return its exit status."""
         self.proc.send_signal(signal.SIGINT)
         try:
@@ -98,7 +101,8 @@ def _assert_clean_stop(up, status):
     assert status == 0, text[-4000:]
     assert 'Ctrl-C, stopping all nodes' in text, text[-4000:]
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text[-6000:]
-    assert '[FATAL]' not in text and 'ignored SIGTERM' not in text, text[-4000:]
+    bad = [ln for ln in text.splitlines() if '[FATAL]' in ln or 'ignored SIGTERM' in ln]
+    assert not bad, '\n'.join(bad) + '\n' + text[-4000:]
     # The map files up sim wrote for pose and topology_map went with the run.
     for folder in re.findall(r'localising on map file (\S+)/[^/\s]+\.yaml', text):
         assert not pathlib.Path(folder).exists(), folder

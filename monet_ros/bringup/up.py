@@ -64,6 +64,7 @@ out and refused by reason, its last level). A replay in which the monet node mad
 or in which a node reported ERROR all its life, ends with status 3 (NO_DECISION_STATUS) and the
 line saying why (``finish_run``).
 """
+import math
 import os
 import shutil
 import sys
@@ -95,6 +96,10 @@ def add_arguments(parser):
                         help='replay: route to this map point (instead of a recorded goal)')
     parser.add_argument('--duration', type=float, default=None,
                         help='stop after this many seconds (default: run until Ctrl-C)')
+    parser.add_argument('--sigterm-timeout', type=_positive_seconds, default=10.0,
+                        metavar='S',
+                        help='on Ctrl-C, seconds a node has to end after SIGTERM before it is '
+                             "killed (ros2 launch's sigterm_timeout; default 10)")
     parser.add_argument('--print', dest='print_only', action='store_true',
                         help='print the node command lines and exit')
     parser.add_argument('--namespace', metavar='NS',
@@ -128,6 +133,17 @@ def add_arguments(parser):
                         help="sim, replay of a collect bag: write the simulated world's map and "
                              'road graph for pose and topology_map into DIR and keep them '
                              '(default: a temporary folder, removed when up ends)')
+
+
+def _positive_seconds(text):
+    import argparse
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f'{text!r}: expected seconds > 0')
+    return value
 
 
 def _goal(text):
@@ -238,7 +254,7 @@ def _checked_run(args, map_dir, temporary, params_dir, env, held):
     names = [s.name for s in specs]
     listener = start_summary(env, namespace, names)
     try:
-        supervisor = Supervisor(specs, env=env)
+        supervisor = Supervisor(specs, env=env, stop_timeout_s=args.sigterm_timeout)
         status = supervisor.run(timeout_s=args.duration)
         return finish_run(args.mode, names, status, listener, supervisor)
     finally:

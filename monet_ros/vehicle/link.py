@@ -319,18 +319,20 @@ class SerialLink:
                 pass
 
     def _note_open_failure(self, exc):
-        with self._lock:
-            self.counters['open_failures'] += 1
+        # The error and the state first, the counter last (here, in _drop and on HELLO): whoever
+        # sees a count change sees what it counts.
         self.last_error = str(exc)
         self._set_state(LinkState.CONNECTING)
+        with self._lock:
+            self.counters['open_failures'] += 1
 
     def _drop(self, counter, why):
         """Close the port after a fault and go back to CONNECTING (the backoff applies)."""
-        with self._lock:
-            self.counters[counter] += 1
         self.last_error = f'{self.cfg.port}: {why}'
         self._close()
         self._set_state(LinkState.CONNECTING)
+        with self._lock:
+            self.counters[counter] += 1
 
     def _run(self):
         while not self._stop.is_set():
@@ -396,11 +398,11 @@ class SerialLink:
     def _handle_hello(self, ser, frame):
         hello = frame.message
         if hello.protocol_version != protocol.PROTOCOL_VERSION:
-            with self._lock:
-                self.counters['incompatible_hellos'] += 1
             self.last_error = (f'{self.cfg.port}: board speaks protocol version '
                                f'{hello.protocol_version}, this host speaks '
                                f'{protocol.PROTOCOL_VERSION}; not arming (reflash the firmware)')
+            with self._lock:
+                self.counters['incompatible_hellos'] += 1
             return False
         was_ready = self._state is LinkState.READY
         try:
@@ -417,12 +419,13 @@ class SerialLink:
             self._sync_pending = True
             self._last_rx = self.clock()
             self._backoff = self.cfg.backoff_initial_s
-            self.counters['hellos'] += 1
-            if was_ready:
-                self.counters['board_resets'] += 1
             self.hello = hello
         self.last_error = None
         if self.on_frame is not None:
             self.on_frame(frame)
         self._set_state(LinkState.READY)
+        with self._lock:
+            self.counters['hellos'] += 1
+            if was_ready:
+                self.counters['board_resets'] += 1
         return True
