@@ -20,6 +20,18 @@ restart_gap_s: 1.0   # sim time between a collision and the respawn
 driver: null
 driver_mix: 0.0
 driver_threads: 1    # inference threads of a network driver (0 = torch's default)
+safety:
+  # SafetyDriverConfig (sim/safety_driver.py): with a driver, the person who takes the car.
+  enabled: false
+  takeover_offset_m: 0.45      # off the expert's path by more than this
+  takeover_heading_deg: 40.0   # or pointing away from it by more than this
+  takeover_ttc_s: 2.0          # or a wall or box within this on its arc, steering unlike the expert
+  takeover_steering_gap: 0.25
+  hold_s: 2.0                  # drives at least this long, then hands back once on the path
+  handback_offset_m: 0.15
+  handback_heading_deg: 12.0
+  ttc_steps: 8
+  grace_m: 1.5                 # the path rules wait until the car has driven this since a spawn
 topics:
   camera: /camera/image_raw
   scan: /scan
@@ -29,6 +41,8 @@ topics:
   task: /sim/task              # sim only: the task label per camera frame (evaluation)
   perturbing: /sim/perturbing  # sim only: true while the driver is pushed off its path
   driven: /sim/driven_command  # sim only, with a driver: the command the car executed
+  monet_command: /monet/command  # with the safety driver: the driver's (MoNet's) command
+  vehicle_mode: /vehicle/mode  # with the safety driver: armed, or rc_override while it drives
 episode:
   # EpisodeConfig (sim/episode.py); 12 Hz camera = policy rate, like the car's IR stream.
   physics_hz: 120.0

@@ -24,6 +24,7 @@ split:
 label:
   source: command                # command (topics.command) or executed (what the car executed)
   handover: monet                # executed, hybrid controller driving: monet, controller or drop
+  keep: all                      # all, or interventions (executed: only the person's frames)
   monet_command: /monet/command  # executed: armed, MoNet (or, in a hand-over, the controller)
   controller_command: /controller/command
   rc_command: /rc/command        # executed: the person's command during an RC override
@@ -65,3 +66,5 @@ source_hash: sha256              # sha256 of every bag file, or stat (size + mti
 write_batch: 256
 camera_hfov_deg: 0.0             # 0: from the bag's CameraInfo beside the camera topic, else the
                                  # training camera or the D435i stream of that size (camera_input.py)
+sample_frames: 0                 # keep this many passing frames, drawn uniformly (0: all)
+sample_seed: 0

@@ -49,6 +49,9 @@ SUBCOMMANDS = {
                     'closed bag beside it'),
     'snapshots': ('monet_ros.bags.cli_snapshots',
                   "List the flight recorder's snapshots in a folder: when, why, how long"),
+    'flight-record': ('monet_ros.bags.cli_flight_record',
+                      'Run a recorded bag through the flight recorder offline: the snapshots it '
+                      'would have kept, and their share of the bytes and camera frames'),
 }
 
 

@@ -329,3 +329,51 @@ def test_intervention_weight_draws_interventions_more_often_within_each_task(tmp
     cfg = tiny_cfg('batch_size=8', 'max_steps=1', 'data.intervention_weight=2')
     with pytest.raises(TrainingError, match='intervention flags'):
         Trainer(cfg, train_set=synthetic, val_set=synthetic, out_dir=tmp_path / 's').fit()
+
+
+# ---- keeping only the interventions ----------------------------------------------------------
+
+@pytest.mark.slow
+def test_keep_interventions_leaves_only_the_override_frames(override_snapshots, tmp_path):
+    """label.keep interventions: MoNet's frames go (not_intervention); the person's all stay."""
+    meta = bd.build_dataset([override_snapshots[0]], tmp_path / 'ds',
+                            _cfg(source='executed', keep='interventions'))
+    rows = _labels(tmp_path / 'ds')
+    override = set(range(20, 35)) - {26, 27}   # the RC gap's frames stay stale_command
+    assert set(rows) == override
+    assert all(a == pytest.approx(RC) and i and t == 'rc_override' for a, i, t in rows.values())
+    # The frames labelled MoNet's (2-19 and 35-49); the other reasons as with keep all.
+    assert meta['dropped']['not_intervention'] == 18 + 15
+    assert meta['dropped']['no_mode'] == 2 and meta['dropped']['not_driven'] == 10
+    assert meta['dropped']['stale_command'] == 2
+    assert meta['counts']['train']['interventions'] == meta['counts']['train']['total'] == 13
+    assert meta['config']['label']['keep'] == 'interventions'
+    assert 'not_intervention' in bd.DROP_REASONS
+
+
+def test_keep_interventions_needs_the_executed_label():
+    """keep interventions with label.source command (or an unknown keep) is refused."""
+    with pytest.raises(ValueError, match='label.keep interventions needs label.source executed'):
+        _cfg(keep='interventions')
+    with pytest.raises(ValueError, match="label.keep 'some'"):
+        _cfg(source='executed', keep='some')
+    assert _cfg().label.keep == 'all'
+    assert _cfg(source='executed', keep='interventions').label.keep == 'interventions'
+
+
+@pytest.mark.slow
+def test_cli_interventions_only(override_snapshots, tmp_path, capsys):
+    """--interventions-only with --label executed; without it, one error line and status 2."""
+    folder = override_snapshots[0].parent
+    common = ['--val-fraction', '0', '--image-size', '32', '--quiet', '--interventions-only']
+    assert cli.main(['build-dataset', str(folder), '--out', str(tmp_path / 'bad'),
+                     *common]) == 2
+    err = capsys.readouterr().err
+    assert 'label.source executed' in err and len(err.splitlines()) == 1
+    assert not (tmp_path / 'bad').exists()
+    out = tmp_path / 'ds'
+    assert cli.main(['build-dataset', str(folder), '--out', str(out), '--label', 'executed',
+                     *common]) == 0
+    assert 'not_intervention 33' in capsys.readouterr().out
+    data = ShardDataset(out, 'train')
+    assert len(data) == 13 and bool(np.all(data.interventions))

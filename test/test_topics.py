@@ -190,8 +190,15 @@ def test_collect_and_build_dataset_share_the_topic_config():
     assert issubclass(collect.CollectTopics, shared)
     assert issubclass(build_dataset.TopicsConfig, shared)
     assert build_dataset.RECORDING_FILE == collect.RECORDING_FILE
-    # Each adds only its own: collect the scan and a driver's command, build-dataset TF frames.
-    assert set(_fields(collect.CollectTopics)) - set(_fields(shared)) == {'scan', 'driven'}
+    # Each adds only its own: collect the scan, a driver's command and the safety driver's two
+    # (MoNet's command, the board's mode: build-dataset's executed label reads them with the
+    # same names), build-dataset TF frames.
+    assert set(_fields(collect.CollectTopics)) - set(_fields(shared)) == {
+        'scan', 'driven', 'monet_command', 'vehicle_mode'}
+    label = build_dataset.LabelConfig()
+    assert collect.CollectTopics().monet_command == label.monet_command
+    assert collect.CollectTopics().vehicle_mode == label.vehicle_mode
+    assert collect.CollectTopics().command == label.rc_command
     assert set(_fields(build_dataset.TopicsConfig)) - set(_fields(shared)) == {
         'map_frame', 'base_frame'}
     recorded, read = collect.CollectTopics(), build_dataset.TopicsConfig()
@@ -200,7 +207,7 @@ def test_collect_and_build_dataset_share_the_topic_config():
     assert all(getattr(recorded, f) in absolute for f in _fields(collect.CollectTopics))
     # What a recording's collect.yaml holds, less what is collect's own, is build-dataset's.
     data = configio.to_dict(collect.CollectConfig().topics)
-    for own in ('scan', 'driven'):
+    for own in ('scan', 'driven', 'monet_command', 'vehicle_mode'):
         data.pop(own)
     assert configio.from_dict(build_dataset.TopicsConfig, data) == read
     # build-dataset's --ROLE-topic options set TopicsConfig keys; their defaults are its own.
@@ -209,7 +216,8 @@ def test_collect_and_build_dataset_share_the_topic_config():
 
 
 @pytest.mark.parametrize('path, load, own', [
-    ('config/collect.yaml', collect.load_collect_config, {'scan', 'driven'}),
+    ('config/collect.yaml', collect.load_collect_config,
+     {'scan', 'driven', 'monet_command', 'vehicle_mode'}),
     ('config/dataset.yaml', build_dataset.load_dataset_config, {'map_frame', 'base_frame'})])
 def test_config_files_keep_their_topic_keys(path, load, own):
     """config/collect.yaml and config/dataset.yaml load, with the keys they always had."""

@@ -440,7 +440,9 @@ class FlightRecorder:
         self._lock = threading.Lock()
         self.buffer = RingBuffer(config.max_buffer_mb * MB, config.before_s * 1e9)
         self.rules = TriggerRules(config, controller_id=controller_id)
-        self._last_latched = {}
+        # Per latched topic: its messages of the last before_s, and the last one before them.
+        self._latched_history = {}
+        self._keep_ns = int(config.before_s * 1e9)
         self._window = None
         self._seq = 0
         self._max_window_bytes = int(config.max_snapshot_mb * MB)
@@ -476,7 +478,10 @@ class FlightRecorder:
             self._close_due(entry.t_ns)
             self.buffer.append(entry)
             if topic in self._latched:
-                self._last_latched[topic] = entry
+                history = self._latched_history.setdefault(topic, collections.deque())
+                history.append(entry)
+                while len(history) >= 2 and history[1].t_ns <= entry.t_ns - self._keep_ns:
+                    history.popleft()
             if self._window is not None:
                 self._add(self._window, entry)
             fired = self.rules.update(topic, msg, entry.t_ns) if msg is not None else []
@@ -519,7 +524,7 @@ class FlightRecorder:
         with self._lock:
             n = len(self.buffer)
             self.buffer.clear()
-            self._last_latched.clear()
+            self._latched_history.clear()
             self.rules.reset()
             if self._window is not None:
                 self._submit()
@@ -542,11 +547,12 @@ class FlightRecorder:
                         limit_ns=trigger.t_ns + int(cfg.max_window_s * 1e9), entries=[],
                         model_sha256=self.rules.model_sha256, before_s=cfg.before_s)
         buffered = self.buffer.since(start)
-        present = {e.topic for e in buffered}
-        # The state the window starts in: each latched topic's last message from before it.
-        for topic, entry in self._last_latched.items():
-            if topic not in present or entry.t_ns < start:
-                self._add(window, entry._replace(t_ns=max(start, 0)))
+        # The state the window starts in: each latched topic's last message from before it
+        # (the board mode before an RC override, say, whose own message is in the window).
+        for history in self._latched_history.values():
+            before = [e for e in history if e.t_ns < start]
+            if before:
+                self._add(window, before[-1]._replace(t_ns=max(start, 0)))
         for entry in buffered:
             self._add(window, entry)
         self._window = window

@@ -19,8 +19,8 @@ from monet_ros.bench.report import format_table
 from monet_ros.bench.results import (cpu_flags, git_commit, result_path, run_name,
                                      write_new)
 from monet_ros.bench.settings import BenchSettings
-from monet_ros.bench.stack import (STACK_CAMERAS, STACK_FORMS, STACK_NODE_SETS, stack_section,
-                                   STACK_VARIANTS)
+from monet_ros.bench.stack import (FLIGHT_RECORDER_AB, STACK_CAMERAS, STACK_FORMS,
+                                   STACK_NODE_SETS, stack_section, STACK_VARIANTS)
 
 
 SECTIONS = (
@@ -104,6 +104,12 @@ def add_arguments(parser):
     parser.add_argument('--stack-variants', nargs='+', metavar='NAME',
                         help='stack: only these variants '
                              f'({", ".join(v.key for v in STACK_VARIANTS)})')
+    parser.add_argument('--flight-recorder-ab', action='store_true',
+                        help='stack: the flight recorder off and on, the same stack otherwise '
+                             f'(--stack-variants {" ".join(FLIGHT_RECORDER_AB)}; the section '
+                             'stack unless --sections names others too); with --stack-repeats '
+                             '2 or more the order alternates, and each on run asks one '
+                             'snapshot inside its window (docs/performance.md)')
     parser.add_argument('--stack-forms', nargs='+', metavar='FORM',
                         help='stack: camera forms the camera node publishes '
                              f'({", ".join(f.key for f in STACK_FORMS)}; default the training '
@@ -125,21 +131,40 @@ def add_arguments(parser):
                         help='a note kept in the result (e.g. the machine was shared)')
 
 
+def stack_choice(args):
+    """Return (sections, stack variants) of the command line; ValueError where they clash.
+
+    ``--flight-recorder-ab`` is ``--stack-variants`` FLIGHT_RECORDER_AB (the recorder off, then
+    on) and, without ``--sections``, the stack section alone.
+    """
+    sections = tuple(args.sections or ())
+    variants = tuple(args.stack_variants or ())
+    if not getattr(args, 'flight_recorder_ab', False):
+        return sections, variants
+    if variants:
+        raise ValueError('--flight-recorder-ab runs the variants '
+                         f'{" ".join(FLIGHT_RECORDER_AB)}; leave out --stack-variants')
+    if sections and 'stack' not in sections:
+        raise ValueError('--flight-recorder-ab is a stack run: add stack to --sections')
+    return sections or ('stack',), FLIGHT_RECORDER_AB
+
+
 def run(args):
     """Run the benchmark, print the table, write the JSON; 0, or 2 on bad settings."""
     try:
-        stem = run_name(tuple(args.sections or ()), getattr(args, 'name', None))
+        sections, variants = stack_choice(args)
+        stem = run_name(sections, getattr(args, 'name', None))
         settings = BenchSettings(repeats=args.repeats, frames=args.frames, block=args.block,
                                  threads=args.threads,
                                  model=args.model, calibration=args.calibration,
                                  calibration_frames=args.calibration_frames,
                                  eval_frames=args.eval_frames, seed=args.seed,
-                                 sections=tuple(args.sections or ()),
+                                 sections=sections,
                                  stack_duration=args.stack_duration,
                                  stack_repeats=args.stack_repeats,
                                  stack_camera=args.stack_camera,
                                  stack_rate_hz=args.stack_rate,
-                                 stack_variants=tuple(args.stack_variants or ()),
+                                 stack_variants=variants,
                                  stack_forms=tuple(args.stack_forms or ()),
                                  stack_nodes=args.stack_nodes)
         result = benchmark(settings, log=lambda text: print(text, file=sys.stderr, flush=True))

@@ -4,13 +4,17 @@ What runs is the one stack description (bringup.specs.node_plans, as ``up sim``)
 nodes' traces give per-hop latencies and frame counts, /proc their CPU.
 """
 import dataclasses
+import json
 import math
 import os
 import pathlib
+import queue
 import random
 import signal
 import subprocess
+import sys
 import tempfile
+import threading
 import time
 import typing
 
@@ -18,6 +22,7 @@ import numpy as np
 
 from monet_ros import bringup
 from monet_ros.bench.harness import interleaved, ratio, row, summarise
+from monet_ros.bringup.stack import FLIGHT_RECORDER_NODE
 
 
 # ----- the stack over DDS ----------------------------------------------------------------------
@@ -112,6 +117,15 @@ DDS_PROFILE_ENV = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 DDS_PROFILES = {'shm': 'fastdds_shm.xml', 'udp': 'fastdds_udp_loopback.xml'}
 STACK_TARGET_MARGIN_MS = 5.0     # issue 11: end-to-end p99 <= model p50 + 5 ms
 STACK_WINDOW_S = 10.0            # spreads are over windows of this length
+# Issue 25, the flight recorder's cost (docs/flight_recorder.md): its snapshots go into this
+# folder of the run's (a temporary one under the section); its ~/snapshot is called this far
+# into the 'on' run's window, so that the snapshot's window (after_s, 5 s, past the call) closes
+# and is written while the window is measured.
+SNAPSHOT_FOLDER = 'snapshots'
+SNAPSHOT_AT = 0.25
+SNAPSHOT_TIMEOUT_S = 30.0        # to find the service, and for its reply
+# `--flight-recorder-ab`: the recorder off, then on; the same stack otherwise.
+FLIGHT_RECORDER_AB = ('shipped', 'flight_recorder')
 
 
 def stack_node_names(nodes='minimal', camera='node'):
@@ -434,21 +448,18 @@ def form_by_key(key):
     raise KeyError(f'camera form {key!r}: one of {", ".join(f.key for f in STACK_FORMS)}')
 
 
-def run_stack(variant, settings, folder, *, log=None, form=None):
-    """Run the stack once in ``variant`` for ``settings.stack_duration`` s; return the segment.
+def plan_stack(variant, settings, folder, *, form=None):
+    """Return (plans, traces, names) of one stack run of ``variant``, with nothing started.
 
-    The nodes start with their traces in ``folder``; the window opens ``stack_settle_s`` after
-    the first command reached the serial port and lasts the duration; the nodes get
-    ``stack_grace_s`` more for the window's last frames, then all are stopped (also on failure).
-    Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
-    'nodes'}, the input of ``variant_figures``.
+    ``plans`` are the nodes' NodePlans in start order (the flight recorder last, with its
+    snapshots in ``folder``/snapshots, when the variant has it); ``traces`` {role: trace file};
+    ``names`` the plans' node names. The camera node's frames and the map files are written
+    into ``folder``.
     """
     from monet_ros.bringup.specs import node_plans
-    log = log or (lambda text: None)
     form = form_by_key(DEFAULT_FORM) if form is None else form
     folder = pathlib.Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    config = bringup.config_dir()
     if form.key != DEFAULT_FORM and settings.stack_camera != 'node':
         raise ValueError(f'camera form {form.key} needs --stack-camera node (the sim renders '
                          'the training camera only)')
@@ -484,9 +495,152 @@ def run_stack(variant, settings, folder, *, log=None, form=None):
     if tuple(plan.name for plan in plans) != names:
         raise RuntimeError(f'bench: the stack description plans {[p.name for p in plans]} '
                            f'for {names}')
-    if variant.flight_recorder:     # started last, as `up --flight-recorder`; not timed itself
-        plans += node_plans('sim', params={'flight_recorder': {
-            'output_dir': str(folder / 'snapshots')}}, nodes=(), flight_recorder=True)
+    if variant.flight_recorder:     # started last, as `up --flight-recorder`
+        plans += node_plans('sim', params={FLIGHT_RECORDER_NODE: {
+            'output_dir': str(folder / SNAPSHOT_FOLDER)}}, nodes=(), flight_recorder=True)
+    return plans, trace, tuple(plan.name for plan in plans)
+
+
+class _Probes:
+    """The bench's own ROS participants beside a stack run, each a process of its own.
+
+    The /diagnostics listener of ``up`` (nodes/stack_summary.py, through bringup.summary) keeps
+    the flight recorder's newest status; the snapshot caller (nodes/snapshot_caller.py) asks the
+    recorder's ~/snapshot when told to. Both run in every run of a section that has a flight
+    recorder variant, the recorder on or off, so the two sides carry the same extra
+    participants; only an 'on' run asks for a snapshot.
+    """
+
+    def __init__(self, env, folder, timeout_s):
+        from monet_ros.bringup.summary import start_summary
+        self.timeout_s = timeout_s
+        self.replies = []
+        self._log = open(folder / 'snapshot_caller.log', 'w', encoding='utf-8')
+        self.listener = start_summary(env, None, [FLIGHT_RECORDER_NODE])
+        self.caller = subprocess.Popen(
+            [sys.executable, '-m', 'monet_ros.nodes.snapshot_caller',
+             f'/{FLIGHT_RECORDER_NODE}/snapshot', f'{timeout_s:g}'],
+            env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True,
+            start_new_session=True)
+        self._lines = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.caller.stdout:
+            try:
+                self._lines.put(json.loads(line))
+            except ValueError:
+                continue
+
+    def ask(self, what):
+        """Send ``what`` ('wait': find the service; 'call': a snapshot) and return the reply.
+
+        The reply is {'t_ns', 'reply_ns', 'service', 'success', 'message'} (None: no answer
+        within the timeout, or the caller has ended).
+        """
+        try:
+            self.caller.stdin.write(what + '\n')
+            self.caller.stdin.flush()
+        except (OSError, ValueError):
+            return None
+        try:
+            reply = self._lines.get(timeout=2 * self.timeout_s + 5.0)
+        except queue.Empty:
+            return None
+        reply['asked'] = what
+        self.replies.append(reply)
+        return reply
+
+    def diagnostics(self):
+        """Stop the listener; return the recorder's newest status values (numbers), or {}."""
+        from monet_ros.bringup.summary import stop_summary
+        found, _ = stop_summary(self.listener)
+        values = ((found or {}).get(FLIGHT_RECORDER_NODE) or {}).get('values', {})
+        return {key: _number(value) for key, value in values.items()}
+
+    def stop(self):
+        """End both processes: the caller at the end of its input, the listener by SIGTERM."""
+        from monet_ros.bringup.summary import stop_summary
+        if self.listener.poll() is None:
+            stop_summary(self.listener)
+        try:
+            self.caller.stdin.close()
+            self.caller.wait(timeout=5.0)
+        except (OSError, subprocess.TimeoutExpired):
+            try:
+                os.killpg(self.caller.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            self.caller.wait(timeout=5.0)
+        self._log.close()
+
+    def tail(self):
+        """Return the caller's last stderr lines."""
+        text = pathlib.Path(self._log.name).read_text(encoding='utf-8', errors='replace')
+        return '\n'.join('    ' + line for line in text.splitlines()[-8:])
+
+
+def _number(text):
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        return text
+    return int(value) if value.is_integer() else value
+
+
+def _finished_snapshots(folder):
+    """Return the names of the snapshot directories in ``folder`` whose metadata.yaml is there.
+
+    BagWriter writes metadata.yaml last (docs/flight_recorder.md), so these are written.
+    """
+    try:
+        return {p.name for p in pathlib.Path(folder).iterdir() if (p / 'metadata.yaml').is_file()}
+    except OSError:
+        return set()
+
+
+def recorder_figures(folder, diagnostics, replies, seen_s, wall_s):
+    """Return what the flight recorder did in one run: its status, the snapshots on disk.
+
+    ``diagnostics``: its newest /diagnostics values; ``replies``: the snapshot caller's replies
+    (times made relative to the window); ``seen_s``: {snapshot name: seconds into the window
+    when the bench first saw it written}; ``wall_s``: the window's length. A snapshot counts
+    as written inside the window when it was seen there.
+    """
+    from monet_ros.bags.snapshots import list_snapshots
+    snapshots = []
+    for info in list_snapshots(folder) if pathlib.Path(folder).is_dir() else ():
+        seen = seen_s.get(info.path.name)
+        snapshots.append({'name': info.path.name, 'triggers': list(info.triggers),
+                          'duration_s': info.duration_s, 'messages': info.messages,
+                          'bytes': info.size_bytes, 'problem': info.problem,
+                          'written_by_s': seen,
+                          'written_in_window': seen is not None and seen <= wall_s})
+    return {'diagnostics': diagnostics, 'snapshot_calls': replies, 'snapshots': snapshots,
+            'manual_written_in_window': any(
+                'manual' in s['triggers'] and s['written_in_window'] for s in snapshots)}
+
+
+def run_stack(variant, settings, folder, *, log=None, form=None, probes=None):
+    """Run the stack once in ``variant`` for ``settings.stack_duration`` s; return the segment.
+
+    The nodes start with their traces in ``folder``; the window opens ``stack_settle_s`` after
+    the first command reached the serial port and lasts the duration; the nodes get
+    ``stack_grace_s`` more for the window's last frames, then all are stopped (also on failure).
+    ``probes`` (default: whether the variant runs the flight recorder) starts ``_Probes``
+    beside the nodes; with the recorder on, its ~/snapshot is called ``SNAPSHOT_AT`` of the way
+    into the window, so a snapshot is written while the window is measured.
+    Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
+    'nodes'} (and 'flight_recorder': ``recorder_figures``, with the recorder on), the input of
+    ``variant_figures``.
+    """
+    log = log or (lambda text: None)
+    form = form_by_key(DEFAULT_FORM) if form is None else form
+    folder = pathlib.Path(folder)
+    config = bringup.config_dir()
+    plans, trace, names = plan_stack(variant, settings, folder, form=form)
+    probes = variant.flight_recorder if probes is None else probes
+    snapshots = folder / SNAPSHOT_FOLDER
     env = stack_environment(variant, config)
     if variant.dds == 'auto':
         from monet_ros.bringup.transport import large_frame_transport
@@ -496,44 +650,76 @@ def run_stack(variant, settings, folder, *, log=None, form=None):
             log(f'bench: {note}')
     log(f'bench: stack {variant.key}, {form.key}: {", ".join(names)} on ROS_DOMAIN_ID='
         f'{env["ROS_DOMAIN_ID"]}')
-    with _Stack(plans, env, folder) as stack:
-        def check(when):
-            ended = stack.ended()
-            if ended is not None:
-                raise RuntimeError(f'stack {variant.key}: node {ended[0]} exited with status '
-                                   f'{ended[1]} {when}:\n' + stack.tail(ended[0]))
+    seen = {}
+    probe = None
+    try:
+        with _Stack(plans, env, folder) as stack:
+            probe = _Probes(env, folder, SNAPSHOT_TIMEOUT_S) if probes else None
 
-        deadline = time.monotonic() + settings.stack_start_timeout_s
-        while not read_trace(trace['serial_bridge']).get('write'):
-            check('before the first command was written')
-            if time.monotonic() > deadline:
-                raise RuntimeError(
-                    f'stack {variant.key}: no command reached the serial port within '
-                    f'{settings.stack_start_timeout_s:g} s; the nodes said:\n'
-                    + '\n'.join(f'  {n}:\n{stack.tail(n, 4)}' for n in names))
-            time.sleep(0.2)
-        time.sleep(settings.stack_settle_s)
-        pids = {name: proc.pid for name, proc in stack.procs.items()}
-        cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
-        busy0, load0 = machine_busy(), os.getloadavg()
-        t0 = time.monotonic_ns()
-        end = time.monotonic() + settings.stack_duration
-        while time.monotonic() < end:
-            check('during the measurement')
-            time.sleep(min(0.5, max(0.0, end - time.monotonic())))
-        t1 = time.monotonic_ns()
-        cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
-        busy1, load1 = machine_busy(), os.getloadavg()
-        time.sleep(settings.stack_grace_s)
-        check('after the measurement')
+            def check(when):
+                ended = stack.ended()
+                if ended is not None:
+                    raise RuntimeError(f'stack {variant.key}: node {ended[0]} exited with '
+                                       f'status {ended[1]} {when}:\n' + stack.tail(ended[0]))
+
+            deadline = time.monotonic() + settings.stack_start_timeout_s
+            while not read_trace(trace['serial_bridge']).get('write'):
+                check('before the first command was written')
+                if time.monotonic() > deadline:
+                    raise RuntimeError(
+                        f'stack {variant.key}: no command reached the serial port within '
+                        f'{settings.stack_start_timeout_s:g} s; the nodes said:\n'
+                        + '\n'.join(f'  {n}:\n{stack.tail(n, 4)}' for n in names))
+                time.sleep(0.2)
+            if probe is not None and variant.flight_recorder:
+                found = probe.ask('wait')      # the service found before the window opens
+                if not (found and found['service']):
+                    raise RuntimeError(f'stack {variant.key}: no /{FLIGHT_RECORDER_NODE}/'
+                                       f'snapshot service in {SNAPSHOT_TIMEOUT_S:g} s:\n'
+                                       + probe.tail())
+            time.sleep(settings.stack_settle_s)
+            pids = {name: proc.pid for name, proc in stack.procs.items()}
+            cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+            busy0, load0 = machine_busy(), os.getloadavg()
+            t0 = time.monotonic_ns()
+            end = time.monotonic() + settings.stack_duration
+            call_at = time.monotonic() + SNAPSHOT_AT * settings.stack_duration
+            called = probe is None or not variant.flight_recorder
+            while time.monotonic() < end:
+                check('during the measurement')
+                if not called and time.monotonic() >= call_at:
+                    called = True
+                    probe.ask('call')
+                if variant.flight_recorder:
+                    for name in _finished_snapshots(snapshots) - set(seen):
+                        seen[name] = (time.monotonic_ns() - t0) / 1e9
+                wake = min(end, call_at) if not called else end
+                time.sleep(min(0.5, max(0.0, wake - time.monotonic())))
+            t1 = time.monotonic_ns()
+            cpu1 = {name: cpu_seconds(pid) for name, pid in pids.items()}
+            busy1, load1 = machine_busy(), os.getloadavg()
+            time.sleep(settings.stack_grace_s)
+            check('after the measurement')
+            diagnostics = probe.diagnostics() if probe is not None else {}
+    finally:
+        if probe is not None:
+            probe.stop()
     cpu = {name: (cpu1[name] - cpu0[name]) if None not in (cpu0[name], cpu1[name]) else None
            for name in names}
     busy = ([busy1[0] - busy0[0], busy1[1] - busy0[1]]
             if busy0 is not None and busy1 is not None else None)
-    return {'traces': {role: read_trace(path) for role, path in trace.items()},
-            't0_ns': t0, 't1_ns': t1, 'cpu_s': cpu, 'wall_s': (t1 - t0) / 1e9, 'busy': busy,
-            'loadavg': [list(load0), list(load1)], 'domain_id': int(env['ROS_DOMAIN_ID']),
-            'nodes': list(names)}
+    out = {'traces': {role: read_trace(path) for role, path in trace.items()},
+           't0_ns': t0, 't1_ns': t1, 'cpu_s': cpu, 'wall_s': (t1 - t0) / 1e9, 'busy': busy,
+           'loadavg': [list(load0), list(load1)], 'domain_id': int(env['ROS_DOMAIN_ID']),
+           'nodes': list(names), 'probes': bool(probes)}
+    if variant.flight_recorder:
+        replies = [dict(r, at_s=(r['t_ns'] - t0) / 1e9, reply_ms=r['reply_ns'] / 1e6)
+                   for r in (probe.replies if probe is not None else ())]
+        for r in replies:
+            del r['t_ns'], r['reply_ns']
+        out['flight_recorder'] = recorder_figures(snapshots, diagnostics, replies, seen,
+                                                  out['wall_s'])
+    return out
 
 
 def variant_figures(variant, runs, config=None):
@@ -556,7 +742,10 @@ def variant_figures(variant, runs, config=None):
         'cpu_cores': cpu,      # CPU seconds per second: 1.0 is one core busy all the time
         'machine_busy_cores': machine, 'loadavg': [runs[0]['loadavg'][0],
                                                    runs[-1]['loadavg'][1]],
+        'probes': any(r.get('probes') for r in runs),
     })
+    if variant.flight_recorder:
+        figures['flight_recorder'] = [r.get('flight_recorder') for r in runs]
     return figures
 
 
@@ -641,6 +830,8 @@ def stack_section(settings, *, log=None):
     model_p50 = policy_timer()
     target_ms = model_p50 + STACK_TARGET_MARGIN_MS
     pairs = [(v, f) for f in forms for v in variants]
+    # With the recorder in the section every run carries its probes, the recorder on or off.
+    probes = any(v.flight_recorder for v in variants)
     runs = {run_key(v.key, f.key): [] for v, f in pairs}
     around = {key: [] for key in runs}     # the model p50 before and after each run
     with tempfile.TemporaryDirectory(prefix='monet_bench_stack_') as tmp:
@@ -651,7 +842,8 @@ def stack_section(settings, *, log=None):
             for variant, form in pairs[shift:] + pairs[:shift]:
                 key = run_key(variant.key, form.key)
                 runs[key].append(run_stack(
-                    variant, settings, pathlib.Path(tmp) / f'{key}_{k}', log=log, form=form))
+                    variant, settings, pathlib.Path(tmp) / f'{key}_{k}', log=log, form=form,
+                    probes=probes))
                 after = policy_timer()
                 around[key].append([before, after])
                 before = after
@@ -676,6 +868,13 @@ def stack_section(settings, *, log=None):
                     found = _baseline_ratio(base, figures)
                     if found is not None:
                         entry['ratios'] = {'baseline': found}
+                off = recorder_off(known[figures['variant']])
+                off_figures = results.get(run_key(off.key, figures['form'])) if off else None
+                if off_figures is not None:
+                    # The recorder's 'on' run against its 'off' run: off p50 / on p50.
+                    found = _baseline_ratio(off_figures, figures)
+                    if found is not None:
+                        entry.setdefault('ratios', {})[off.key] = found
             rows.append(entry)
         e2e = _end_to_end(figures)
         figures['target'] = {
@@ -683,6 +882,12 @@ def stack_section(settings, *, log=None):
             'p50_ms': e2e.get('p50_ms'),
             'latency_met': bool(e2e.get('samples') and e2e['p99_ms'] <= run_target),
             'no_drop_met': figures['dropped'] == 0 and figures['frames']['published'] > 0}
+    paired = flight_recorder_pairs(results, known)
+    if paired:
+        # The CPU table's columns are the first variant's: the recorder's column everywhere,
+        # None where it did not run.
+        for figures in results.values():
+            figures['cpu_cores'].setdefault(FLIGHT_RECORDER_NODE, None)
     rows += _image_copy_rows(settings)
     names = stack_node_names(settings.stack_nodes, settings.stack_camera)
     camera = ('camera node playing sim frames' if settings.stack_camera == 'node'
@@ -692,11 +897,119 @@ def stack_section(settings, *, log=None):
                  f'{settings.stack_repeats} x {settings.stack_duration:g} s per variant and '
                  f'camera form ({", ".join(names)}; forms {", ".join(f.key for f in forms)})',
         'rows': rows, 'variants': results, 'model_p50_ms': model_p50,
-        'verdicts': verdicts(results),
+        'verdicts': verdicts(results) + [pair_line(pair) for pair in paired],
+        'flight_recorder_ab': paired,
         'target': {'p99_ms_max': target_ms, 'rule': 'end-to-end p99 <= model p50 (ONNX fp32, '
                    f'timed here before and after each run) + {STACK_TARGET_MARGIN_MS:g} ms, '
                    'and no published frame dropped'},
     }
+
+
+def recorder_off(variant):
+    """Return the variant that is ``variant`` with the flight recorder off, or None.
+
+    None too for a variant without the recorder. The pair differ only in the recorder: every
+    lever, the transport and so the nodes' parameters are the same.
+    """
+    if not variant.flight_recorder:
+        return None
+    want = dataclasses.replace(variant, flight_recorder=False)
+    for other in STACK_VARIANTS:
+        if dataclasses.replace(other, key=want.key, label=want.label) == want:
+            return other
+    return None
+
+
+PAIR_HOPS = ('end_to_end', 'camera_to_monet', 'monet_to_command', 'command_to_serial',
+             'monet_infer')
+
+
+def flight_recorder_pairs(results, known=None):
+    """Pair each run with the flight recorder on with its run with the recorder off.
+
+    ``results`` {run key: figures with 'variant' and 'form'} (as in ``stack_section``). One entry
+    per pair, off first: per hop of ``PAIR_HOPS`` p50 and p99 off and on and their difference
+    (on - off, ms), the per-repeat p50s end to end, the frames dropped by the stack, the CPU of
+    the stack's processes (the recorder's apart) and the recorder's own figures per 'on' run.
+    """
+    known = known or {v.key: v for v in STACK_VARIANTS}
+    out = []
+    for key, on in results.items():
+        off_variant = recorder_off(known[on['variant']])
+        off = results.get(run_key(off_variant.key, on['form'])) if off_variant else None
+        if off is None:
+            continue
+        hops = {}
+        for hop in PAIR_HOPS:
+            a, b = _row(off, hop), _row(on, hop)
+            if not (a.get('samples') and b.get('samples')):
+                continue
+            hops[hop] = {'off': [a['p50_ms'], a['p99_ms']], 'on': [b['p50_ms'], b['p99_ms']],
+                         'diff_ms': [b['p50_ms'] - a['p50_ms'], b['p99_ms'] - a['p99_ms']],
+                         'max_ms': [a['max_ms'], b['max_ms']]}
+
+        def stack_cpu(fig):
+            values = [c for n, c in fig['cpu_cores'].items() if n != FLIGHT_RECORDER_NODE]
+            return None if None in values else sum(values)
+        e2e_off, e2e_on = _row(off, 'end_to_end'), _row(on, 'end_to_end')
+        out.append({
+            'form': on['form'], 'off': run_key(off_variant.key, on['form']), 'on': key,
+            'hops': hops,
+            'segment_p50_ms': {'off': e2e_off.get('segment_p50_ms'),
+                               'on': e2e_on.get('segment_p50_ms')},
+            'dropped': {'off': off['dropped'], 'on': on['dropped']},
+            'published': {'off': off['frames']['published'], 'on': on['frames']['published']},
+            'monet_refusals': {'off': off['monet_refusals'], 'on': on['monet_refusals']},
+            'stack_cpu_cores': {'off': stack_cpu(off), 'on': stack_cpu(on)},
+            'recorder_cpu_cores': on['cpu_cores'].get(FLIGHT_RECORDER_NODE),
+            'machine_busy_cores': {'off': off['machine_busy_cores'],
+                                   'on': on['machine_busy_cores']},
+            'loadavg': {'off': off['loadavg'], 'on': on['loadavg']},
+            'recorder': on.get('flight_recorder') or [],
+        })
+    return out
+
+
+def _row(figures, key):
+    return next((r for r in figures['rows'] if r['key'] == key), {'samples': 0})
+
+
+def pair_line(pair):
+    """One line on a recorder pair: end to end and monet's hop off -> on, drops, the recorder."""
+    def hop(key, label):
+        h = pair['hops'].get(key)
+        if h is None:
+            return f'{label} no samples'
+        return (f'{label} p50 {h["off"][0]:.2f} -> {h["on"][0]:.2f} ({h["diff_ms"][0]:+.2f}), '
+                f'p99 {h["off"][1]:.2f} -> {h["on"][1]:.2f} ({h["diff_ms"][1]:+.2f}) ms')
+    recorded = []
+    for k, run in enumerate(pair['recorder'], 1):
+        if not run:
+            continue
+        d = run['diagnostics']
+        calls = ', '.join(f'{c["asked"]} at {c["at_s"]:.1f} s '
+                          f'{"ok" if c["success"] else "FAILED"} in {c["reply_ms"]:.1f} ms'
+                          for c in run['snapshot_calls'] if c['asked'] == 'call') or 'none'
+        written = ', '.join(f'{"+".join(s["triggers"])} {s["messages"]} msgs '
+                            f'{s["bytes"] / 2**20:.0f} MiB '
+                            + (f'written by {s["written_by_s"]:.1f} s' if s['written_in_window']
+                               else 'written after the window')
+                            for s in run['snapshots']) or 'none'
+        recorded.append(f'run {k}: buffered {d.get("buffered_messages", "?")} msgs / '
+                        f'{_mib(d.get("buffered_bytes"))} MiB, received {d.get("received", "?")}, '
+                        f'snapshots {d.get("snapshots", "?")}, dropped {d.get("dropped", "?")}; '
+                        f'snapshot calls: {calls}; on disk: {written}')
+    return (f'flight recorder {pair["off"]} -> {pair["on"]}: '
+            + '; '.join([hop('end_to_end', 'end to end'), hop('monet_to_command', 'monet hop')])
+            + f'; dropped {pair["dropped"]["off"]} -> {pair["dropped"]["on"]} of '
+              f'{pair["published"]["off"]} / {pair["published"]["on"]}; recorder '
+            + (f'{pair["recorder_cpu_cores"]:.2f} cores; '
+               if pair['recorder_cpu_cores'] is not None else '? cores; ')
+            + ('; '.join(recorded) or 'no recorder figures'))
+
+
+def _mib(value):
+    return f'{value / 2**20:.1f}' if isinstance(value, (int, float)) else '?'
 
 
 def verdicts(results):

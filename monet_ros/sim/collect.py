@@ -16,6 +16,14 @@ policy drives and the expert only labels. The command topic holds the expert's c
 frame, computed from the state the driver led the car into; what the car executed is recorded
 on ``topics.driven``. ``driver_mix`` is DAgger's beta: the share of route legs the expert drives
 itself.
+
+Safety driver (issue 25, docs/flight_recorder.md "The loop in the simulator"): with ``driver``
+and ``safety.enabled`` the policy drives and sim/safety_driver.py takes the car when it strays,
+as a person with the transmitter would. The recording then looks like the car's: the person's
+sticks (the expert's command) on ``topics.command`` (/rc/command), MoNet's on
+``topics.monet_command`` and the board's /vehicle/mode (``armed`` or ``rc_override``) every
+frame, so build-dataset's ``label.source executed`` and the flight recorder read it as they
+read a drive of the car.
 """
 from dataclasses import dataclass, field
 import pathlib
@@ -34,6 +42,8 @@ from monet_ros.hashing import file_sha256
 from monet_ros.navigation.road_graph import Route
 from monet_ros.sim.episode import EpisodeConfig, SimCar
 from monet_ros.sim.expert import Expert, ExpertConfig
+from monet_ros.sim.safety_driver import (MONET_MODE, OVERRIDE_MODE, SafetyDriver,
+                                         SafetyDriverConfig)
 from monet_ros.sim.world import (
     COLLECT_ALLOWED_EVALUATION_WORLDS, EVALUATION_WORLDS, load_world, WorldError, WORLDS_DIR)
 
@@ -79,6 +89,9 @@ class CollectTopics(RecordingTopics):
     scan: str = stack_topics.absolute(stack_topics.SCAN)
     # Only with CollectConfig.driver: the command the car executed (the label is on `command`).
     driven: str = stack_topics.absolute(stack_topics.SIM_DRIVEN)
+    # Only with the safety driver: MoNet's command and the board's mode, every frame.
+    monet_command: str = stack_topics.absolute(stack_topics.COMMAND)
+    vehicle_mode: str = stack_topics.absolute(stack_topics.VEHICLE_MODE)
 
 
 @dataclass
@@ -120,6 +133,8 @@ class CollectConfig:
     # Each drive ends after this much sim time and the car spawns again (0: only after a
     # collision), so that box spawns recur however well the driver drives.
     respawn_every_s: float = 0.0
+    # The safety driver (with driver set): takes the car when the driver strays.
+    safety: SafetyDriverConfig = field(default_factory=SafetyDriverConfig)
     topics: CollectTopics = field(default_factory=CollectTopics)
     episode: EpisodeConfig = field(default_factory=_default_episode)
     expert: ExpertConfig = field(default_factory=_default_expert)
@@ -143,6 +158,9 @@ class CollectConfig:
                              f'got {self.box_spawn_min_m} and {self.box_spawn_max_m}')
         if self.respawn_every_s < 0:
             raise ValueError(f'respawn_every_s must be >= 0, got {self.respawn_every_s}')
+        if self.safety.enabled and self.driver is None:
+            raise ValueError('safety.enabled needs a driver: the safety driver watches a '
+                             'policy drive (the expert would need no watching)')
         if self.driver_threads < 0:
             raise ValueError(f'driver_threads must be >= 0, got {self.driver_threads}')
         if self.driver is not None:
@@ -276,6 +294,12 @@ class CollectSummary:
     perturbed_frames: int = 0
     # Frames the driver drove (DAgger); the rest the expert drove.
     driver_frames: int = 0
+    # The safety driver's takeovers, by what set them off, and the frames it drove.
+    takeovers: int = 0
+    takeover_reasons: dict = field(default_factory=dict)
+    takeover_frames: int = 0
+    # Collisions while the driver (not the safety driver) had the car.
+    driver_collisions: int = 0
     tasks: dict = field(default_factory=dict)
     bag_bytes: int = 0
     complete: bool = False
@@ -284,10 +308,11 @@ class CollectSummary:
 class _Recording:
     """The bag and the message builders, one call per recorded item."""
 
-    def __init__(self, writer, topics, *, driven=False):
+    def __init__(self, writer, topics, *, driven=False, safety=False):
         self.w = writer
         self.t = topics
         self.driven = bool(driven)
+        self.safety = bool(safety)
         self.bool_type = bagmsg.typestore().types[BOOL]
         # Each recorded with the QoS kind of the car's topic of its role.
         kind = stack_topics.QOS
@@ -300,10 +325,14 @@ class _Recording:
                  (topics.perturbing, BOOL, kind[stack_topics.SIM_PERTURBING])]
         if self.driven:
             specs.append((topics.driven, bagmsg.TWIST_STAMPED, kind[stack_topics.SIM_DRIVEN]))
+        if self.safety:
+            specs += [(topics.monet_command, bagmsg.TWIST_STAMPED, kind[stack_topics.COMMAND]),
+                      (topics.vehicle_mode, bagmsg.STRING, kind[stack_topics.VEHICLE_MODE])]
         for name, msgtype, qos in specs:
             writer.add_topic(name, msgtype, qos)
 
-    def frame(self, stamp, obs, steering, throttle, perturbing, driven=None):
+    def frame(self, stamp, obs, steering, throttle, perturbing, driven=None, monet=None,
+              mode=None):
         t, w = self.t, self.w
         w.write(t.camera, stamp, bagmsg.numpy_to_image(obs.camera, stamp_ns=stamp,
                                                        frame_id='camera'))
@@ -315,6 +344,9 @@ class _Recording:
         w.write(t.command, stamp, bagmsg.command_to_msg(steering, throttle, stamp_ns=stamp))
         if self.driven:
             w.write(t.driven, stamp, bagmsg.command_to_msg(*driven, stamp_ns=stamp))
+        if self.safety:
+            w.write(t.monet_command, stamp, bagmsg.command_to_msg(*monet, stamp_ns=stamp))
+            w.write(t.vehicle_mode, stamp, bagmsg.string_to_msg(mode))
 
     def scan(self, stamp, scan, pose):
         t, w = self.t, self.w
@@ -348,7 +380,8 @@ def collect(cfg, out, *, log=None):
     started = time.monotonic()
     try:
         try:
-            rec = _Recording(writer, cfg.topics, driven=cfg.driver is not None)
+            rec = _Recording(writer, cfg.topics, driven=cfg.driver is not None,
+                             safety=cfg.safety.enabled)
             _record(cfg, world, spawns, rec, summary, log, started)
         finally:
             # What was written is a valid recording even when the loop stopped early.
@@ -379,6 +412,9 @@ def _record(cfg, world, spawns, rec, summary, log, started):
                 f'{time.monotonic() - started:.0f} s wall')
 
     driver_factory = _driver_factory(cfg)
+    safety = None
+    if cfg.safety.enabled:
+        safety = SafetyDriver(cfg.safety, world, cfg.episode.vehicle)
     # Its own stream: who drives each leg does not change the routes of the same seed.
     mix_rng = np.random.default_rng([cfg.seed, 4])
     offset = 0
@@ -421,7 +457,7 @@ def _record(cfg, world, spawns, rec, summary, log, started):
                 [cfg.seed, 5, plans]).generate_state(1)[0]))
         outcome = _drive(car, expert, rec, offset, total_frames, summary, cfg, tick,
                          switch_s=chain.goal_s[0] + cfg.pass_goal_m, driver=driver,
-                         respawn_frame=respawn_frame)
+                         respawn_frame=respawn_frame, safety=safety)
         offset += car.stamp_ns
         summary.sim_s = offset / _NS
         summary.distance_m += float(car.distance)
@@ -433,6 +469,8 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             pose = spawn()
             respawn_frame = summary.frames + every if every else None
             route = expert = None
+            if safety is not None:
+                safety.reset()
             if outcome == 'collision':
                 log(f'collision at t={summary.sim_s:.1f} s; respawning')
         elif outcome == 'switch':
@@ -498,11 +536,12 @@ def _driver_factory(cfg):
 
 
 def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch_s,
-           driver=None, respawn_frame=None):
+           driver=None, respawn_frame=None, safety=None):
     """Drive one route until the first goal is passed, a stall or collision, or time is up.
 
     With ``driver`` (DAgger) the expert's command is recorded as the label and the driver's
-    is executed. At frame ``respawn_frame`` the drive ends ('respawn': respawn_every_s).
+    is executed; with ``safety`` too, the expert's is executed while the safety driver has the
+    car. At frame ``respawn_frame`` the drive ends ('respawn': respawn_every_s).
     """
     hz = cfg.episode.control_hz
     stall_frames = max(1, int(round(cfg.stall_s * hz)))
@@ -516,15 +555,29 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
         obs = car.observe()
         steering, throttle = expert.act(obs)
         executed = (steering, throttle) if driver is None else driver.act(obs)
+        monet, mode, taken = executed, None, False
+        if safety is not None and driver is not None:
+            taken = safety.update((offset + obs.stamp_ns) / _NS, obs.pose, obs.speed,
+                                  car.vehicle.steering_angle, float(car.distance),
+                                  expert.geometry(obs.route), obs.route_s,
+                                  abs(executed[0] - steering))
+            if taken:
+                executed = (steering, throttle)
+            mode = OVERRIDE_MODE if taken else MONET_MODE
         rec.frame(offset + obs.stamp_ns, obs, steering, throttle, expert.perturbing,
-                  driven=executed)
+                  driven=executed, monet=monet, mode=mode)
         steering, throttle = executed
-        summary.driver_frames += int(driver is not None)
+        summary.driver_frames += int(driver is not None and not taken)
+        summary.takeover_frames += int(taken)
+        if safety is not None:
+            summary.takeovers = safety.takeovers
+            summary.takeover_reasons = dict(safety.reasons)
         summary.frames += 1
         summary.perturbed_frames += int(expert.perturbing)
         summary.tasks[obs.task] = summary.tasks.get(obs.task, 0) + 1
         tick()
         if car.step(steering, throttle, on_scan=on_scan):
+            summary.driver_collisions += int(driver is not None and not taken)
             return 'collision'
         if respawn_frame is not None and summary.frames >= respawn_frame:
             return 'respawn'

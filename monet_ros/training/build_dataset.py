@@ -15,7 +15,12 @@ Matching, per camera frame at stamp t (header stamps by default):
   the person's /rc/command while /vehicle/mode says rc_override, the controller's during a
   hand-over when asked, else MoNet's), and the frame is flagged as an intervention when the
   label is not MoNet's. Every frame also carries its bag's snapshot trigger ('' for a bag that
-  is no flight-recorder snapshot, bags/snapshots.py).
+  is no flight-recorder snapshot, bags/snapshots.py);
+- with ``label.keep: interventions`` (``--interventions-only``; it needs ``label.source:
+  executed``) only the interventions are kept: a frame whose label is MoNet's own command is
+  dropped as ``not_intervention``, so the data set holds the person's commands in RC override
+  (and the controller's in a hand-over with ``label.handover: controller``). The default
+  ``keep: all`` keeps every labelled frame.
 Frames that miss a match are dropped and counted by reason. The train/val split assigns whole
 blocks of ``block_s`` seconds (never single frames) to val with a seeded rule (``split_blocks``).
 """
@@ -53,8 +58,10 @@ STAMP_SOURCES = ('header', 'bag')
 SOURCE_HASHES = ('sha256', 'stat')
 DROP_REASONS = ('no_map', 'no_pose', 'route_ends', 'no_command', 'stale_command',
                 'bad_command', 'perturbation', 'bad_image', 'bad_map', 'no_mode', 'not_driven',
-                'no_source', 'handover')
+                'no_source', 'handover', 'not_intervention', 'sampled_out')
 LABEL_SOURCES = ('command', 'executed')
+# label.keep: every labelled frame, or (with label.source executed) only the interventions.
+LABEL_KEEP = ('all', 'interventions')
 HANDOVER_LABELS = ('monet', 'controller', 'drop')
 # /vehicle/mode texts (the serial bridge's, bridge_core.vehicle_mode): the person drives in the
 # first, the stack in the second; in any other mode (disarmed, failsafe, ...) nothing drives.
@@ -130,6 +137,10 @@ class LabelConfig:
     # command (no intervention), 'controller' with the controller's (an intervention), 'drop'
     # drops them (handover).
     handover: str = 'monet'
+    # 'all': every labelled frame; 'interventions' (needs source: executed): only the frames
+    # whose label is not MoNet's (the person's, the controller's with handover: controller);
+    # MoNet's are dropped (not_intervention).
+    keep: str = 'all'
     monet_command: str = stack_topics.absolute(stack_topics.COMMAND)
     controller_command: str = stack_topics.absolute(stack_topics.CONTROLLER_COMMAND)
     rc_command: str = stack_topics.absolute(stack_topics.RC_COMMAND)
@@ -145,6 +156,12 @@ class LabelConfig:
         if self.handover not in HANDOVER_LABELS:
             raise ValueError(f'label.handover {self.handover!r} is not one of '
                              f'{HANDOVER_LABELS}')
+        if self.keep not in LABEL_KEEP:
+            raise ValueError(f'label.keep {self.keep!r} is not one of {LABEL_KEEP}')
+        if self.keep == 'interventions' and self.source != 'executed':
+            raise ValueError('label.keep interventions needs label.source executed (only the '
+                             'executed label tells an intervention from a frame MoNet drove); '
+                             f'label.source is {self.source!r}')
 
 
 @dataclass
@@ -178,8 +195,15 @@ class DatasetConfig:
     # camera topic, else the training camera or the D435i stream of that size
     # (sensors/camera_input.py, the rule every frame goes through).
     camera_hfov_deg: float = 0.0
+    # Keep this many of the frames that pass every rule, drawn uniformly at random over all
+    # bags with sample_seed (0: keep them all); the rest are dropped as sampled_out. A data set
+    # of the same size as another, on uniformly sampled frames (issue 25's baseline round).
+    sample_frames: int = 0
+    sample_seed: int = 0
 
     def __post_init__(self):
+        if self.sample_frames < 0:
+            raise ValueError(f'sample_frames must be >= 0, got {self.sample_frames}')
         if self.map_source not in MAP_SOURCES:
             raise ValueError(f'map_source {self.map_source!r} is not one of {MAP_SOURCES}')
         if self.source_hash not in SOURCE_HASHES:
@@ -587,6 +611,8 @@ def _plan_bag(path, cfg, graph):
             reasons[i] = 'route_ends'
         elif not role_of[i]:
             reasons[i] = role_reason[i]
+        elif label.keep == 'interventions' and role_of[i] == 'monet':
+            reasons[i] = 'not_intervention'
         elif matched[role_of[i]][1][i] == 1:
             reasons[i] = 'no_command'
         elif matched[role_of[i]][1][i] == 2:
@@ -612,6 +638,21 @@ def _plan_bag(path, cfg, graph):
                  poses=pose_out, route=route, unknown_labels=unknown,
                  camera_info=camera_info, interventions=interventions,
                  trigger=snapshot.get(snapshots.TRIGGER, ''), snapshot=snapshot)
+
+
+def sample_uniformly(plans, frames, seed):
+    """Keep ``frames`` of the plans' kept frames, uniformly at random; drop the rest.
+
+    The dropped ones get the reason 'sampled_out'. Fewer kept frames than ``frames``: all stay.
+    """
+    kept = [(b, i) for b, plan in enumerate(plans) for i, r in enumerate(plan.reasons) if not r]
+    if len(kept) <= frames:
+        return
+    rng = np.random.default_rng(seed)
+    keep = set(rng.choice(len(kept), size=frames, replace=False).tolist())
+    for k, (b, i) in enumerate(kept):
+        if k not in keep:
+            plans[b].reasons[i] = 'sampled_out'
 
 
 def _latest_text(queries, msgs):
@@ -889,6 +930,8 @@ def build_dataset(bags, out_dir, cfg=None, *, overwrite=False, log=None):
         trigger = f', snapshot trigger {plans[-1].trigger}' if plans[-1].trigger else ''
         log(f'{path}: {plans[-1].stamps.size} camera frames, maps from {plans[-1].map_mode}'
             f'{trigger}')
+    if cfg.sample_frames:
+        sample_uniformly(plans, cfg.sample_frames, cfg.sample_seed)
     chosen = _assign_splits(plans, cfg.split)
     counts = {'train': {}, 'val': {}, 'interventions': {'train': 0, 'val': 0},
               'triggers': {'train': {}, 'val': {}}}

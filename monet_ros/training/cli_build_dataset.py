@@ -38,6 +38,15 @@ def add_arguments(parser):
                         default=None,
                         help='with --label executed, frames the hybrid controller drove: '
                              "MoNet's own command (default), the controller's, or dropped")
+    parser.add_argument('--interventions-only', action='store_true',
+                        help='with --label executed, keep only the interventions: frames whose '
+                             "label is MoNet's own command are dropped (not_intervention; "
+                             'label.keep interventions)')
+    parser.add_argument('--sample', type=int, default=None, metavar='N',
+                        help='keep N of the frames that pass, drawn uniformly at random over '
+                             'all bags (sample_frames; the rest are dropped as sampled_out)')
+    parser.add_argument('--sample-seed', type=int, default=None, metavar='SEED',
+                        help='the seed of --sample (sample_seed, default 0)')
     parser.add_argument('--map-source', choices=('auto', 'topic', 'render'), default=None,
                         help='maps from the map topic, or rendered from the poses (auto: the '
                              'topic when the bag has it)')
@@ -81,6 +90,9 @@ def _overrides(args):
         put(('topics', key), getattr(args, f'{role}_topic'))
     put(('label', 'source'), args.label)
     put(('label', 'handover'), args.label_handover)
+    put(('label', 'keep'), 'interventions' if args.interventions_only else None)
+    put(('sample_frames',), args.sample)
+    put(('sample_seed',), args.sample_seed)
     put(('map_source',), args.map_source)
     put(('world',), args.world)
     put(('preprocess', 'output_size'), args.image_size)
