@@ -201,6 +201,34 @@ def test_a_trigger_in_an_open_window_extends_it_up_to_max_window(tmp_path):
         assert bag.end_ns <= first + int(2.5 * S)
 
 
+def test_a_trigger_soon_after_a_snapshot_starts_where_it_ended(tmp_path):
+    """A trigger 2 s after a window closed (before_s 2, after_s 1): the second snapshot starts
+    just after the first ended, so no message is in both; its before_s says how much it has.
+    The board mode it began in is still at its start."""
+    s = Stream(tmp_path)
+    s.send(topics.VEHICLE_MODE, _string('armed'))
+    s.run_until(T0 + 3 * S)
+    s.send(topics.VEHICLE_MODE, _string('rc_override'), s.t)
+    first = s.t
+    s.send(topics.VEHICLE_MODE, _string('armed'), s.t + S // 5)
+    s.run_until(first + 2 * S)
+    s.send(topics.VEHICLE_MODE, _string('rc_override'), s.t)
+    second = s.t
+    s.run_until(second + 3 * S)
+    infos = s.close()
+    assert [i.triggers for i in infos] == [('rc_override',), ('rc_override',)]
+    with open_bag(infos[0].path) as a, open_bag(infos[1].path) as b:
+        stamps_a = [(m.topic, m.stamp_ns) for m in a.messages()]
+        stamps_b = [(m.topic, m.stamp_ns) for m in b.messages()]
+        mode_topic = topics.absolute(topics.VEHICLE_MODE)
+        modes_b = [(m.stamp_ns, m.data) for m in b.messages([mode_topic])]
+    end_a = max(t for _, t in stamps_a)
+    assert end_a <= first + S and min(t for _, t in stamps_b) == first + S + 1
+    assert not set(stamps_a) & set(stamps_b)
+    assert infos[1].before_s == pytest.approx((second - first - S - 1) / S)
+    assert modes_b[0][0] == first + S + 1 and b'armed' in bytes(modes_b[0][1])
+
+
 def test_a_writer_behind_drops_whole_snapshots_and_counts_them(tmp_path):
     """Callbacks never wait: with the writer stuck, a snapshot beyond max_pending is dropped."""
     import threading

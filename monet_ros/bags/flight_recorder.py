@@ -4,7 +4,8 @@ ROS-free (docs/flight_recorder.md). ``FlightRecorder.on_message`` takes every me
 receives (topic as the stack names it, type, raw CDR, receive time on the node clock) into a
 ``RingBuffer`` bounded in bytes and seconds (oldest dropped first), feeds the few trigger topics
 to ``TriggerRules`` (pure rules over the stream), and opens a ``Window`` of
-[t - before_s, t + after_s] around each trigger. A trigger while a window is open extends it
+[t - before_s, t + after_s] around each trigger (starting no earlier than the last snapshot
+ended, so no message is in two). A trigger while a window is open extends it
 (at most ``max_window_s`` after its first trigger) instead of starting a second snapshot. A
 window that has closed goes to a writer thread of its own (``SnapshotWriter``, through
 bags.writer.BagWriter, MCAP), so the caller never waits on the disk; when the writer falls
@@ -444,6 +445,9 @@ class FlightRecorder:
         self._latched_history = {}
         self._keep_ns = int(config.before_s * 1e9)
         self._window = None
+        # The last written window's end: the next starts after it, so no message is in two
+        # snapshots (a trigger soon after a window closed gets a shorter 'before').
+        self._last_end_ns = None
         self._seq = 0
         self._max_window_bytes = int(config.max_snapshot_mb * MB)
         # Decoded only for an enabled rule; /diagnostics (1 ms to decode a status of 30 values
@@ -525,6 +529,7 @@ class FlightRecorder:
             n = len(self.buffer)
             self.buffer.clear()
             self._latched_history.clear()
+            self._last_end_ns = None     # a new timeline
             self.rules.reset()
             if self._window is not None:
                 self._submit()
@@ -542,10 +547,13 @@ class FlightRecorder:
             return
         self._seq += 1
         start = trigger.t_ns - int(cfg.before_s * 1e9)
+        if self._last_end_ns is not None and start <= self._last_end_ns:
+            start = self._last_end_ns + 1
         window = Window(seq=self._seq, triggers=[trigger], start_ns=start,
                         end_ns=trigger.t_ns + int(cfg.after_s * 1e9),
                         limit_ns=trigger.t_ns + int(cfg.max_window_s * 1e9), entries=[],
-                        model_sha256=self.rules.model_sha256, before_s=cfg.before_s)
+                        model_sha256=self.rules.model_sha256,
+                        before_s=(trigger.t_ns - start) / 1e9)
         buffered = self.buffer.since(start)
         # The state the window starts in: each latched topic's last message from before it
         # (the board mode before an RC override, say, whose own message is in the window).
@@ -571,6 +579,7 @@ class FlightRecorder:
 
     def _submit(self):
         window, self._window = self._window, None
+        self._last_end_ns = window.end_ns
         window.entries = [e for e in window.entries if e.t_ns <= window.end_ns]
         window.entries.sort(key=lambda e: e.t_ns)
         if window.model_sha256 == '':
