@@ -51,7 +51,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 # the order changes (tests keep their order within a file), and only on xdist workers.
 FILE_SECONDS = {
     'test_up_replay_stack.py': 247, 'test_stack_replay.py': 241, 'test_study.py': 239,
-    'test_up_replay_done.py': 175, 'test_pose_global.py': 120, 'test_up_sim.py': 97,
+    'test_up_replay_done.py': 175, 'test_pose_global.py': 150, 'test_up_sim.py': 97,
     'test_input_watch.py': 88, 'test_code_style.py': 63, 'test_node_monet.py': 59,
     'test_pose_odometry.py': 59, 'test_node_pose.py': 56, 'test_stack_closed_loop.py': 46,
     'test_pose_tf_bags.py': 44, 'test_node_serial_bridge.py': 41, 'test_bridge_node_rules.py': 39,
@@ -67,6 +67,8 @@ FILE_SECONDS = {
     # measured alone, 2026-12-23 (issue 24 and 25 files)
     'test_promote.py': 100, 'test_up_sim_flight_recorder.py': 45, 'test_backend_choice.py': 30,
     'test_bench_camera_forms.py': 30, 'test_node_flight_recorder.py': 20,
+    # measured alone on a shared machine, 2026-12-24 (issue 25's loop files)
+    'test_bench_flight_recorder.py': 25, 'test_safety_driver.py': 20,
 }
 
 

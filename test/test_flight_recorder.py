@@ -137,6 +137,8 @@ def test_each_rule_through_the_stream_and_the_snapshot_format(tmp_path):
         fired = s.send(topic, raw, s.t + S // 20)
         assert [f.kind for f in fired] == [kind]
         fired_at[kind] = s.t
+        if kind == 'rc_override':    # given back at once (a longer override: the next test)
+            s.send(topics.VEHICLE_MODE, _string('armed'), s.t)
         s.run_until(s.t + 3 * S)     # past after_s: the next trigger opens a new window
     manual = s.rec.trigger('manual', s.t, 'by hand')
     fired_at['manual'] = manual.t_ns
@@ -227,6 +229,29 @@ def test_a_trigger_soon_after_a_snapshot_starts_where_it_ended(tmp_path):
     assert not set(stamps_a) & set(stamps_b)
     assert infos[1].before_s == pytest.approx((second - first - S - 1) / S)
     assert modes_b[0][0] == first + S + 1 and b'armed' in bytes(modes_b[0][1])
+
+
+def test_an_rc_override_window_lasts_as_long_as_the_override(tmp_path):
+    """after_s 1, an override of 3 s: the snapshot runs to 1 s after the mode went back to
+    armed, so every frame the person drove is in it; max_window_s still caps it."""
+    s = Stream(tmp_path, max_window_s=10.0)
+    s.send(topics.VEHICLE_MODE, _string('armed'))
+    s.run_until(T0 + 3 * S)
+    s.send(topics.VEHICLE_MODE, _string('rc_override'), s.t)
+    start = s.t
+    s.run_until(start + 3 * S)
+    s.send(topics.VEHICLE_MODE, _string('armed'), s.t)
+    back = s.t
+    s.run_until(back + 4 * S)
+    s.send(topics.VEHICLE_MODE, _string('rc_override'), s.t)
+    long = s.t
+    s.run_until(long + 20 * S)
+    infos = s.close()
+    assert [i.triggers for i in infos] == [('rc_override',), ('rc_override',)]
+    with open_bag(infos[0].path) as bag:
+        frames = [m.stamp_ns for m in bag.messages([topics.absolute(topics.CAMERA)])]
+    assert min(frames) <= start and max(frames) == back + S     # the override, and 1 s more
+    assert infos[1].duration_s == pytest.approx(infos[1].before_s + 10.0)   # capped
 
 
 def test_a_writer_behind_drops_whole_snapshots_and_counts_them(tmp_path):

@@ -88,7 +88,8 @@ def _messages(path, start=None, stop=None, skip=()):
 
 
 def test_two_overrides_make_two_snapshots_of_their_windows(drive, tmp_path, capsys):
-    """Each RC override: one snapshot of [t - 2 s, t + 1 s], named and keyed as the node's."""
+    """Each RC override (2 s): one snapshot of [t - 2 s, t + 2 s + 1 s] (the window lasts as
+    long as the override, and after_s more), named and keyed as the node's."""
     out = tmp_path / 'out'
     assert cli.main(['flight-record', str(drive), str(out), *ARGS]) == 0
     printed = capsys.readouterr()
@@ -103,14 +104,14 @@ def test_two_overrides_make_two_snapshots_of_their_windows(drive, tmp_path, caps
         custom = fmt.read_custom_data(snap)
         assert custom[fmt.TRIGGER] == 'rc_override' and custom[fmt.TRIGGERS_KEY] == 'rc_override'
         assert int(custom[fmt.TRIGGER_TIME_NS]) == t and custom[fmt.MODEL_SHA256] == SHA
-        assert (custom[fmt.BEFORE_S], custom[fmt.AFTER_S]) == ('2', '1')
+        assert (custom[fmt.BEFORE_S], custom[fmt.AFTER_S]) == ('2', '3')   # to the window's end
         assert custom[fmt.DETAIL] == 'vehicle mode armed -> rc_override'
-        start, end = t - 2 * NS, t + NS
+        start, end = t - 2 * NS, t + 3 * NS
         got = _messages(snap)
         # Every kept topic's messages of the window, as recorded (bytes and receive times) ...
         want = _messages(drive, start, end, skip={'/sim/task'})
         window = [x for x in got if x[1] != start or x in want]
-        assert window == want and len([x for x in want if x[0] == '/camera/image_raw']) == 31
+        assert window == want and len([x for x in want if x[0] == '/camera/image_raw']) == 51
         # ... and the latched state it began in, at its start: the model's hash of 0.2 s and
         # the board mode before the override (armed), whose own message is in the window.
         modes = [x for x in _messages(drive, 0, start - 1) if x[0] == '/vehicle/mode']
@@ -121,8 +122,8 @@ def test_two_overrides_make_two_snapshots_of_their_windows(drive, tmp_path, caps
     assert summary['snapshot_count'] == 2 and summary['snapshots_by_trigger'] == {
         'rc_override': 2}
     assert summary['triggers'] == {'rc_override': 2}
-    assert summary['bag_camera_frames'] == 300 and summary['kept_camera_frames'] == 62
-    assert summary['kept_share_camera_frames'] == pytest.approx(62 / 300)
+    assert summary['bag_camera_frames'] == 300 and summary['kept_camera_frames'] == 102
+    assert summary['kept_share_camera_frames'] == pytest.approx(102 / 300)
     assert 0 < summary['kept_share_bytes'] < 1
     assert summary['snapshot_bytes'] == sum(p.stat().st_size for p in out.rglob('*')
                                             if p.is_file() and p.name != SUMMARY_FILE)
@@ -135,7 +136,7 @@ def test_two_overrides_make_two_snapshots_of_their_windows(drive, tmp_path, caps
     lines = capsys.readouterr().out.splitlines()
     assert lines[-1] == f'2 snapshot(s) in {out}'
     assert len([line for line in lines if 'rc_override' in line and 'model cdcdcdcdcdcd' in line
-                and ' 3.0 s ' in line]) == 2
+                and ' 5.0 s ' in line]) == 2
 
 
 def test_bad_input_is_one_line_and_status_2(drive, tmp_path, capsys):
@@ -163,7 +164,7 @@ def test_sqlite3_bags_and_the_trigger_choice(tmp_path):
     base = FlightRecorderConfig(before_s=2.0, after_s=1.0, fsync=False)
     summary = flight_record(bag, tmp_path / 'all', base)
     assert summary['storage'] == 'sqlite3' and summary['snapshot_count'] == 1
-    assert summary['snapshots'][0]['camera_frames'] == 31
+    assert summary['snapshots'][0]['camera_frames'] == 51
     other = FlightRecorderConfig(before_s=2.0, after_s=1.0, fsync=False,
                                  triggers='handover,entropy,disarm')
     summary = flight_record(bag, tmp_path / 'none', other)
@@ -180,7 +181,7 @@ def test_a_namespaced_recording_reads_as_the_node_in_that_namespace(tmp_path):
     assert cli.main(['flight-record', str(bag), str(out), '--namespace', '/car1', *ARGS]) == 0
     summary = json.loads((out / SUMMARY_FILE).read_text())
     assert summary['snapshot_count'] == 1 and summary['namespace'] == '/car1'
-    assert summary['kept_share_camera_frames'] == pytest.approx(31 / 120)
+    assert summary['kept_share_camera_frames'] == pytest.approx(51 / 120)
     with open_bag(out / summary['snapshots'][0]['name']) as snap:
         assert '/vehicle/mode' in snap.topics and '/camera/image_raw' in snap.topics
         assert not any(t.startswith('/car1') for t in snap.topics)

@@ -296,6 +296,11 @@ class TriggerRules:
                         fired.append(ttc_stop(self._swap('stops', count), count, t_ns))
         return [t for t in fired if t is not None and t.kind in self.enabled]
 
+    @property
+    def overriding(self):
+        """Whether the last /vehicle/mode said rc_override (a person has the car)."""
+        return 'rc_override' in self.enabled and self._last.get('mode') == RC_OVERRIDE_MODE
+
     def reset(self):
         """Forget what was seen (a clock that jumped back); the model hash is kept."""
         self._last.clear()
@@ -491,6 +496,13 @@ class FlightRecorder:
             fired = self.rules.update(topic, msg, entry.t_ns) if msg is not None else []
             for trigger in fired:
                 self._fire(trigger)
+            if self._window is not None and self.rules.overriding:
+                # An RC override's window lasts as long as the person has the car, and
+                # after_s more (up to max_window_s): the whole intervention is in it.
+                window = self._window
+                window.end_ns = min(max(window.end_ns,
+                                        entry.t_ns + int(self.config.after_s * 1e9)),
+                                    window.limit_ns)
             return fired
 
     def trigger(self, kind, t_ns, detail):
