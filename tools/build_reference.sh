@@ -24,6 +24,11 @@
 # Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
 # DAgger round 20 min, stage3 and stage4 30 min each, the box-spawn DAgger round 10 min,
 # stage5 15 min (fp32), ship 10 min: about 5.5 hours.
+#
+# In the background beside other work: THREADS=1 and `nice -n 19`. Started with setsid (a
+# session of its own), Linux's autogroup scheduling gives it a CPU share of its own that nice
+# does not reach (here it kept a whole core from the foreground): lower its group too, with
+# `echo 19 > /proc/self/autogroup` in the shell that starts it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SEED=0
