@@ -50,7 +50,7 @@ sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 # with 2 workers on the 2-core machine (2026-12-23); a file not listed counts as short. Only
 # the order changes (tests keep their order within a file), and only on xdist workers.
 FILE_SECONDS = {
-    'test_up_replay_stack.py': 247, 'test_stack_replay.py': 241, 'test_study.py': 239,
+    'test_up_replay_stack.py': 247, 'test_stack_replay.py': 300, 'test_study.py': 239,
     'test_up_replay_done.py': 175, 'test_pose_global.py': 150, 'test_up_sim.py': 97,
     'test_input_watch.py': 88, 'test_code_style.py': 63, 'test_node_monet.py': 59,
     'test_pose_odometry.py': 59, 'test_node_pose.py': 56, 'test_stack_closed_loop.py': 46,

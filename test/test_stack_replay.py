@@ -43,6 +43,7 @@ from monet_ros.sim import collect as col
 pytestmark = pytest.mark.slow
 
 SECONDS = 20.0
+DECIDE_RATE = 0.5     # replay rate of test_up_replay_decides_nearly_every_frame
 CAMERA, SCAN, POSE = '/camera/image_raw', '/scan', '/localization/pose'
 PROB, ENT, LABEL, CMD = ('/monet/decision/probabilities', '/monet/decision/entropy',
                          '/monet/decision/label', '/monet/command')
@@ -188,6 +189,10 @@ def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
     """``monet-ros up replay BAG``: >= 95% of frames after the first decision get all outputs."""
     d = drives[kind]
     extra = {'collect': [], 'car': car_maps, 'cpp': car_maps + _start_params()}[kind]
+    # At half the recorded pace: the stack must keep up with the replay, and a CI machine
+    # starved for seconds (the collect bag's pose and maps stopped 14.6 s into one such run,
+    # 65 frames undecided) gets twice the CPU per frame it would have at rate 1.
+    extra = [*extra, '--param', f'replay.rate={DECIDE_RATE}']
     with Probe(f'replay_probe_{kind}') as probe:
         for msg_type, topic in ((Float32MultiArray, PROB), (Float32, ENT), (String, LABEL),
                                 (TwistStamped, CMD)):
@@ -196,7 +201,7 @@ def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
         probe.subscribe(PoseStamped, POSE, DEEP_BEST_EFFORT)
         with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
                                     *extra]) as up:
-            code = up.wait(SECONDS + 180.0)
+            code = up.wait(SECONDS / DECIDE_RATE + 180.0)
         text = up.output
         # The stack's last outputs were sent before the supervisor stopped it; let them land.
         probe.wait_for(lambda: len(probe.messages(LABEL)) >= len(probe.messages(CMD)), 5.0)
@@ -216,8 +221,12 @@ def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
     # longer, so the frames before the first decision are excused, up to 5 s of them.
     first = min((frames.index(s) for s in cmd_stamps if s in frames), default=n)
     assert first <= 5 * 12, (first, text[-4000:])
+    # What pose and topology_map said (the map's upstream) with the tail, should it fail.
+    upstream = '\n'.join(ln for ln in text.splitlines()
+                         if ln.startswith(('[pose', '[topology_map')))[-3000:]
     for got in (probs, ents, labels, cmds):
-        assert 0.95 * (n - first) <= len(got) <= n, (len(got), n, first, text[-4000:])
+        assert 0.95 * (n - first) <= len(got) <= n, (len(got), n, first, upstream,
+                                                     text[-3000:])
     # Commands carry the stamp of the frame they were computed from, each at most once.
     assert set(cmd_stamps) <= set(frames) and len(set(cmd_stamps)) == len(cmd_stamps)
     for m in cmds:
