@@ -322,18 +322,27 @@ class Camera:
         n = np.searchsorted(self._centres, level, side='left')
         return np.where(np.isnan(level), 0, n).astype(self._row_index.dtype)
 
+    def _surface(self, depth, top, bottom, level, segment, dirs):
+        # The columns where a wall (or box) is seen: its depth (inf elsewhere), its rows
+        # [lo, hi) and its shaded level per column; None where none is seen.
+        seen = np.isfinite(depth)
+        if not np.any(seen):
+            return None
+        depth = np.where(seen, depth, np.inf)
+        top = np.where(seen, top, np.inf).astype(np.float32)
+        lo, hi = self._rows_from(top), self._rows_below(bottom.astype(np.float32))
+        col = self._shade(level, np.where(seen, depth, 0.0) * self._ray_norm)
+        return depth, lo, hi, col * self._facing(segment, dirs)
+
     def _wall_layers(self, geo, dirs):
         # Row intervals [lo, hi) and per-column values of the walls, painted in order.
         cfg = self.cfg
         f, h = self.focal, cfg.mount_height
-        seen = np.isfinite(geo.wall_depth)
-        if not np.any(seen):
+        surface = self._surface(geo.wall_depth, geo.wall_top, geo.wall_bottom, cfg.wall_level,
+                                geo.wall_segment, dirs)
+        if surface is None:
             return []
-        wd = np.where(seen, geo.wall_depth, np.inf)
-        top = np.where(seen, geo.wall_top, np.inf).astype(np.float32)
-        lo, hi = self._rows_from(top), self._rows_below(geo.wall_bottom.astype(np.float32))
-        col = self._shade(cfg.wall_level, np.where(seen, wd, 0.0) * self._ray_norm)
-        col = col * self._facing(geo.wall_segment, dirs)
+        wd, lo, hi, col = surface
         if not cfg.texture:
             return [(lo, hi, col.astype(np.float32))]
         panel = np.floor(geo.wall_along / 1.25)
@@ -356,14 +365,11 @@ class Camera:
         # Row intervals [lo, hi) and per-column values of the nearest boxes, painted in order.
         cfg = self.cfg
         f, h = self.focal, cfg.mount_height
-        seen = np.isfinite(geo.box_depth)
-        if not np.any(seen):
+        surface = self._surface(geo.box_depth, geo.box_top, geo.box_bottom, cfg.box_level,
+                                geo.box_segment, dirs)
+        if surface is None:
             return []
-        bd = np.where(seen, geo.box_depth, np.inf)
-        top = np.where(seen, geo.box_top, np.inf).astype(np.float32)
-        lo, hi = self._rows_from(top), self._rows_below(geo.box_bottom.astype(np.float32))
-        col = self._shade(cfg.box_level, np.where(seen, bd, 0.0) * self._ray_norm)
-        col = col * self._facing(geo.box_segment, dirs)
+        bd, lo, hi, col = surface
         if not cfg.texture:
             return [(lo, hi, col.astype(np.float32))]
         seg = np.maximum(geo.box_segment, 0)

@@ -415,6 +415,7 @@ def _record(cfg, world, spawns, rec, summary, log, started):
     safety = None
     if cfg.safety.enabled:
         safety = SafetyDriver(cfg.safety, world, cfg.episode.vehicle)
+        summary.takeover_reasons = dict(safety.reasons)
     # Its own stream: who drives each leg does not change the routes of the same seed.
     mix_rng = np.random.default_rng([cfg.seed, 4])
     offset = 0
@@ -569,7 +570,7 @@ def _drive(car, expert, rec, offset, total_frames, summary, cfg, tick, *, switch
         steering, throttle = executed
         summary.driver_frames += int(driver is not None and not taken)
         summary.takeover_frames += int(taken)
-        if safety is not None:
+        if taken:   # the counts change only on a takeover's first frame
             summary.takeovers = safety.takeovers
             summary.takeover_reasons = dict(safety.reasons)
         summary.frames += 1
