@@ -155,14 +155,17 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             # Scans are best effort: one bad or stale scan may be lost on a loaded machine (the
             # KeyError this test once gave), so each is sent again every 0.5 s until counted.
 
-            def counted(msg, key):
+            def counted(msg, key, restamp=False):
                 def sent_and_counted():
                     if diagnostic_count(probe, 'pose', key) >= 1:
                         return True
+                    if restamp:   # a resent bad scan stamped now, else it is only stale
+                        msg.header.stamp = conv.ns_to_stamp(
+                            probe.node.get_clock().now().nanoseconds)
                     pub.publish(msg)
                     return False
                 return probe.wait_for(sent_and_counted, 30.0, poll=0.5)
-            assert counted(bad, 'bad_scans'), node.output
+            assert counted(bad, 'bad_scans', restamp=True), node.output
             assert counted(stale, 'stale_scans'), node.output
             truth = _drive(probe, pub, lidar, [true_pose] * 10)
             probe.wait_for(lambda: len(probe.messages(POSE)) >= 8, 20.0)
