@@ -96,6 +96,27 @@ def wait_gone(pids, timeout):
         time.sleep(0.05)
 
 
+def describe_alive(pids):
+    """For a failure message: each still-alive process's signal state and where its threads wait
+    (/proc: State, SigPnd, ShdPnd, SigBlk, SigCgt and each thread's wchan)."""
+    out = []
+    for name, pid in pids.items():
+        if pid.state() != 'alive':
+            continue
+        try:
+            status = pathlib.Path(f'/proc/{pid.pid}/status').read_text().splitlines()
+            keep = [line for line in status if line.split(':')[0] in
+                    ('State', 'SigPnd', 'ShdPnd', 'SigBlk', 'SigCgt', 'Threads')]
+            tasks = sorted(pathlib.Path(f'/proc/{pid.pid}/task').iterdir(), key=lambda t: t.name)
+            waits = [f'{(t / "comm").read_text().strip()}:{(t / "wchan").read_text() or "-"}'
+                     for t in tasks]
+        except OSError as exc:
+            out.append(f'{name} (pid {pid.pid}): {exc}')
+            continue
+        out.append(f'{name} (pid {pid.pid}): {"; ".join(keep)}; threads: {", ".join(waits)}')
+    return '\n'.join(out)
+
+
 def stop_all(pids, grace_s=5.0):
     """SIGTERM what is left of ``pids``, then SIGKILL it (a test's clean-up, by pid)."""
     for pid in pids:

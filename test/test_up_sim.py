@@ -26,7 +26,7 @@ import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import Probe
 from std_msgs.msg import String
-from test_supervisor_death import GONE_S, Pid, stop_all, wait_gone
+from test_supervisor_death import describe_alive, GONE_S, Pid, stop_all, wait_gone
 
 from monet_ros import bringup
 from monet_ros.nodes import conversions as conv
@@ -256,7 +256,8 @@ def test_up_sim_takes_its_nodes_and_its_folder_with_it_however_it_ends(signum):
             os.kill(up.proc.pid, signum)
             states = wait_gone(pids, GONE_S)
             gone_s = time.monotonic() - killed
-            assert all(s != 'alive' for s in states.values()), (states, up.output[-4000:])
+            assert all(s != 'alive' for s in states.values()), (
+                states, describe_alive(pids), up.output[-4000:])
             # The sim hosts the virtual board: gone, nothing drives the simulated car.
             seen = len(probe.messages(truth))
             time.sleep(1.0)

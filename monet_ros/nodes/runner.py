@@ -105,11 +105,16 @@ def spin_node(node_factory, args=None):
     # traceback. A KeyboardInterrupt raised at an arbitrary point is no better (it can cut a
     # serial write in half). Here SIGINT and SIGTERM only ask the spin loop to stop; the node
     # then stops its threads (destroy_node) before the context goes. A second signal raises
-    # KeyboardInterrupt, for a node stuck in a callback.
+    # KeyboardInterrupt, for a node stuck in a callback. A signal while the node is being built
+    # (a model loading, backend auto timing its exports on a starved machine) ends the start-up
+    # at once: there is nothing to stop yet, and the node would otherwise outlive a supervisor
+    # that SIGKILLed it by as long as its start-up takes (test_runner.py).
     stop = threading.Event()
+    building = []
 
     def request_stop(signum, frame):
-        if stop.is_set():
+        if stop.is_set() or building:
+            stop.set()
             raise KeyboardInterrupt
         stop.set()
 
@@ -137,7 +142,11 @@ def spin_node(node_factory, args=None):
         return 1
     node = None
     try:
+        if stop.is_set():   # asked to stop before the node was begun
+            raise KeyboardInterrupt
+        building.append(True)
         node = node_factory()
+        building.clear()
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             try:
@@ -155,7 +164,8 @@ def spin_node(node_factory, args=None):
         if finish is not None and rclpy.ok():
             finish(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if building:
+            _abandon_startup(node_factory)
     except StartupError as exc:
         print(f'[FATAL] {exc}', file=sys.stderr, flush=True)
         return 1
@@ -168,6 +178,22 @@ def spin_node(node_factory, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _abandon_startup(node_factory):
+    """Say that a stop came during start-up; end the process if the half-built node left threads.
+
+    A node interrupted inside its constructor may have started a non-daemon thread (a serial
+    link, a writer) that nothing will stop, and the interpreter would wait for it at exit.
+    """
+    print(f'[INFO] {_node_name(node_factory)}: stopped while starting', file=sys.stderr,
+          flush=True)
+    left = [t for t in threading.enumerate()
+            if t is not threading.main_thread() and not t.daemon and t.is_alive()]
+    if left:
+        rclpy.try_shutdown()
+        sys.stdout.flush()
+        os._exit(0)
 
 
 class StartupError(RuntimeError):

@@ -1,0 +1,127 @@
+"""spin_node (nodes/runner.py): how a node process ends on SIGTERM, starting and running.
+
+A node whose start-up is slow (a model loading, backend auto timing its exports on a starved
+machine) ends at once on SIGTERM instead of finishing its start-up first: `up` SIGKILLed in CI
+left a monet node alive past the 30 s its parent-death SIGTERM allows (test_up_sim.py). A
+running node takes SIGTERM as a stop request and is destroyed before the context goes.
+
+Each case runs spin_node in a python process of its own, on this run's ROS domain; every process
+is killed on the way out, also on failure.
+"""
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+# A node class whose constructor does what the case asks; each prints a marker when it begins,
+# and a running node prints 'destroyed' from destroy_node.
+NODE = '''
+import sys, threading, time
+from rclpy.node import Node
+from monet_ros.nodes.runner import spin_node
+
+CASE = sys.argv[1]
+NODE_NAME = 'runner_case'
+
+
+class Case(Node):
+    def __init__(self):
+        super().__init__('runner_case')
+        print('building', flush=True)
+        if CASE == 'python_work':      # a start-up in Python (between bytecodes)
+            deadline = time.monotonic() + 300.0
+            while time.monotonic() < deadline:
+                sum(range(1000))
+        elif CASE == 'sleep':          # a start-up blocked in a C call
+            time.sleep(300.0)
+        elif CASE == 'thread':         # a half-built node that started a non-daemon thread
+            threading.Thread(target=time.sleep, args=(300.0,)).start()
+            time.sleep(300.0)
+        elif CASE == 'running':      # says so from a timer: the spin loop runs it
+            self._timer = self.create_timer(0.05, self._spinning)
+
+    def _spinning(self):
+        print('spinning', flush=True)
+        self._timer.cancel()
+
+    def destroy_node(self):
+        print('destroyed', flush=True)
+        return super().destroy_node()
+
+
+sys.exit(spin_node(Case))
+'''
+# Generous for a loaded CI machine: the cases end in well under a second when quiet, against
+# the 300 s their start-ups would take.
+END_S = 60.0
+
+
+class Process:
+    """The case's process, its output collected, killed on the way out."""
+
+    def __init__(self, case):
+        self.proc = subprocess.Popen([sys.executable, '-c', NODE, case],
+                                     env=dict(os.environ, PYTHONUNBUFFERED='1'),
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.lines = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    @property
+    def output(self):
+        return ''.join(self.lines)
+
+    def wait_for(self, text, timeout):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and self.proc.poll() is None:
+            if text in self.output:
+                return True
+            time.sleep(0.05)
+        return text in self.output
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=30.0)
+        self._reader.join(timeout=5.0)
+
+
+@pytest.mark.parametrize('case', ['python_work', 'sleep', 'thread'])
+def test_sigterm_while_the_node_is_built_ends_the_start_up(case):
+    """SIGTERM during the node's constructor: the process ends with status 0, one line says it
+    stopped while starting, no traceback; the constructor's 300 s are not waited for."""
+    with Process(case) as node:
+        assert node.wait_for('building', 120.0), node.output
+        sent = time.monotonic()
+        node.proc.send_signal(signal.SIGTERM)
+        status = node.proc.wait(timeout=END_S)
+        took = time.monotonic() - sent
+        node._reader.join(timeout=5.0)
+        assert status == 0, node.output
+        assert 'runner_case: stopped while starting' in node.output, node.output
+        assert 'Traceback' not in node.output, node.output
+        assert took < END_S
+
+
+def test_sigterm_while_running_destroys_the_node():
+    """SIGTERM to a running node: the spin loop stops, destroy_node runs, status 0."""
+    with Process('running') as node:
+        assert node.wait_for('spinning', 120.0), node.output
+        node.proc.send_signal(signal.SIGTERM)
+        status = node.proc.wait(timeout=END_S)
+        node._reader.join(timeout=5.0)
+        assert status == 0, node.output
+        assert 'destroyed' in node.output and 'stopped while starting' not in node.output, \
+            node.output
+        assert 'Traceback' not in node.output, node.output
