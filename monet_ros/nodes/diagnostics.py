@@ -86,6 +86,16 @@ class Diagnostics:
         """Return the value of counter ``key`` (0 if never counted)."""
         return self._counts.get(key, 0)
 
+    def publish_final(self):
+        """Stop the timer and publish the last status.
+
+        For a node about to shut its context down itself (the sim's exit_when_done, replay at
+        its bag's end), whose timer would otherwise publish into the context as it goes (a
+        FATAL line in the log; test_up_sim's hybrid run on a loaded machine).
+        """
+        self._timer.cancel()
+        self.publish()
+
     def publish(self):
         """Publish the status now (also runs on the timer)."""
         now = time.monotonic()

@@ -329,7 +329,7 @@ class ReplayNode(Node):
             return
         with self._lock:
             self._last = None
-        self._diag.publish()
+        self._diag.publish_final()
         if self.exit_code == 0:
             self.get_logger().info(f'end of bag after {self._pacer.published} messages')
         self.context.try_shutdown()

@@ -525,7 +525,7 @@ class SimNode(Node):
         self._thread.join(timeout=5.0)
         self._renderer.stop()
         # The final counts go out before the wait, so they are acknowledged too.
-        self._diag.publish()
+        self._diag.publish_final()
         # Reliable subscribers acknowledge on the writer's heartbeat: one deadline for all.
         deadline = time.monotonic() + self.params.ack_timeout_s
         for pub in (self._outcome_pub, self._summary_pub, self._diag.publisher):
