@@ -1,9 +1,11 @@
 """spin_node (nodes/runner.py): how a node process ends on SIGTERM, starting and running.
 
-A node whose start-up is slow (a model loading, backend auto timing its exports on a starved
-machine) ends at once on SIGTERM instead of finishing its start-up first: `up` SIGKILLed in CI
-left a monet node alive past the 30 s its parent-death SIGTERM allows (test_up_sim.py). A
-running node takes SIGTERM as a stop request and is destroyed before the context goes.
+A start-up step marked ``interruptible`` (the monet node's model loading, backend auto timing its
+exports on a starved machine) ends at once on SIGTERM instead of finishing first: `up`
+SIGKILLed in CI left a monet node alive past the 30 s its parent-death SIGTERM allows
+(test_up_sim.py). Any other step finishes, and the node is then destroyed, which undoes what it
+announced (the sim's port file). A running node takes SIGTERM as a stop request and is
+destroyed before the context goes.
 
 Each case runs spin_node in a python process of its own, on this run's ROS domain; every process
 is killed on the way out, also on failure.
@@ -22,7 +24,7 @@ import pytest
 NODE = '''
 import sys, threading, time
 from rclpy.node import Node
-from monet_ros.nodes.runner import spin_node
+from monet_ros.nodes.runner import interruptible, spin_node
 
 CASE = sys.argv[1]
 NODE_NAME = 'runner_case'
@@ -33,15 +35,23 @@ class Case(Node):
         super().__init__('runner_case')
         print('building', flush=True)
         if CASE == 'python_work':      # a start-up in Python (between bytecodes)
-            deadline = time.monotonic() + 300.0
-            while time.monotonic() < deadline:
-                sum(range(1000))
+            with interruptible():
+                deadline = time.monotonic() + 300.0
+                while time.monotonic() < deadline:
+                    sum(range(1000))
         elif CASE == 'sleep':          # a start-up blocked in a C call
-            time.sleep(300.0)
+            with interruptible():
+                time.sleep(300.0)
         elif CASE == 'thread':         # a half-built node that started a non-daemon thread
             threading.Thread(target=time.sleep, args=(300.0,)).start()
-            time.sleep(300.0)
-        elif CASE == 'running':      # says so from a timer: the spin loop runs it
+            with interruptible():
+                time.sleep(300.0)
+        elif CASE == 'announced':      # a step outside interruptible (the sim's port file)
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                sum(range(1000))
+            print('announced', flush=True)
+        elif CASE == 'running':        # says so from a timer: the spin loop runs it
             self._timer = self.create_timer(0.05, self._spinning)
 
     def _spinning(self):
@@ -99,8 +109,8 @@ class Process:
 
 @pytest.mark.parametrize('case', ['python_work', 'sleep', 'thread'])
 def test_sigterm_while_the_node_is_built_ends_the_start_up(case):
-    """SIGTERM during the node's constructor: the process ends with status 0, one line says it
-    stopped while starting, no traceback; the constructor's 300 s are not waited for."""
+    """SIGTERM inside an interruptible start-up step: the process ends with status 0, one line
+    says it stopped while starting, no traceback; the step's 300 s are not waited for."""
     with Process(case) as node:
         assert node.wait_for('building', 120.0), node.output
         sent = time.monotonic()
@@ -112,6 +122,20 @@ def test_sigterm_while_the_node_is_built_ends_the_start_up(case):
         assert 'runner_case: stopped while starting' in node.output, node.output
         assert 'Traceback' not in node.output, node.output
         assert took < END_S
+
+
+def test_sigterm_outside_an_interruptible_step_lets_the_node_finish_building():
+    """SIGTERM during a start-up step not marked interruptible: the node is built, then
+    destroyed (what it announced is undone), status 0; the stop is not lost."""
+    with Process('announced') as node:
+        assert node.wait_for('building', 120.0), node.output
+        node.proc.send_signal(signal.SIGTERM)
+        status = node.proc.wait(timeout=END_S)
+        node._reader.join(timeout=5.0)
+        assert status == 0, node.output
+        assert node.output.index('announced') < node.output.index('destroyed'), node.output
+        assert 'stopped while starting' not in node.output, node.output
+        assert 'Traceback' not in node.output, node.output
 
 
 def test_sigterm_while_running_destroys_the_node():

@@ -65,7 +65,7 @@ from monet_ros.nodes.clock_jump import ClockJumpWatch
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.input_watch import InputWatch
 from monet_ros.nodes.params import declare_params, param
-from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.runner import interruptible, spin_node, StartupError
 from monet_ros.nodes.stamps import stamp_dimension
 from monet_ros.nodes.trace import Trace
 from monet_ros.sensors import camera_input
@@ -170,21 +170,13 @@ class MonetNode(Node):
             raise StartupError('monet: parameter model_path is not set (a .pt checkpoint or '
                                'an .onnx export)')
         try:
-            if p.model_path == 'reference':
-                # The shipped folder: backend auto chooses between its exports
-                # (model/backend_choice.py), an explicit backend or model_sha256 names one.
-                reference.verify()
-                p.model_path = str(reference.HERE)
-        except reference.ReferenceError as exc:
+            # Loading (and backend auto's timing) may take long on a starved machine: a stop
+            # request cuts it short (nodes/runner.py).
+            with interruptible():
+                self._load_policy(p)
+        except KeyboardInterrupt:
             self.destroy_node()
-            raise StartupError(f'monet: model_path reference: {exc}') from None
-        try:
-            self.policy = Policy.load(p.model_path, expected_sha256=p.model_sha256 or None,
-                                      backend=p.backend, num_threads=p.num_threads,
-                                      io_binding=p.io_binding)
-        except PolicyError as exc:
-            self.destroy_node()
-            raise StartupError(str(exc)) from None
+            raise
         self._raw_h, self._raw_w = self.policy.raw_size
         if (self._raw_h, self._raw_w) != (camera_input.TRAINING_HEIGHT,
                                           camera_input.TRAINING_WIDTH):
@@ -242,6 +234,25 @@ class MonetNode(Node):
         self.get_logger().info(f'loaded {self.policy.model_cfg.variant} from '
                                f'{self.policy.path} ({self.policy.backend}, sha256 '
                                f'{self.policy.sha256[:12]})')
+
+    def _load_policy(self, p):
+        """Load ``model_path``'s policy into self.policy (the shipped folder verified first)."""
+        try:
+            if p.model_path == 'reference':
+                # The shipped folder: backend auto chooses between its exports
+                # (model/backend_choice.py), an explicit backend or model_sha256 names one.
+                reference.verify()
+                p.model_path = str(reference.HERE)
+        except reference.ReferenceError as exc:
+            self.destroy_node()
+            raise StartupError(f'monet: model_path reference: {exc}') from None
+        try:
+            self.policy = Policy.load(p.model_path, expected_sha256=p.model_sha256 or None,
+                                      backend=p.backend, num_threads=p.num_threads,
+                                      io_binding=p.io_binding)
+        except PolicyError as exc:
+            self.destroy_node()
+            raise StartupError(str(exc)) from None
 
     # ------------------------------------------------------------ callbacks (never block)
 

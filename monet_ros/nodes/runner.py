@@ -7,6 +7,7 @@ SingleThreadedExecutor. monet-ros bench's stack section measured the events exec
 faster from camera to serial port, at half the bridge's CPU (docs/performance.md). An rclpy
 without it falls back to ``single`` with a warning, unless ``events`` was asked for by name.
 """
+import contextlib
 import os
 import re
 import signal
@@ -105,15 +106,14 @@ def spin_node(node_factory, args=None):
     # traceback. A KeyboardInterrupt raised at an arbitrary point is no better (it can cut a
     # serial write in half). Here SIGINT and SIGTERM only ask the spin loop to stop; the node
     # then stops its threads (destroy_node) before the context goes. A second signal raises
-    # KeyboardInterrupt, for a node stuck in a callback. A signal while the node is being built
-    # (a model loading, backend auto timing its exports on a starved machine) ends the start-up
-    # at once: there is nothing to stop yet, and the node would otherwise outlive a supervisor
-    # that SIGKILLed it by as long as its start-up takes (test_runner.py).
-    stop = threading.Event()
+    # KeyboardInterrupt, for a node stuck in a callback. A signal inside a start-up step the
+    # node marks ``interruptible`` (a model loading, backend auto timing its exports) ends the
+    # start-up at once (test_runner.py).
+    stop = _STATE['stop'] = threading.Event()
     building = []
 
     def request_stop(signum, frame):
-        if stop.is_set() or building:
+        if stop.is_set() or _STATE['cut']:
             stop.set()
             raise KeyboardInterrupt
         stop.set()
@@ -178,6 +178,31 @@ def spin_node(node_factory, args=None):
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+# The stop request of the running spin_node, and how many interruptible steps are open.
+_STATE = {'stop': None, 'cut': 0}
+
+
+@contextlib.contextmanager
+def interruptible():
+    """Mark a start-up step that a stop request may cut short.
+
+    SIGINT or SIGTERM inside it (or before it) raises KeyboardInterrupt at once, and the node
+    process ends. For a long step that holds nothing to undo (a model loading, backend auto
+    timing its exports on a starved machine): a supervisor SIGKILLed while the monet node loaded
+    would otherwise leave it running for as long as its start-up takes. A step that announces
+    or opens something (the sim's port file) stays outside, so the node's destroy_node undoes
+    it.
+    """
+    stop = _STATE['stop']
+    if stop is not None and stop.is_set():
+        raise KeyboardInterrupt
+    _STATE['cut'] += 1
+    try:
+        yield
+    finally:
+        _STATE['cut'] -= 1
 
 
 def _abandon_startup(node_factory):
