@@ -26,6 +26,7 @@ The frames are the simulator's camera (sim/camera.py) rendered at each stream's 
 of view along the drive, the scans env1's walls seen from the mount: the stack localises them
 on env1's map (``monet-ros export-map env1``).
 """
+import functools
 import math
 import pathlib
 import subprocess
@@ -181,8 +182,10 @@ def odometry(stamp_ns, x, y, yaw, vx, wz):
             covariance=cov))
 
 
+@functools.lru_cache(maxsize=1)
 def start_pose():
-    """env1's 'start' spawn, where every drive here starts."""
+    """env1's 'start' spawn, where every drive here starts (the world loaded once: a bag's
+    odometry asked for it once a message, 1,500 world loads, 138 of the 141 s a bag took)."""
     return tuple(float(v) for v in load_world('env1', seed=0).spawn_pose('start'))
 
 

@@ -72,5 +72,9 @@ def test_a_car_bag_plays_through_up_replay_with_no_other_parameter(car_run):
     after = [t for t in frames if t >= first_ns]
     decided = {conv.stamp_to_ns(m.header.stamp) for m in probe.messages(COMMAND)}
     share = sum(1 for t in after if t in decided) / len(after)
-    print(f'{share:.1%} of the {len(after)} frames after localisation decided')
-    assert share >= 0.95, (share, text[-4000:])
+    # Where the undecided frames are, s after the first pose, should it fail (a start-up
+    # hop, or a starved stretch mid-bag).
+    missed = [round((t - first_ns) / 1e9, 1) for t in after if t not in decided]
+    print(f'{share:.1%} of the {len(after)} frames after localisation decided; undecided at '
+          f'{missed} s after it')
+    assert share >= 0.95, (share, missed, text[-4000:])
