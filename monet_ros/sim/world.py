@@ -274,12 +274,19 @@ def _build_corridors(specs):
                     continue
                 x0, y0, x1, y1 = o.rect
                 inside = x0 + _TOL < p[0] < x1 - _TOL and y0 + _TOL < p[1] < y1 - _TOL
-                on_line = on_interior(p, raw[j]) or any(
-                    np.allclose(p, q, atol=_TOL) for q in (o.start, o.end))
-                if inside and not on_line:
+                if inside and not (on_interior(p, raw[j]) or any(
+                        _allclose2(p, q, _TOL) for q in (o.start, o.end))):
                     raise WorldError(f'corridor {c.name!r} ends at {tuple(p)} inside corridor '
                                      f'{o.name!r} but not on its centreline')
     return corridors
+
+
+def _allclose2(p, q, atol):
+    """Return ``np.allclose(p, q, atol=atol)`` for two 2-vectors, its rtol 1e-5 included.
+
+    Without numpy's per-call cost: the world's construction asked it thousands of times.
+    """
+    return all(abs(float(a) - float(b)) <= atol + 1e-5 * abs(float(b)) for a, b in zip(p, q))
 
 
 def _build_graph(corridors):
@@ -287,7 +294,7 @@ def _build_graph(corridors):
 
     def node_index(p):
         for k, q in enumerate(nodes):
-            if np.allclose(p, q, atol=1e-4):
+            if _allclose2(p, q, 1e-4):
                 return k
         nodes.append(np.asarray(p, dtype=float))
         return len(nodes) - 1
