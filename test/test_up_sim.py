@@ -258,10 +258,14 @@ def test_up_sim_takes_its_nodes_and_its_folder_with_it_however_it_ends(signum):
             gone_s = time.monotonic() - killed
             assert all(s != 'alive' for s in states.values()), (
                 states, describe_alive(pids), up.output[-4000:])
-            # The sim hosts the virtual board: gone, nothing drives the simulated car.
-            seen = len(probe.messages(truth))
+            # The sim hosts the virtual board: gone, nothing drives the simulated car. Poses
+            # it sent before it ended may still land (a loaded machine delivered 3 in the next
+            # second); none may be stamped (the sim's wall clock) after it was seen gone.
+            gone_ns = time.time_ns()
             time.sleep(1.0)
-            assert len(probe.messages(truth)) == seen
+            late = [conv.stamp_to_ns(m.header.stamp) - gone_ns for m in probe.messages(truth)
+                    if conv.stamp_to_ns(m.header.stamp) > gone_ns]
+            assert not late, late
             status = up.proc.wait(timeout=30.0)
             # The temporary folder goes with up, also when up itself could not remove it.
             assert probe.wait_for(lambda: not folder.exists(), 10.0), folder
