@@ -327,6 +327,25 @@ def test_handing_back_from_rc_never_resumes_autonomy():
     assert core.tick().action == 'command'
 
 
+def test_an_override_in_a_new_board_session_still_never_resumes_autonomy():
+    """The human takes the car, the host stalls (the board's watchdog starts a new session and
+    HELLO), the human hands back: DISARMED in a session the board was never armed in is still
+    a hand-back, because the bridge saw the override; it does not re-arm."""
+    core, link, clock = armed_core()
+    core.set_command(0.5, 0.5)
+    assert core.tick().action == 'command'
+    link.board_hello(session=0x0999)          # the gap's new session, override held through it
+    link.board_status(Mode.RC_OVERRIDE, rc=(1250, 1750))
+    assert (core.tick().action, core.armed) == ('heartbeat', False)
+    assert core.counters['rc_override_releases'] == 1
+    for _ in range(20):
+        clock.t += 0.02
+        link.board_status(Mode.DISARMED)
+        core.set_command(0.5, 0.5)
+        assert core.tick().action == 'heartbeat'
+    assert not any(isinstance(m, p.Arm) for m in link.sent[-20:])
+
+
 def test_a_hand_back_the_bridge_saw_no_rc_status_of_still_disarms():
     """ARMED -> DISARMED in one board session without our DISARM is a hand-back: disarm."""
     core, link, clock = armed_core()

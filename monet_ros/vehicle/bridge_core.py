@@ -523,14 +523,15 @@ class BridgeCore:
                 if mode is Mode.ARMED:
                     self._board_armed_session = session
                 elif self._armed and (
-                        (mode is Mode.RC_OVERRIDE
-                         and (blocked or self._board_armed_session == session))
+                        mode is Mode.RC_OVERRIDE
                         or (mode is Mode.DISARMED and not blocked
                             and self._board_armed_session == session)):
-                    # The board left ARMED in this session without a DISARM from us: the
-                    # human took it with the RC switch (even one we saw no STATUS of). Handing
-                    # back never resumes autonomy: arm() must be called again (docs/safety.md).
-                    # While blocked the DISARM is ours, but the RC switch is still the human's.
+                    # The human has the car (RC_OVERRIDE, in whatever board session: a host
+                    # stall during the override starts a new one, and its hand-back's DISARMED
+                    # then re-armed the board, test_firmware_sim on a loaded machine), or the
+                    # board left ARMED in this session without a DISARM from us: the human took
+                    # it with the RC switch and we saw no STATUS of it. Handing back never
+                    # resumes autonomy: arm() must be called again (docs/safety.md).
                     self._armed = False
                     want_board_armed = False
                     self.counters['rc_override_releases'] += 1
