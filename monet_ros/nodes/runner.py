@@ -164,7 +164,7 @@ def spin_node(node_factory, args=None):
         if finish is not None and rclpy.ok():
             finish(executor)
     except (KeyboardInterrupt, ExternalShutdownException):
-        if building:
+        if building and node is None:   # a built node is destroyed below, as any other
             _abandon_startup(node_factory)
     except StartupError as exc:
         print(f'[FATAL] {exc}', file=sys.stderr, flush=True)
