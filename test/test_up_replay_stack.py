@@ -59,6 +59,10 @@ def car(tmp_path_factory):
     return {'maps': args, 'bag': bag}
 
 
+# Replay rate of test_up_replay_finds_a_realsense_camera_and_decides.
+LAYOUT_RATE = 0.5
+
+
 def run_up(bag, *argv, timeout=240.0):
     """Run ``monet-ros up replay BAG ARGV`` to its end: (exit status, output, wall s, probe)."""
     probe = Probe('up_replay_probe')
@@ -94,7 +98,11 @@ def test_up_replay_finds_a_realsense_camera_and_decides(car, layout):
     The pose follows the drive with the LiDAR's mount from the bag's /tf_static and /odom as its
     prior, and the car's own map -> odom never reaches /tf (the stack's pose owns it).
     """
-    code, text, wall, probe = run_up(car['bag'](layout), *car['maps'])
+    # At half the recorded pace: what is checked is that the camera is found and the stack
+    # localises and decides, not its pace; a fresh-clone CI run starved pose at rate 1 (54 of
+    # its 120 scans got a pose there, against the half asked).
+    code, text, wall, probe = run_up(car['bag'](layout), *car['maps'], '--param',
+                                     f'replay.rate={LAYOUT_RATE}')
     print(f'{layout}: up replay took {wall:.1f} s')
     print(text[text.find('monet-ros up: summary'):])
     assert code == 0, text[-4000:]
