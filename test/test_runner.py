@@ -10,14 +10,12 @@ destroyed before the context goes.
 Each case runs spin_node in a python process of its own, on this run's ROS domain; every process
 is killed on the way out, also on failure.
 """
-import os
 import signal
-import subprocess
 import sys
-import threading
 import time
 
 import pytest
+from ros_harness import NodeProcess
 
 # A node class whose constructor does what the case asks; each prints a marker when it begins,
 # and a running node prints 'destroyed' from destroy_node.
@@ -70,82 +68,59 @@ sys.exit(spin_node(Case))
 END_S = 60.0
 
 
-class Process:
-    """The case's process, its output collected, killed on the way out."""
+def _started(case):
+    """The case's process (ros_harness.NodeProcess: output collected, stopped on the way out)."""
+    return NodeProcess('runner_case', cmd=[sys.executable, '-c', NODE, case])
 
-    def __init__(self, case):
-        self.proc = subprocess.Popen([sys.executable, '-c', NODE, case],
-                                     env=dict(os.environ, PYTHONUNBUFFERED='1'),
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        self.lines = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
+def _wait_for(node, text, timeout):
+    """Wait until ``node`` printed ``text`` (False if it ended or ``timeout`` passed first)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and node.alive():
+        if text in node.output:
+            return True
+        time.sleep(0.05)
+    return text in node.output
 
-    @property
-    def output(self):
-        return ''.join(self.lines)
 
-    def wait_for(self, text, timeout):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline and self.proc.poll() is None:
-            if text in self.output:
-                return True
-            time.sleep(0.05)
-        return text in self.output
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(timeout=30.0)
-        self._reader.join(timeout=5.0)
+def _sigterm(node):
+    """SIGTERM ``node``; return (its exit status, seconds to end, all it printed)."""
+    sent = time.monotonic()
+    node.proc.send_signal(signal.SIGTERM)
+    status = node.wait(END_S)
+    took = time.monotonic() - sent
+    node.stop()     # joins the output reader
+    assert 'Traceback' not in node.output, node.output
+    return status, took, node.output
 
 
 @pytest.mark.parametrize('case', ['python_work', 'sleep', 'thread'])
 def test_sigterm_while_the_node_is_built_ends_the_start_up(case):
     """SIGTERM inside an interruptible start-up step: the process ends with status 0, one line
     says it stopped while starting, no traceback; the step's 300 s are not waited for."""
-    with Process(case) as node:
-        assert node.wait_for('building', 120.0), node.output
-        sent = time.monotonic()
-        node.proc.send_signal(signal.SIGTERM)
-        status = node.proc.wait(timeout=END_S)
-        took = time.monotonic() - sent
-        node._reader.join(timeout=5.0)
-        assert status == 0, node.output
-        assert 'runner_case: stopped while starting' in node.output, node.output
-        assert 'Traceback' not in node.output, node.output
+    with _started(case) as node:
+        assert _wait_for(node, 'building', 120.0), node.output
+        status, took, output = _sigterm(node)
+        assert status == 0, output
+        assert 'runner_case: stopped while starting' in output, output
         assert took < END_S
 
 
 def test_sigterm_outside_an_interruptible_step_lets_the_node_finish_building():
     """SIGTERM during a start-up step not marked interruptible: the node is built, then
     destroyed (what it announced is undone), status 0; the stop is not lost."""
-    with Process('announced') as node:
-        assert node.wait_for('building', 120.0), node.output
-        node.proc.send_signal(signal.SIGTERM)
-        status = node.proc.wait(timeout=END_S)
-        node._reader.join(timeout=5.0)
-        assert status == 0, node.output
-        assert node.output.index('announced') < node.output.index('destroyed'), node.output
-        assert 'stopped while starting' not in node.output, node.output
-        assert 'Traceback' not in node.output, node.output
+    with _started('announced') as node:
+        assert _wait_for(node, 'building', 120.0), node.output
+        status, _, output = _sigterm(node)
+        assert status == 0, output
+        assert output.index('announced') < output.index('destroyed'), output
+        assert 'stopped while starting' not in output, output
 
 
 def test_sigterm_while_running_destroys_the_node():
     """SIGTERM to a running node: the spin loop stops, destroy_node runs, status 0."""
-    with Process('running') as node:
-        assert node.wait_for('spinning', 120.0), node.output
-        node.proc.send_signal(signal.SIGTERM)
-        status = node.proc.wait(timeout=END_S)
-        node._reader.join(timeout=5.0)
-        assert status == 0, node.output
-        assert 'destroyed' in node.output and 'stopped while starting' not in node.output, \
-            node.output
-        assert 'Traceback' not in node.output, node.output
+    with _started('running') as node:
+        assert _wait_for(node, 'spinning', 120.0), node.output
+        status, _, output = _sigterm(node)
+        assert status == 0, output
+        assert 'destroyed' in output and 'stopped while starting' not in output, output
