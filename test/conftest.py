@@ -13,6 +13,8 @@ import os
 import pathlib
 import sys
 
+import pytest
+
 # The lowest and highest domain the workers use: 0 is left alone (the default of every other
 # ROS 2 process on the host), and Fast DDS on loopback takes 0..101.
 DOMAIN_MIN, DOMAIN_MAX = 1, 100
@@ -77,3 +79,68 @@ def pytest_collection_modifyitems(config, items):
     if _worker_index() is None:
         return
     items.sort(key=lambda item: -FILE_SECONDS.get(item.path.name, 0))
+
+
+# Every process a test starts carries this worker's pid in MONET_TEST_OWNER (children inherit
+# os.environ), so what a test leaves running can be found by its tag, even once reparented. A
+# leftover node keeps publishing on the worker's domain and breaks a later test that shares it
+# (a sim left at x 4.26 m answered another test's ground-truth probe): the leak is reported at
+# the test that caused it instead (README, Environment and tests).
+OWNER_TAG = f'MONET_TEST_OWNER={os.getpid()}'
+os.environ['MONET_TEST_OWNER'] = str(os.getpid())
+LEAK_GRACE_S = 15.0        # a node stopping by itself (its parent gone) takes a few seconds
+
+
+def owned_processes():
+    """{pid: command line} of every live process tagged with this worker's owner tag."""
+    tag, found = (OWNER_TAG + '\0').encode(), {}
+    for name in os.listdir('/proc'):
+        if not name.isdigit() or int(name) == os.getpid():
+            continue
+        try:
+            with open(f'/proc/{name}/environ', 'rb') as f:
+                if tag not in b'\0' + f.read():
+                    continue
+            with open(f'/proc/{name}/cmdline', 'rb') as f:
+                found[int(name)] = f.read().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:      # gone meanwhile, or a zombie (no environ to read)
+            continue
+    return found
+
+
+def _reap_leftovers(before, grace_s=LEAK_GRACE_S):
+    """Wait for processes started since ``before`` to end; kill and name the ones that do not."""
+    import signal
+    import time
+    deadline = time.monotonic() + grace_s
+    while True:
+        left = {p: c for p, c in owned_processes().items() if p not in before}
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    for pid in left:
+        try:
+            os.kill(pid, signal.SIGKILL)   # ours by its tag, by its id
+        except ProcessLookupError:
+            pass
+    return left
+
+
+@pytest.fixture(autouse=True)
+def _no_process_outlives_its_test():
+    """A test stops every process it started, even when it fails."""
+    before = set(owned_processes())
+    yield
+    left = _reap_leftovers(before)
+    assert not left, ('still running %.0f s after the test (killed now): %s'
+                      % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
+
+
+@pytest.fixture(autouse=True, scope='module')
+def _no_process_outlives_its_module():
+    """The same for processes a module's fixtures started."""
+    before = set(owned_processes())
+    yield
+    left = _reap_leftovers(before)
+    assert not left, ('still running %.0f s after the module (killed now): %s'
+                      % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
