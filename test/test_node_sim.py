@@ -201,10 +201,16 @@ def test_bridge_in_the_loop(tmp_path):
                 assert probe.wait_for(lambda: cmd.get_subscription_count() > 0, 20.0), \
                     bridge.output
                 still = _x(probe)
+                # One sim on this domain (a fresh-clone run read x 4.26 m here, not the spawn's
+                # 3.0, before any command: who else published the pose, should it happen again).
+                others = [f'{i.node_namespace}/{i.node_name}'
+                          for i in probe.node.get_publishers_info_by_topic(TRUTH)]
+                early = [round(conv.msg_to_pose(m)[0], 3) for m in probe.messages(TRUTH)[:5]]
                 deadline = time.monotonic() + 15.0
                 while time.monotonic() < deadline and _x(probe) < still + 0.3:
                     _drive(probe, cmd, 0.0, 0.6, 0.3)
                 moved = _x(probe)
                 assert bridge.alive() and sim.alive(), bridge.output + sim.output
         assert not port_file.exists()        # removed on shutdown: no stale pty path
-    assert abs(still - START[0]) < 1e-6 and moved > still + 0.3
+    assert abs(still - START[0]) < 1e-6, (still, early, others)
+    assert moved > still + 0.3
