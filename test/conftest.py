@@ -144,3 +144,13 @@ def _no_process_outlives_its_module():
     left = _reap_leftovers(before)
     assert not left, ('still running %.0f s after the module (killed now): %s'
                       % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_runtest_setup(item):
+    """Tell ros_harness whether the test being set up is marked slow (make test-fast skips those).
+
+    A node process belongs to the slow tier; NodeProcess refuses to start one for a test outside
+    it (a module fixture first set up for an unmarked test put a 68 s bag replay in test-fast).
+    """
+    os.environ['MONET_TEST_SLOW'] = '1' if item.get_closest_marker('slow') else '0'

@@ -47,6 +47,9 @@ class NodeProcess:
         self._reader = None
 
     def __enter__(self):
+        if os.environ.get('MONET_TEST_SLOW') == '0':
+            raise RuntimeError(f'{self.name}: a test that starts a node process is marked '
+                               '@pytest.mark.slow (make test-fast leaves those out)')
         self.proc = subprocess.Popen(self.cmd, env=self.env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True,
                                      start_new_session=True)

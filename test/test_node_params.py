@@ -173,6 +173,7 @@ def test_a_misspelt_parameter_fails_start_up_naming_it(tmp_path, case):
     assert node.output.count('unknown parameter') == (2 if case == 'two' else 1), node.output
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('case', ['missing', 'broken'])
 def test_a_missing_or_broken_params_file_is_one_line(tmp_path, case):
     """rcl's own error, without its traceback and C source locations, in one [FATAL] line."""

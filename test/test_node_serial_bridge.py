@@ -285,6 +285,7 @@ def test_start_up_errors_are_one_line(params, expect):
     assert len(fatal) == 1 and expect in fatal[0] and 'Traceback' not in node.output, node.output
 
 
+@pytest.mark.slow
 def test_the_executor_is_chosen_by_environment():
     """MONET_ROS_EXECUTOR: events (the default) or single; anything else stops with one line."""
     assert runner.executor_name({}) == (runner.DEFAULT_EXECUTOR, False) == ('events', False)

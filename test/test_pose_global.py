@@ -235,6 +235,7 @@ def test_finds_the_car_with_no_initial_pose_and_publishes_nothing_before(kidnap_
     assert 'base_link -> laser from TF' in values['lidar_mount']
 
 
+@pytest.mark.slow
 def test_kidnapped_car_goes_lost_publishes_nothing_and_is_found_again(kidnap_run):
     """Carried off to the hall (the odometry knows nothing): the match stays poor, one WARN
     says lost, nothing is published while lost, and the car is found again within 0.3 m and

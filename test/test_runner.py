@@ -17,6 +17,9 @@ import time
 import pytest
 from ros_harness import NodeProcess
 
+# Every test here starts a node process: not in make test-fast.
+pytestmark = pytest.mark.slow
+
 # A node class whose constructor does what the case asks; each prints a marker when it begins,
 # and a running node prints 'destroyed' from destroy_node.
 NODE = '''
