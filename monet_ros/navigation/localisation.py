@@ -30,7 +30,6 @@ import math
 import time
 
 import numpy as np
-from scipy import ndimage
 
 from monet_ros.configio import field_param as _param
 
@@ -509,6 +508,18 @@ class OdometryBuffer:
         return between(a, b)
 
 
+def _distance_to_zero(mask):
+    """Euclidean distance in cells from each True cell to the nearest False one (0 on False).
+
+    OpenCV's exact transform (DIST_MASK_PRECISE), as scipy.ndimage.distance_transform_edt
+    gives it within float32 rounding (5e-7 cells on a 300x400 grid), without scipy's import
+    (0.8 s of each start of the pose and topology_map nodes).
+    """
+    import cv2
+    return cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2,
+                                 cv2.DIST_MASK_PRECISE).astype(np.float64)
+
+
 class OccupancyMap:
     """The known map: an occupancy grid plus its signed distance field.
 
@@ -533,13 +544,15 @@ class OccupancyMap:
             raise ValueError(f'resolution must be > 0 metres per cell, got {resolution}')
         if not self.occupied.any():
             raise ValueError('occupancy grid has no occupied cell: nothing to localise against')
+        if self.occupied.all():
+            raise ValueError('occupancy grid has no free cell: nowhere for the car to be')
         self.origin = np.array([ox, oy])
         self.resolution = resolution
         self.shape = self.occupied.shape
         # Distances between cell centres, shifted by half a cell so the zero crossing of the
         # bilinear interpolation lies on the free/occupied boundary (the wall surface).
-        outside = ndimage.distance_transform_edt(~self.occupied)
-        inside = ndimage.distance_transform_edt(self.occupied)
+        outside = _distance_to_zero(~self.occupied)
+        inside = _distance_to_zero(self.occupied)
         sdf = np.where(self.occupied, -(inside - 0.5), outside - 0.5) * resolution
         self.signed_distance_field = sdf.astype(np.float32)
         self.signed_distance_field.setflags(write=False)
