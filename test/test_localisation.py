@@ -55,6 +55,16 @@ def test_signed_distance_field_known_answers():
     assert not occ.sample(np.array([[-0.5, 1.0], [1.0, 2.5]]))[3].any()
 
 
+def test_signed_distance_field_is_exactly_euclidean_off_axis():
+    """One wall cell: free cells at (3, 4) and (5, 12) cells from it are 5 and 13 cells away."""
+    grid = np.zeros((30, 30), dtype=np.uint8)
+    grid[10, 10] = 1
+    sdf = OccupancyMap(grid, (0.0, 0.0), 0.1).signed_distance_field
+    assert sdf[13, 14] == pytest.approx((5.0 - 0.5) * 0.1, abs=1e-6)
+    assert sdf[15, 22] == pytest.approx((13.0 - 0.5) * 0.1, abs=1e-6)
+    assert sdf[10, 10] == pytest.approx(-0.5 * 0.1, abs=1e-6)
+
+
 def test_grid_conventions_and_bad_maps():
     """0/1, bool and nav_msgs 0..100/-1 grids mean the same walls; bad maps are refused."""
     ones = np.zeros((10, 12), dtype=np.uint8)
@@ -68,6 +78,8 @@ def test_grid_conventions_and_bad_maps():
         OccupancyMap(ones.astype(float), (0, 0), 0.05)
     with pytest.raises(ValueError, match='no occupied'):
         OccupancyMap(np.zeros((5, 5), dtype=np.uint8), (0, 0), 0.05)
+    with pytest.raises(ValueError, match='no free'):
+        OccupancyMap(np.ones((5, 5), dtype=np.uint8), (0, 0), 0.05)
     with pytest.raises(ValueError, match='resolution'):
         OccupancyMap(ones, (0, 0), 0.0)
     with pytest.raises(ValueError, match='2D'):
