@@ -126,22 +126,46 @@ def _reap_leftovers(before, grace_s=LEAK_GRACE_S):
     return left
 
 
+# MONET_TEST_CPU_LOG=FILE: each test and each module appends "kind<TAB>id<TAB>cpu s<TAB>wall s"
+# to FILE, the CPU counting every process it started and waited for (children's times reach
+# their parent when it reaps them): where the suite's CPU goes (issue 23).
+CPU_LOG = os.environ.get('MONET_TEST_CPU_LOG')
+
+
+def _cpu_s():
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+def _log_cpu(kind, name, cpu0, wall0):
+    if CPU_LOG:
+        import time
+        with open(CPU_LOG, 'a') as f:
+            f.write(f'{kind}\t{name}\t{_cpu_s() - cpu0:.2f}\t{time.monotonic() - wall0:.2f}\n')
+
+
 @pytest.fixture(autouse=True)
-def _no_process_outlives_its_test():
+def _no_process_outlives_its_test(request):
     """A test stops every process it started, even when it fails."""
+    import time
     before = set(owned_processes())
+    cpu0, wall0 = _cpu_s(), time.monotonic()
     yield
+    _log_cpu('test', request.node.nodeid, cpu0, wall0)
     left = _reap_leftovers(before)
     assert not left, ('still running %.0f s after the test (killed now): %s'
                       % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
 
 
 @pytest.fixture(autouse=True, scope='module')
-def _no_process_outlives_its_module():
+def _no_process_outlives_its_module(request):
     """The same for processes a module's fixtures started."""
+    import time
     before = set(owned_processes())
+    cpu0, wall0 = _cpu_s(), time.monotonic()
     yield
     left = _reap_leftovers(before)
+    _log_cpu('module', request.node.nodeid, cpu0, wall0)
     assert not left, ('still running %.0f s after the module (killed now): %s'
                       % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
 
