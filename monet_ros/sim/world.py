@@ -411,6 +411,11 @@ class World:
         self._box_sin = np.sin([b.yaw for b in self._boxes])
         self._box_half = 0.5 * np.array([(b.length, b.width) for b in self._boxes],
                                         dtype=float).reshape(-1, 2)
+        # The same as plain floats, for one point at a time (_point_is_free).
+        self._rect_list = [tuple(map(float, r)) for r in self.corridor_rects]
+        self._box_list = [tuple(map(float, v)) for v in zip(
+            self._box_xy[:, 0], self._box_xy[:, 1], self._box_cos, self._box_sin,
+            self._box_half[:, 0], self._box_half[:, 1])]
 
     def _place_boxes(self, rng):
         cfg = self.description.obstacles
@@ -602,6 +607,16 @@ class World:
             free &= ~np.any(in_box, axis=1)
         return free
 
+    def _point_is_free(self, x, y):
+        """``is_free`` for one point, without numpy's per-call cost: the same comparisons."""
+        if not any(x0 <= x <= x1 and y0 <= y <= y1 for x0, y0, x1, y1 in self._rect_list):
+            return False
+        for bx, by, c, s, hx, hy in self._box_list:
+            dx, dy = x - bx, y - by
+            if abs(dx * c + dy * s) <= hx + 1e-12 and abs(dy * c - dx * s) <= hy + 1e-12:
+                return False
+        return True
+
     def collides(self, pose, footprint=Footprint()):
         """Whether the car's ``footprint`` at ``pose`` (x, y, yaw) touches a wall or a box."""
         corners = geometry.footprint_corners(pose, footprint)
@@ -609,10 +624,13 @@ class World:
         radius = 0.5 * float(np.hypot(footprint.length, footprint.width))
         seg = self.segments
         near = geometry.point_segment_distance(center, seg.starts, seg.ends) <= radius + 1e-9
-        if np.any(near):
-            a, b = geometry.polygon_edges(corners)
-            if np.any(geometry.segments_intersect(a, b, seg.starts[near], seg.ends[near])):
-                return True
+        if not np.any(near):
+            # No wall or box edge within the circle around the footprint: the circle lies
+            # wholly on one side of every edge of the free space, free or not as its centre is.
+            return not self._point_is_free(float(center[0]), float(center[1]))
+        a, b = geometry.polygon_edges(corners)
+        if np.any(geometry.segments_intersect(a, b, seg.starts[near], seg.ends[near])):
+            return True
         # No edge crossings: the footprint lies wholly in free space, outside it, in a box, or
         # it wholly contains a box.
         if not np.all(self.is_free(corners)):
