@@ -43,6 +43,41 @@ def errors(pose, truth):
     return d[0], d[1], math.degrees(d[2])
 
 
+def _every_box_scan(boxes, pose, angles, range_max):
+    """The slab method against every box for every beam (what box_world_scan culls)."""
+    b = np.asarray(boxes, dtype=np.float64)
+    ang = np.asarray(angles, dtype=np.float64) + pose[2]
+    dx, dy = np.cos(ang)[:, None], np.sin(ang)[:, None]
+    with np.errstate(divide='ignore', invalid='ignore'):
+        tx0, tx1 = (b[None, :, 0] - pose[0]) / dx, (b[None, :, 2] - pose[0]) / dx
+        ty0, ty1 = (b[None, :, 1] - pose[1]) / dy, (b[None, :, 3] - pose[1]) / dy
+    t_near = np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1))
+    t_far = np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1))
+    hit = (t_near <= t_far) & (t_far > 0) & np.isfinite(t_near)
+    t = np.where(hit, np.maximum(t_near, 0.0), np.inf).min(axis=1)
+    return np.where(t <= range_max, t, np.inf)
+
+
+def test_box_world_scan_culls_no_box_a_beam_can_meet():
+    """Beams tested only against the boxes they point between: the same ranges, bit for bit.
+
+    Random poses (inside boxes too) on the office floor's 292 boxes and on the L corridor,
+    the UST-20LX's beams, a 360-degree scan running backwards and beams on the +-pi seam.
+    """
+    from monet_ros.navigation.global_localisation import office_floor
+    rng = np.random.default_rng(0)
+    seam = np.array([-math.pi, -math.pi / 2, 0.0, math.pi / 2, math.pi, 3.0])
+    backwards = np.deg2rad(180.0) - np.arange(1440) * np.deg2rad(0.25)
+    for boxes in (np.asarray(office_floor(0).boxes), np.asarray(l_corridor_world()[0])):
+        lo, hi = boxes[:, :2].min(axis=0), boxes[:, 2:].max(axis=0)
+        for _ in range(15):
+            pose = np.array([*rng.uniform(lo, hi), rng.uniform(-4.0, 4.0)])
+            for angles, range_max in ((ANGLES, 60.0), (backwards, 20.0), (seam, 30.0)):
+                assert np.array_equal(box_world_scan(boxes, pose, angles, range_max),
+                                      _every_box_scan(boxes, pose, angles, range_max))
+    assert np.all(np.isinf(box_world_scan(np.zeros((0, 4)), np.zeros(3), ANGLES, 10.0)))
+
+
 def test_signed_distance_field_known_answers():
     """A wall filling x >= 2.5 m: distance 1 m at x = 1.5, zero on the face, negative inside."""
     grid = np.zeros((40, 80), dtype=np.uint8)

@@ -968,20 +968,49 @@ def box_world_grid(boxes, bounds, resolution=0.05):
 def box_world_scan(boxes, pose, angles, range_max):
     """Return exact ranges (n,) from ``pose`` along ``angles`` (base frame) to the nearest box.
 
-    Beams with no box within ``range_max`` return inf (slab method).
+    Beams with no box within ``range_max`` return inf (slab method). A beam is tested only
+    against the boxes whose corners' bearings it falls between (a box is convex), so a floor
+    of hundreds of boxes costs what the few a beam can meet cost; the arithmetic per beam and
+    box is the same as testing them all.
     """
-    b = np.asarray(boxes, dtype=np.float64)  # (B, 4)
+    b = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)  # (B, 4)
     ang = np.asarray(angles, dtype=np.float64) + pose[2]
-    dx, dy = np.cos(ang)[:, None], np.sin(ang)[:, None]  # (n, 1)
+    px, py = float(pose[0]), float(pose[1])
+    # Each box's bearing from the pose and its corners' offsets from it, within (-pi, pi].
+    cx, cy = 0.5 * (b[:, 0] + b[:, 2]), 0.5 * (b[:, 1] + b[:, 3])
+    centre = np.arctan2(cy - py, cx - px)
+    corner_x = b[:, [0, 2, 2, 0]] - px
+    corner_y = b[:, [1, 1, 3, 3]] - py
+    offset = np.remainder(np.arctan2(corner_y, corner_x) - centre[:, None] + np.pi,
+                          2 * np.pi) - np.pi
+    # Each box's bearings as one interval [start, start + span] of [0, 2 pi), widened by far
+    # more than rounding; a pose inside (or on) a box looks along every beam.
+    two_pi = 2 * np.pi
+    inside = (px >= b[:, 0]) & (px <= b[:, 2]) & (py >= b[:, 1]) & (py <= b[:, 3])
+    start = np.where(inside, 0.0, np.remainder(centre + offset.min(axis=1) - 1e-7, two_pi))
+    span = np.where(inside, two_pi, offset.max(axis=1) - offset.min(axis=1) + 2e-7)
+    # The beams by bearing in [0, 2 pi); an interval past 2 pi goes on from 0.
+    order = np.argsort(np.remainder(ang, two_pi), kind='stable')
+    bearing = np.remainder(ang, two_pi)[order]
+    first = np.searchsorted(bearing, start, 'left')
+    last = np.searchsorted(bearing, np.minimum(start + span, two_pi), 'right')
+    wrapped = np.searchsorted(bearing, start + span - two_pi, 'right')    # 0 when no wrap
+    counts = np.concatenate([last - first, wrapped])
+    box = np.repeat(np.concatenate([np.arange(len(b)), np.arange(len(b))]), counts)
+    within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    beam = order[within + np.repeat(np.concatenate([first, np.zeros(len(b), int)]), counts)]
+    dx, dy = np.cos(ang)[beam], np.sin(ang)[beam]
+    bb = b[box]
     with np.errstate(divide='ignore', invalid='ignore'):
-        tx0 = (b[None, :, 0] - pose[0]) / dx
-        tx1 = (b[None, :, 2] - pose[0]) / dx
-        ty0 = (b[None, :, 1] - pose[1]) / dy
-        ty1 = (b[None, :, 3] - pose[1]) / dy
-    t_near = np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1))  # (n, B)
+        tx0 = (bb[:, 0] - pose[0]) / dx
+        tx1 = (bb[:, 2] - pose[0]) / dx
+        ty0 = (bb[:, 1] - pose[1]) / dy
+        ty1 = (bb[:, 3] - pose[1]) / dy
+    t_near = np.maximum(np.minimum(tx0, tx1), np.minimum(ty0, ty1))
     t_far = np.minimum(np.maximum(tx0, tx1), np.maximum(ty0, ty1))
     hit = (t_near <= t_far) & (t_far > 0) & np.isfinite(t_near)
-    t = np.where(hit, np.maximum(t_near, 0.0), np.inf).min(axis=1)
+    t = np.full(len(ang), np.inf)
+    np.minimum.at(t, beam[hit], np.maximum(t_near[hit], 0.0))
     return np.where(t <= range_max, t, np.inf)
 
 
