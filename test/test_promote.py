@@ -101,9 +101,9 @@ def test_install_copies_the_judged_bytes_and_updates_the_sums(tmp_path):
 def test_shipped_model_against_itself_is_promoted(tmp_path, capsys):
     """One held-out CA scenario, the shipped model as both: a tie, promoted and installed."""
     out, car = tmp_path / 'out', tmp_path / 'car'
-    code = cli.main(['promote', str(reference.CHECKPOINT), '--worlds', 'heldout',
-                     '--tasks', 'CA', '--limit', '1', '--threads', '1', '--quiet',
-                     '--out', str(out), '--install', str(car)])
+    args = ['promote', str(reference.CHECKPOINT), '--worlds', 'heldout', '--tasks', 'CA',
+            '--limit', '1', '--threads', '1', '--baseline-cache', str(tmp_path / 'cache')]
+    code = cli.main([*args, '--quiet', '--out', str(out), '--install', str(car)])
     assert code == 0, capsys.readouterr()
     report = json.loads((out / promote.REPORT_FILE).read_text())
     sha = reference.recorded_sums()['monet_ref.pt']
@@ -115,3 +115,53 @@ def test_shipped_model_against_itself_is_promoted(tmp_path, capsys):
     assert report['versions']['monet_ros'] and len(report['runs']) == 1
     assert hashlib.sha256((car / 'monet_ref.pt').read_bytes()).hexdigest() == sha
     assert report['installed'] == str((car / 'monet_ref.pt').resolve())
+    # The same gate again: the baseline's drive comes from the cache (only the candidate is
+    # driven), with the same outcomes and verdict.
+    assert report['baseline_cache']['misses'] == 1
+    capsys.readouterr()
+    assert cli.main([*args, '--out', str(tmp_path / 'again')]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    driven = [ln.split()[2] for ln in lines if ln.startswith('  heldout')]
+    assert driven == ['candidate'], lines
+    assert any('1 of 1 (world, seed) runs from the cache' in ln for ln in lines)
+    again = json.loads((tmp_path / 'again' / promote.REPORT_FILE).read_text())
+    assert again['baseline_cache']['hits'] == 1 and again['per_task'] == report['per_task']
+    for key in ('per_task', 'outcomes', 'scenarios'):
+        assert again['runs'][0]['baseline'][key] == report['runs'][0]['baseline'][key]
+
+
+def test_a_cached_row_is_read_back_by_its_key_only(tmp_path):
+    """What is written is read back under its key; a corrupt file or another key is no hit."""
+    row = {'per_task': {'CA': {'success': 1, 'total': 1}}, 'outcomes': {}, 'scenarios': []}
+    assert promote._write_cached(tmp_path / 'c', 'k' * 64, {'world': 'heldout'}, row) is None
+    assert promote._read_cached(tmp_path / 'c', 'k' * 64) == row
+    assert promote._read_cached(tmp_path / 'c', 'j' * 64) is None
+    (tmp_path / 'c' / f'baseline-{"k" * 64}.json').write_text('{not json')
+    assert promote._read_cached(tmp_path / 'c', 'k' * 64) is None
+    (tmp_path / 'c' / f'baseline-{"k" * 64}.json').write_text('{"key": "other", "row": {}}')
+    assert promote._read_cached(tmp_path / 'c', 'k' * 64) is None
+    # A cache that cannot be written is a warning, not a failed gate.
+    (tmp_path / 'file').write_text('')
+    assert 'not written' in promote._write_cached(tmp_path / 'file', 'k' * 64, {}, row)
+
+
+def test_the_cache_key_changes_with_what_the_drives_depend_on(tmp_path):
+    """Baseline, world, seed, tasks, limit, threads and code each change the key."""
+    base = dict(tasks=None, limit=0, threads=1, code='c' * 64)
+    key = promote.baseline_cache_key('a' * 64, 'heldout', 0, **base)[0]
+    assert key == promote.baseline_cache_key('a' * 64, 'heldout', 0, **base)[0]
+    others = [promote.baseline_cache_key('b' * 64, 'heldout', 0, **base),
+              promote.baseline_cache_key('a' * 64, 'heldout2', 0, **base),
+              promote.baseline_cache_key('a' * 64, 'heldout', 1, **base),
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'tasks': ['CA']}),
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'limit': 2}),
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'threads': 2}),
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'code': 'd' * 64})]
+    assert len({k for k, _ in others} | {key}) == 8
+    # The code digest follows a file's bytes and its name.
+    (tmp_path / 'a.py').write_text('x = 1\n')
+    one = promote.code_digest(tmp_path)
+    (tmp_path / 'a.py').write_text('x = 2\n')
+    two = promote.code_digest(tmp_path)
+    (tmp_path / 'a.py').rename(tmp_path / 'b.py')
+    assert len({one, two, promote.code_digest(tmp_path)}) == 3

@@ -6,11 +6,20 @@ with the same seeds, in one run (``sim/evaluate.py``). Per task (ST, SI, LT, RT,
 the candidate loses when it has fewer successes than the baseline (``compare``, a pure
 function); it is promoted only when it loses on none, so a tie passes. Exit 0 promoted, 1
 refused (naming the tasks it loses), 2 bad input (one line). ``--install DIR`` copies the
-candidate there, only when it is promoted; nothing else is ever written outside ``--out``.
+candidate there, only when it is promoted; nothing else is written outside ``--out`` but the
+baseline cache (below).
 
 The gate judges on heldout and heldout2 by default: val1 is the world recipes are tuned on
 (docs/architecture.md, "A world"), so a win there says less.
+
+The baseline's drives are the same every time the same model meets the same scenarios, so each
+(world, seed) of them is kept in a cache ($XDG_CACHE_HOME/monet_ros/promote, ``--baseline-cache``)
+under a key of everything its outcome depends on: the baseline's SHA-256, the world, seed,
+tasks and limit, the inference threads, this machine's CPU and its flags, the library versions
+and a digest of the package's own code and data files. Any change to one of them drives the
+baseline again; ``--no-baseline-cache`` always does (docs/model.md).
 """
+import hashlib
 import json
 import os
 import pathlib
@@ -22,6 +31,9 @@ REPORT_VERSION = 1
 REPORT_FILE = 'promote.json'
 DEFAULT_WORLDS = ('heldout', 'heldout2')
 SUMS_FILE = 'SHA256SUMS'
+CACHE_FORMAT = 1
+# The package's files whose bytes the baseline's drives depend on (code, worlds, scenarios).
+_CODE_SUFFIXES = ('.py', '.yaml', '.json', '.geojson')
 
 
 class PromoteError(ValueError):
@@ -129,13 +141,77 @@ def _scenarios(world_name, seed, tasks, limit):
     return world, scenarios[:limit] if limit else scenarios
 
 
+# ---- the baseline's cache ---------------------------------------------------------------------
+def default_cache_dir():
+    """Return $XDG_CACHE_HOME/monet_ros/promote, else ~/.cache/monet_ros/promote."""
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return pathlib.Path(base) / 'monet_ros' / 'promote'
+
+
+def code_digest(root=None):
+    """SHA-256 over the names and bytes of the package's code and data files (not the models)."""
+    root = pathlib.Path(root or pathlib.Path(__file__).resolve().parents[1])
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob('*')):
+        if (path.suffix in _CODE_SUFFIXES and '__pycache__' not in path.parts
+                and path.is_file()):
+            digest.update(path.relative_to(root).as_posix().encode() + b'\0')
+            digest.update(hashlib.sha256(path.read_bytes()).digest())
+    return digest.hexdigest()
+
+
+def baseline_cache_key(baseline_sha256, world, seed, *, tasks, limit, threads, code):
+    """Return (digest, fields): what one (world, seed) of the baseline's drives depends on."""
+    from monet_ros import machine
+    fields = {
+        'format': CACHE_FORMAT, 'baseline_sha256': baseline_sha256, 'world': world,
+        'seed': int(seed), 'tasks': list(tasks) if tasks else None, 'limit': int(limit),
+        'threads': int(threads), 'cpu_count': os.cpu_count() if not threads else None,
+        'cpu': machine.cpu_model(),
+        'cpu_flags': hashlib.sha256(' '.join(sorted(machine.cpu_flags())).encode()).hexdigest(),
+        'versions': _versions(), 'code': code,
+    }
+    text = json.dumps(fields, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest(), fields
+
+
+def _read_cached(cache, key):
+    """Return the cached baseline row of ``key``, or None (missing, unreadable, another key)."""
+    try:
+        data = json.loads((cache / f'baseline-{key}.json').read_text(encoding='utf-8'))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get('key') != key or 'row' not in data:
+        return None
+    return data['row']
+
+
+def _write_cached(cache, key, fields, row):
+    """Store a baseline row atomically; return None or a warning (the gate goes on)."""
+    path = cache / f'baseline-{key}.json'
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps({'key': key, 'fields': fields, 'row': row,
+                                   'created_unix': time.time()}, indent=1), encoding='utf-8')
+        os.replace(tmp, path)
+    except OSError as exc:
+        return f'{path}: baseline cache not written ({exc.strerror or exc})'
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return None
+
+
 def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=None, limit=0,
-             threads=0, candidate_sha256=None, progress=None):
+             threads=0, candidate_sha256=None, progress=None, cache=None):
     """Evaluate both models on the same scenarios and seeds; return the report dict.
 
     ``tasks`` keeps only scenarios of those tasks, ``limit`` the first so many of each world
     (both for quick checks). ``progress(world, seed, role, result)`` follows each scenario.
-    Raises PromoteError on bad input, before anything is driven.
+    ``cache`` (a folder, or None for none) holds the baseline's drives by their key (module
+    docstring): a (world, seed) found there is not driven again. Raises PromoteError on bad
+    input, before anything is driven.
     """
     from monet_ros.sim.evaluate import evaluate, NetworkDriver
     from monet_ros.sim.scenarios import ScenarioError
@@ -151,12 +227,27 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
     models['candidate'] = _load(candidate, 'candidate', candidate_sha256, threads)
     models['baseline'] = _load(baseline, 'baseline', _baseline_sha(baseline), threads)
     models = {role: models[role] for role in ('baseline', 'candidate')}
-    runs = []
+    folder = None if cache is None else str(pathlib.Path(cache).resolve())
+    runs, cache_use = [], {'hits': 0, 'misses': 0, 'folder': folder, 'warnings': []}
+    code = code_digest() if cache is not None else None
     t0 = time.monotonic()
     for world_name in worlds:
         for seed in seeds:
             row = {'world': world_name, 'seed': int(seed)}
+            key = fields = None
+            if cache is not None:
+                key, fields = baseline_cache_key(models['baseline'][1], world_name, seed,
+                                                 tasks=tasks, limit=limit, threads=threads,
+                                                 code=code)
+                cached = _read_cached(pathlib.Path(cache), key)
+                if cached is not None:
+                    row['baseline'] = dict(cached, cached=key)
+                    cache_use['hits'] += 1
+                else:
+                    cache_use['misses'] += 1
             for role, (policy, _) in models.items():
+                if role in row:
+                    continue
                 try:
                     # Built afresh per model from (world, seed): the same scenarios, untouched.
                     world, scenarios = _scenarios(world_name, seed, tasks, limit)
@@ -171,6 +262,10 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
                              'outcomes': results.outcome_counts(),
                              'scenarios': [{'name': r.name, 'task': r.task,
                                             'outcome': r.outcome} for r in results.scenarios]}
+                if role == 'baseline' and key is not None:
+                    warning = _write_cached(pathlib.Path(cache), key, fields, row[role])
+                    if warning:
+                        cache_use['warnings'].append(warning)
             runs.append(row)
     verdict = compare(sum_per_task(r['baseline']['per_task'] for r in runs),
                       sum_per_task(r['candidate']['per_task'] for r in runs))
@@ -184,7 +279,7 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
                      'sha256': models['baseline'][1]},
         'worlds': list(worlds), 'seeds': [int(s) for s in seeds],
         'tasks': list(tasks) if tasks else None, 'limit': int(limit),
-        'runs': runs, 'wall_s': round(time.monotonic() - t0, 1),
+        'runs': runs, 'baseline_cache': cache_use, 'wall_s': round(time.monotonic() - t0, 1),
         'versions': _versions(), 'created_unix': time.time(), 'installed': None,
     }
 
@@ -264,6 +359,11 @@ def add_arguments(parser):
     parser.add_argument('--threads', type=int, default=0,
                         help='inference threads (0: the runtime default)')
     parser.add_argument('--quiet', action='store_true', help='no per-scenario lines')
+    parser.add_argument('--baseline-cache', default=None, metavar='DIR',
+                        help="keep the baseline's drives here, by what they depend on, and "
+                             'reuse them (default: $XDG_CACHE_HOME/monet_ros/promote)')
+    parser.add_argument('--no-baseline-cache', action='store_true',
+                        help='drive the baseline again and store nothing')
 
 
 def run(args):
@@ -289,7 +389,9 @@ def run(args):
     try:
         report = run_gate(args.candidate, baseline, worlds=args.worlds, seeds=args.seeds,
                           tasks=tasks, limit=args.limit, threads=args.threads,
-                          candidate_sha256=args.sha256, progress=progress)
+                          candidate_sha256=args.sha256, progress=progress,
+                          cache=None if args.no_baseline_cache
+                          else pathlib.Path(args.baseline_cache or default_cache_dir()))
     except PromoteError as exc:
         return fail(exc)
     verdict = {'tasks': report['per_task'], 'losses': report['losses'],
@@ -298,6 +400,12 @@ def run(args):
           f'against {report["baseline"]["path"]} ({report["baseline"]["sha256"][:12]}), '
           f'worlds {" ".join(report["worlds"])}, seeds {" ".join(map(str, report["seeds"]))}')
     print(table(verdict))
+    use = report.get('baseline_cache') or {}
+    if use.get('hits'):
+        print(f"baseline: {use['hits']} of {use['hits'] + use['misses']} (world, seed) runs "
+              f"from the cache in {use['folder']} (--no-baseline-cache drives them again)")
+    for warning in use.get('warnings', ()):
+        print(f'monet-ros promote: warning: {warning}', file=sys.stderr)
     if verdict['promoted'] and args.install:
         try:
             target = install(args.candidate, report['candidate']['sha256'], args.install,
