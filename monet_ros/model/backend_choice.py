@@ -31,7 +31,7 @@ import time
 
 import numpy as np
 
-from monet_ros import machine
+from monet_ros import cachefile, machine
 from monet_ros.hashing import file_sha256
 from monet_ros.model.inference import ENGINE_SUFFIXES, Policy, PolicyError
 from monet_ros.model.quantize import MAX_ACTION_ERROR
@@ -228,9 +228,8 @@ def measure(runs, *, warmup=WARMUP_CALLS, calls=TIMED_CALLS, block=BLOCK_CALLS,
 
 # ----- the choice ------------------------------------------------------------------------------
 def default_cache_dir():
-    """Return $XDG_CACHE_HOME/monet_ros, else ~/.cache/monet_ros."""
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return pathlib.Path(base) / 'monet_ros'
+    """Return $XDG_CACHE_HOME/monet_ros, else ~/.cache/monet_ros (monet_ros/cachefile.py)."""
+    return cachefile.default_cache_dir()
 
 
 def cache_key(exports, *, num_threads, io_binding, tolerance):
@@ -266,17 +265,7 @@ def _write_cache(path, entries):
     """Write the newest CACHE_ENTRIES entries atomically; return None or a warning."""
     keep = sorted(entries.items(), key=lambda kv: str(kv[1].get('measured_at', '')))
     data = {'format': CACHE_FORMAT, 'choices': dict(keep[-CACHE_ENTRIES:])}
-    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps(data, indent=1, sort_keys=True), encoding='utf-8')
-        os.replace(tmp, path)
-    except OSError as exc:
-        return f'{path}: cache not written ({exc.strerror or exc})'
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return None
+    return cachefile.write_json(path, data, indent=1, sort_keys=True)
 
 
 def _complete(record, exports):

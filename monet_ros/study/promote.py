@@ -144,8 +144,8 @@ def _scenarios(world_name, seed, tasks, limit):
 # ---- the baseline's cache ---------------------------------------------------------------------
 def default_cache_dir():
     """Return $XDG_CACHE_HOME/monet_ros/promote, else ~/.cache/monet_ros/promote."""
-    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
-    return pathlib.Path(base) / 'monet_ros' / 'promote'
+    from monet_ros import cachefile
+    return cachefile.default_cache_dir('promote')
 
 
 def code_digest(root=None):
@@ -188,19 +188,11 @@ def _read_cached(cache, key):
 
 def _write_cached(cache, key, fields, row):
     """Store a baseline row atomically; return None or a warning (the gate goes on)."""
-    path = cache / f'baseline-{key}.json'
-    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
-    try:
-        cache.mkdir(parents=True, exist_ok=True)
-        tmp.write_text(json.dumps({'key': key, 'fields': fields, 'row': row,
-                                   'created_unix': time.time()}, indent=1), encoding='utf-8')
-        os.replace(tmp, path)
-    except OSError as exc:
-        return f'{path}: baseline cache not written ({exc.strerror or exc})'
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    return None
+    from monet_ros import cachefile
+    return cachefile.write_json(cache / f'baseline-{key}.json',
+                                {'key': key, 'fields': fields, 'row': row,
+                                 'created_unix': time.time()},
+                                what='baseline cache', indent=1)
 
 
 def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=None, limit=0,
