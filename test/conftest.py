@@ -9,9 +9,12 @@ process of a worker, and every node it starts, inherits the worker's domain thro
 the host-wide lock of `monet-ros up` (bringup.take_domain) is per domain, so workers never
 contend for it.
 """
+import contextlib
 import os
 import pathlib
+import signal
 import sys
+import time
 
 import pytest
 
@@ -110,8 +113,6 @@ def owned_processes():
 
 def _reap_leftovers(before, grace_s=LEAK_GRACE_S):
     """Wait for processes started since ``before`` to end; kill and name the ones that do not."""
-    import signal
-    import time
     deadline = time.monotonic() + grace_s
     while True:
         left = {p: c for p, c in owned_processes().items() if p not in before}
@@ -139,35 +140,34 @@ def _cpu_s():
 
 def _log_cpu(kind, name, cpu0, wall0):
     if CPU_LOG:
-        import time
         with open(CPU_LOG, 'a') as f:
             f.write(f'{kind}\t{name}\t{_cpu_s() - cpu0:.2f}\t{time.monotonic() - wall0:.2f}\n')
+
+
+@contextlib.contextmanager
+def _guarded(kind, name):
+    """Log the CPU of what runs inside (CPU_LOG), then fail if a process it started is left."""
+    before = set(owned_processes())
+    cpu0, wall0 = _cpu_s(), time.monotonic()
+    yield
+    _log_cpu(kind, name, cpu0, wall0)
+    left = _reap_leftovers(before)
+    assert not left, ('still running %.0f s after the %s (killed now): %s'
+                      % (LEAK_GRACE_S, kind, '; '.join(f'{p}: {c}' for p, c in left.items())))
 
 
 @pytest.fixture(autouse=True)
 def _no_process_outlives_its_test(request):
     """A test stops every process it started, even when it fails."""
-    import time
-    before = set(owned_processes())
-    cpu0, wall0 = _cpu_s(), time.monotonic()
-    yield
-    _log_cpu('test', request.node.nodeid, cpu0, wall0)
-    left = _reap_leftovers(before)
-    assert not left, ('still running %.0f s after the test (killed now): %s'
-                      % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
+    with _guarded('test', request.node.nodeid):
+        yield
 
 
 @pytest.fixture(autouse=True, scope='module')
 def _no_process_outlives_its_module(request):
     """The same for processes a module's fixtures started."""
-    import time
-    before = set(owned_processes())
-    cpu0, wall0 = _cpu_s(), time.monotonic()
-    yield
-    left = _reap_leftovers(before)
-    _log_cpu('module', request.node.nodeid, cpu0, wall0)
-    assert not left, ('still running %.0f s after the module (killed now): %s'
-                      % (LEAK_GRACE_S, '; '.join(f'{p}: {c}' for p, c in left.items())))
+    with _guarded('module', request.node.nodeid):
+        yield
 
 
 @pytest.hookimpl(tryfirst=True)

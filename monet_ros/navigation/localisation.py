@@ -990,8 +990,9 @@ def box_world_scan(boxes, pose, angles, range_max):
     start = np.where(inside, 0.0, np.remainder(centre + offset.min(axis=1) - 1e-7, two_pi))
     span = np.where(inside, two_pi, offset.max(axis=1) - offset.min(axis=1) + 2e-7)
     # The beams by bearing in [0, 2 pi); an interval past 2 pi goes on from 0.
-    order = np.argsort(np.remainder(ang, two_pi), kind='stable')
-    bearing = np.remainder(ang, two_pi)[order]
+    bearings = np.remainder(ang, two_pi)
+    order = np.argsort(bearings, kind='stable')
+    bearing = bearings[order]
     first = np.searchsorted(bearing, start, 'left')
     last = np.searchsorted(bearing, np.minimum(start + span, two_pi), 'right')
     wrapped = np.searchsorted(bearing, start + span - two_pi, 'right')    # 0 when no wrap
