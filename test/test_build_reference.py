@@ -68,3 +68,53 @@ def test_an_interrupted_run_resumes_and_is_not_taken_for_finished(tmp_path):
     assert run(f'trained_to {tmp_path}/none.pt 1').returncode == 1
     assert run(f'resume_from {ckpt}').stdout.strip() == f'--resume {ckpt}'
     assert run(f'resume_from {tmp_path}/none.pt').stdout.strip() == ''
+
+
+def _install_case(tmp_path, verdict, force=False, tamper=False):
+    """A work folder whose `ship` and `judge` are done; run the `install` stage alone."""
+    work, ref = tmp_path / 'work', tmp_path / 'ref'
+    cand = work / 'seed0' / 'reference'
+    cand.mkdir(parents=True)
+    ref.mkdir()
+    for name in ('monet_ref.pt', 'monet_ref.onnx', 'monet_ref.int8.onnx', 'decoder.json',
+                 'metrics.csv', 'train_config.yaml'):
+        (cand / name).write_text(f'{name} of the candidate\n', encoding='utf-8')
+    subprocess.run('sha256sum monet_ref.pt monet_ref.onnx monet_ref.int8.onnx decoder.json '
+                   '> SHA256SUMS', shell=True, cwd=cand, check=True)
+    if tamper:
+        (cand / 'decoder.json').write_text('changed after the judge\n', encoding='utf-8')
+    (work / 'seed0' / 'done').mkdir()
+    for stage in ('ship', 'judge'):
+        (work / 'seed0' / 'done' / f'{stage}.json').write_text('{}\n', encoding='utf-8')
+    (work / 'seed0' / 'judge').mkdir()
+    (work / 'seed0' / 'judge' / 'promote.json').write_text(
+        json.dumps({'verdict': verdict}), encoding='utf-8')
+    env = {'PATH': '/usr/bin:/bin', 'REFERENCE_DIR': str(ref), 'FORCE': '1' if force else '0'}
+    proc = subprocess.run(['bash', str(SCRIPT), str(work), 'install'], env=env,
+                          capture_output=True, text=True)
+    return proc, ref
+
+
+def test_install_copies_a_promoted_candidate_and_nothing_else(tmp_path):
+    """`install` copies the judged files with their SHA256SUMS; no other stage runs."""
+    proc, ref = _install_case(tmp_path, 'promoted')
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in ref.iterdir()) == sorted([
+        'monet_ref.pt', 'monet_ref.onnx', 'monet_ref.int8.onnx', 'decoder.json', 'metrics.csv',
+        'train_config.yaml', 'SHA256SUMS'])
+    assert (ref / 'decoder.json').read_text(encoding='utf-8') == 'decoder.json of the candidate\n'
+    subprocess.run(['sha256sum', '-c', '--quiet', 'SHA256SUMS'], cwd=ref, check=True)
+
+
+@pytest.mark.parametrize('case', ['refused', 'tampered'])
+def test_install_refuses_a_refused_or_changed_candidate(tmp_path, case):
+    """A refusal by the judge (without FORCE=1), or a file changed since, installs nothing."""
+    proc, ref = _install_case(tmp_path, 'refused' if case == 'refused' else 'promoted',
+                              tamper=case == 'tampered')
+    assert proc.returncode != 0
+    assert list(ref.iterdir()) == []
+    if case == 'refused':
+        assert 'the judge refused' in proc.stderr and 'FORCE=1' in proc.stderr
+        forced, ref = _install_case(tmp_path / 'forced', 'refused', force=True)
+        assert forced.returncode == 0, forced.stderr
+        assert (ref / 'SHA256SUMS').exists()

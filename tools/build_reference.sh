@@ -11,15 +11,19 @@
 #             WORK_DIR/seed<SEED>/ (monet) or WORK_DIR/<MODEL>-seed<SEED>/
 #   WORK_DIR  default data/reference_build (bags and shards: about 45 GB at the peak, since each
 #             stage's shards are removed once the stage is done and no later one reads them)
-#   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 dagger3 stage5 ship, or all
-#             (the default): each named stage runs its unfinished steps; a finished stage is
-#             skipped
+#   STAGE     data base stage1 stage2 dagger1 stage3 dagger2 stage4 dagger3 stage5 ship judge,
+#             or all (the default): each named stage runs its unfinished steps; a finished
+#             stage is skipped. `install` (never part of all) copies what `ship` made into
+#             monet_ros/reference/, for monet seed 0 only, once `judge` promoted it (FORCE=1
+#             installs a refused one)
 #
 # Every stage that ends writes <that folder>/done/<stage>.json: the wall time, the SHA-256
 # of the checkpoint it trained (or of the data it made) and of the one it started from, so the
-# lineage from recordings to the shipped files can be read back. `ship` copies into
-# monet_ros/reference/ only for monet seed 0 (any other into <that folder>/reference/),
-# and the shipped checkpoint records the SHA-256 of the training checkpoint it was stripped from.
+# lineage from recordings to the shipped files can be read back. `ship` writes the candidate
+# files into <that folder>/reference/ (the checkpoint records the SHA-256 of the training
+# checkpoint it was stripped from); `judge` gates them once on the held-out worlds against the
+# shipped model (`monet-ros promote`, heldout and heldout2, evaluation seeds 0 and 1); only
+# `install`, named by hand, changes the repository's monet_ros/reference/.
 #
 # Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
 # DAgger round 20 min, stage3 and stage4 30 min each, the box-spawn DAgger round 10 min,
@@ -42,7 +46,7 @@ WORK=${1:-data/reference_build}
 STAGES=("$@")
 [ ${#STAGES[@]} -eq 0 ] && STAGES=(all)
 BIN=.venv/bin
-REF=monet_ros/reference
+REF=${REFERENCE_DIR:-monet_ros/reference}   # where `install` copies to (a test names another)
 # The fine-tunes ran in bf16 autocast on a CPU with native bf16 (AVX-512 BF16 / AMX). Where the
 # CPU has none, torch's bf16 convolutions are emulated: 52x slower than fp32 on this 2-core AMD
 # EPYC (AVX2; a 2x1x128x128 two-layer conv, 2.34 s against 0.045 s), so the stages train in fp32
@@ -230,8 +234,7 @@ D3="$W/bags/dagger_env1_boxes_s33 $W/bags/dagger_env2_boxes_s34"
 if wants ship && ! is_done ship; then
     need "$LAST_STAGE"
     t0=$(date +%s)
-    OUT=$REF
-    [ "$MODEL/$SEED" = monet/0 ] || OUT="$W/reference"
+    OUT="$W/reference"
     mkdir -p "$OUT"
     LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$LAST_STAGE")")
     $BIN/python - "$LAST" "$OUT/monet_ref.pt" <<'PY'
@@ -260,3 +263,35 @@ PY
     mark_done ship "$t0" "$OUT/monet_ref.pt" "$LAST"
     rm -rf "$W/ds_stage4"
 fi
+
+# judge: the candidate against the shipped model, once, on the two held-out worlds no stage
+# trained or was tuned on, over two evaluation seeds (monet_ros/study/promote.py; exit 1, a
+# refusal, is a verdict, recorded like a pass). The report is $W/judge/promote.json.
+if wants judge && ! is_done judge; then
+    need ship
+    t0=$(date +%s)
+    rc=0
+    $BIN/monet-ros promote "$W/reference/monet_ref.pt" --worlds heldout heldout2 --seeds 0 1 \
+        --threads "$THREADS" --out "$W/judge" --quiet || rc=$?
+    [ "$rc" -le 1 ] || { echo "build_reference: judge failed (exit $rc)" >&2; exit "$rc"; }
+    mark_done judge "$t0" "$W/judge/promote.json" "$W/reference/monet_ref.pt"
+fi
+
+# install (named by hand, never by all): the judged files into the repository's
+# monet_ros/reference/, with their SHA256SUMS, metrics and training config; monet seed 0 only.
+for s in "${STAGES[@]}"; do [ "$s" = install ] || continue
+    [ "$MODEL/$SEED" = monet/0 ] || { echo "build_reference: only monet seed 0 installs" >&2
+                                      exit 2; }
+    need judge
+    if ! $BIN/python -c 'import json, sys
+sys.exit(0 if json.load(open(sys.argv[1]))["verdict"] == "promoted" else 1)' \
+            "$W/judge/promote.json" && [ "${FORCE:-0}" != 1 ]; then
+        echo "build_reference: the judge refused $W/reference/monet_ref.pt" \
+             "($W/judge/promote.json); FORCE=1 installs it anyway" >&2
+        exit 1
+    fi
+    (cd "$W/reference" && sha256sum -c --quiet SHA256SUMS)
+    cp "$W/reference"/{monet_ref.pt,monet_ref.onnx,monet_ref.int8.onnx,decoder.json} \
+       "$W/reference"/{metrics.csv,train_config.yaml,SHA256SUMS} "$REF/"
+    log "installed $W/reference into $REF"
+done
