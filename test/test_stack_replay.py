@@ -253,30 +253,49 @@ def test_up_replay_decides_nearly_every_frame(drives, car_maps, kind):
         assert '_service_event' not in text.split('replaying', 1)[1].split('\n', 1)[0]
 
 
-def test_up_replay_in_a_namespace_decides_under_it(drives):
+@pytest.fixture(scope='module')
+def looped_in_car1(drives):
+    """One run of ``up replay BAG --namespace car1 --param replay.loop=true`` (two passes).
+
+    The namespace test and the loop test read this one run (a stack run is about 20 s of CPU on
+    two cores): each asserts its own property of it, the names under /car1 and nothing at the
+    root, the clock's jump back and a decision in every pass.
+    """
+    d = drives['collect']
+    label, cmd = f'/car1{LABEL}', f'/car1{CMD}'
+    with Probe('replay_probe_car1_loop') as probe:
+        for msg_type, topic in ((String, label), (TwistStamped, cmd), (String, LABEL),
+                                (TwistStamped, CMD)):
+            probe.subscribe(msg_type, topic, DEEP_RELIABLE)
+        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
+                                    '--namespace', 'car1', '--param', 'replay.loop=true',
+                                    '--param', 'replay.max_loops=2']) as up:
+            code = up.wait(2 * SECONDS + 180.0)
+        text = up.output
+        probe.wait_quiet(cmd, 2.0)     # the last commands land
+        messages = {t: probe.messages(t) for t in (label, cmd, LABEL, CMD)}
+    return {'code': code, 'text': text, 'messages': messages, 'frames': d['frames'],
+            'label': label, 'cmd': cmd}
+
+
+def test_up_replay_in_a_namespace_decides_under_it(looped_in_car1):
     """``up replay BAG --namespace car1``: the root-namespace bag drives the stack in /car1.
 
     The replay publishes the recorded /camera/image_raw, /scan, ... as /car1/...; the stack's
     decisions are on /car1/monet/..., none at the root.
     """
-    d = drives['collect']
-    label, cmd = f'/car1{LABEL}', f'/car1{CMD}'
-    with Probe('replay_probe_namespace') as probe:
-        for msg_type, topic in ((String, label), (TwistStamped, cmd), (String, LABEL)):
-            probe.subscribe(msg_type, topic, DEEP_RELIABLE)
-        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
-                                    '--namespace', 'car1']) as up:
-            code = up.wait(SECONDS + 180.0)
-        text = up.output
-        probe.wait_for(lambda: len(probe.messages(label)) >= len(probe.messages(cmd)), 5.0)
-    assert code == 0, text[-4000:]
+    run = looped_in_car1
+    text, got = run['text'], run['messages']
+    assert run['code'] == 0, text[-4000:]
     assert 'namespace /car1' in text and "'/car1/camera/image_raw'" in text, text[-4000:]
-    n = len(d['frames'])
-    for got in (probe.messages(label), probe.messages(cmd)):
-        # The names are what this test is about; the >= 95% coverage of the same replay is
-        # test_up_replay_decides_nearly_every_frame's, in the root namespace.
-        assert 0.5 * n <= len(got) <= n, (len(got), n, text[-4000:])
-    assert probe.messages(LABEL) == []
+    n = len(run['frames'])
+    # The names are what this test is about; the >= 95% coverage of the same replay is
+    # test_up_replay_decides_nearly_every_frame's, in the root namespace. Two passes: each
+    # frame's label and command at most once a pass.
+    first_pass = _passes([conv.stamp_to_ns(m.header.stamp) for m in got[run['cmd']]])[0]
+    assert 0.5 * n <= len(first_pass) <= n, (len(first_pass), n, text[-4000:])
+    assert 0.5 * n <= len(got[run['label']]) <= 2 * n, (len(got[run['label']]), n)
+    assert got[LABEL] == [] and got[CMD] == []
 
 
 def _status(probe, name):
@@ -300,35 +319,29 @@ def _passes(stamps):
     return passes
 
 
-def test_up_replay_loop_decides_in_every_pass(drives):
+def test_up_replay_loop_decides_in_every_pass(looped_in_car1):
     """``up replay BAG --param replay.loop=true``: /clock jumps back at the loop, and every node
     on bag time says so in one line, clears what it keeps by stamp and carries on.
 
     Before the nodes handled the jump, monet kept the last pass's topology maps (stamped later
     than anything the second pass brings), dropped each new one as the oldest, and decided
     almost no frame of the second pass ("no topology map within 0.2 s (20 maps buffered)").
+    The run is in /car1 (the namespace test reads it too); /clock stays absolute.
     """
-    d = drives['collect']
-    with Probe('replay_probe_loop') as probe:
-        probe.subscribe(TwistStamped, CMD, DEEP_RELIABLE)
-        with NodeProcess('up', cmd=[*_monet_ros(), 'up', 'replay', str(d['bag']),
-                                    '--param', 'replay.loop=true',
-                                    '--param', 'replay.max_loops=2']) as up:
-            code = up.wait(2 * SECONDS + 180.0)
-        text = up.output
-        probe.wait_quiet(CMD, 2.0)     # the last commands land
-    assert code == 0, text[-4000:]
-    stamps = [conv.stamp_to_ns(m.header.stamp) for m in probe.messages(CMD)]
+    run = looped_in_car1
+    text = run['text']
+    assert run['code'] == 0, text[-4000:]
+    stamps = [conv.stamp_to_ns(m.header.stamp) for m in run['messages'][run['cmd']]]
     passes = _passes(stamps)
     counts = [len(p) for p in passes]
     print(f'commands per pass: {counts}')
     jumps = [ln for ln in text.splitlines() if 'clock jumped back' in ln]
     print('\n'.join(jumps))
     assert len(passes) == 2, (counts, text[-4000:])
-    n = len(d['frames'])
+    n = len(run['frames'])
     # Loose bounds (a shared machine drops frames in either pass); before the fix: [239, 8].
     assert counts[0] >= 0.5 * n and counts[1] >= 0.5 * counts[0], (counts, text[-4000:])
-    # One line per node on bag time for the one jump.
+    # One line per node on bag time for the one jump (the logger names carry the namespace).
     for node in ('pose', 'topology_map', 'monet', 'interpreter'):
-        mine = [ln for ln in jumps if f'[{node}]:' in ln]
+        mine = [ln for ln in jumps if f'[car1.{node}]:' in ln]
         assert len(mine) == 1, (node, jumps, text[-4000:])
