@@ -271,10 +271,13 @@ if wants judge && ! is_done judge; then
     need ship
     t0=$(date +%s)
     rc=0
-    $BIN/monet-ros promote "$W/reference/monet_ref.pt" --worlds heldout heldout2 --seeds 0 1 \
-        --threads "$THREADS" --out "$W/judge" --quiet || rc=$?
+    # The fp32 ONNX exports (matching torch to 1e-6; the car runs an export): heldout's LT
+    # scenarios took 18.7 s to drive against the checkpoint's 42.2 s in eager torch here.
+    $BIN/monet-ros promote "$W/reference/monet_ref.onnx" --baseline "$REF/monet_ref.onnx" \
+        --worlds heldout heldout2 --seeds 0 1 --threads "$THREADS" --out "$W/judge" \
+        --quiet || rc=$?
     [ "$rc" -le 1 ] || { echo "build_reference: judge failed (exit $rc)" >&2; exit "$rc"; }
-    mark_done judge "$t0" "$W/judge/promote.json" "$W/reference/monet_ref.pt"
+    mark_done judge "$t0" "$W/judge/promote.json" "$W/reference/monet_ref.onnx"
 fi
 
 # install (named by hand, never by all): the judged files into the repository's
