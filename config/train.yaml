@@ -51,4 +51,5 @@ log_every: 20
 quiet: false
 threads: 0             # torch threads per process (0 = torch default)
 precision: fp32        # fp32, bf16 (CPU autocast of the forward; weights and losses fp32) or auto
+memory_format: channels_last  # activation layout in training: channels_last (NHWC) or contiguous
 init_checkpoint: ''    # fine-tune from this checkpoint's weights (fresh optimizer); '' = none

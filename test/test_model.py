@@ -342,6 +342,10 @@ def test_bench_cli_writes_json(tmp_path, capsys):
         assert row['parameters'] == sum(p.numel() for p in build_model(cfg).parameters())
         assert row['flops_per_frame'] == expected_flops(cfg)
         assert row['infer_ms_per_frame'] > 0 and row['train_step_ms'] > 0
+        # The training step in both layouts, timed alternately; the ratio of the two.
+        assert row['train_step_ms_channels_last'] > 0
+        assert row['channels_last_speedup'] == pytest.approx(
+            row['train_step_ms'] / row['train_step_ms_channels_last'])
     printed = capsys.readouterr().out
     assert format_table(result).splitlines()[0] in printed
     assert rc == 0 and 'vitnet' in printed

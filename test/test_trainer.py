@@ -286,6 +286,38 @@ def test_bf16_autocast_trains_and_keeps_fp32_weights(tmp_path):
         tiny_cfg('precision=fp8')
 
 
+def test_channels_last_trains_as_contiguous_does_and_saves_contiguous_weights(tmp_path):
+    """memory_format=channels_last: the convolutions' weights and batches NHWC, the same losses
+    and weights as contiguous (NCHW) to float rounding, and checkpoints contiguous."""
+    runs = {}
+    for fmt in ('contiguous', 'channels_last'):
+        cfg = tiny_cfg('batch_size=8', 'max_steps=4', 'eval_every=4', f'memory_format={fmt}',
+                       'model.attn_dropout=0.0')
+        data = SyntheticDataset(16, seed=0, image_size=64)
+        trainer = Trainer(cfg, train_set=data, val_set=data, out_dir=tmp_path / fmt)
+        conv = trainer.model.perception.image_cnn[4].weight     # 8 channels in and out
+        assert conv.is_contiguous(memory_format=_FORMATS[fmt])
+        assert conv.is_contiguous() == (fmt == 'contiguous')
+        losses = [trainer.train_step(batch)['total'] for batch, _ in
+                  zip(trainer._epoch_batches(0, 0), range(4))]
+        path = trainer.save('last.pt')
+        runs[fmt] = losses, {k: v.clone() for k, v in trainer.model.state_dict().items()}, path
+    (a, wa, _), (b, wb, pb) = runs['contiguous'], runs['channels_last']
+    assert np.allclose(a, b, rtol=1e-5, atol=1e-6), (a, b)
+    for key in wa:
+        assert torch.allclose(wa[key].float(), wb[key].float(), rtol=1e-4, atol=1e-5), key
+    # The checkpoint holds contiguous tensors with the channels_last model's values.
+    stored = load_checkpoint(pb)['model']
+    for key, value in stored.items():
+        assert value.is_contiguous(), key
+        assert torch.equal(value, wb[key]), key
+    with pytest.raises(ValueError, match='memory_format'):
+        tiny_cfg('memory_format=nhwc')
+
+
+_FORMATS = {'contiguous': torch.contiguous_format, 'channels_last': torch.channels_last}
+
+
 def fitted_tiny_run(out_dir):
     """Return (data, trainer, last.pt path) of a 2-step tiny run on synthetic data."""
     data = SyntheticDataset(16, seed=0, image_size=64)

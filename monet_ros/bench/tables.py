@@ -246,14 +246,21 @@ def stack_cpu_table(files):
 def bench_model_table(files):
     """Tabulate ``monet-ros bench-model``: parameters, FLOPs, inference, training step."""
     (path, result), = files
+    # Files from before the layout comparison have the contiguous step alone.
+    layouts = all('train_step_ms_channels_last' in r for r in result['rows'])
     rows = [[r['variant'], f'{r["parameters"]:,}', f'{r["flops_per_frame"] / 1e9:.3f}',
-             _ms(r['infer_ms_per_frame']), f'{r["train_step_ms"]:.0f}']
+             _ms(r['infer_ms_per_frame']), f'{r["train_step_ms"]:.0f}',
+             *((f'{r["train_step_ms_channels_last"]:.0f}',
+                f'{r["channels_last_speedup"]:.2f}x') if layouts else ())]
             for r in result['rows']]
+    step = f'training ms/step (batch {result["batch"]})'
     lines = _md_table(('variant', 'parameters', 'GFLOP/frame (224x224)',
                        'inference ms/frame (batch 1)',
-                       f'training ms/step (batch {result["batch"]})'), rows)
+                       *((f'{step}, contiguous (NCHW)', f'{step}, channels_last (NHWC)',
+                          'channels_last speed-up') if layouts else (step,))), rows)
     return lines + ['', f'From `{path}`: torch {result["torch_version"]}, {result["threads"]} '
-                        f'thread(s) on {result["cpu_count"]} CPUs ({result["machine"]}), '
+                        f'thread(s) on {result["cpu_count"]} CPUs '
+                        f'({result.get("cpu") or result["machine"]}), '
                         f'medians of {result["steps"]} calls, {result["date"][:10]}.']
 
 

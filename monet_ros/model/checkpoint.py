@@ -40,7 +40,10 @@ def make_checkpoint(*, model, model_cfg, train_cfg=None, optimizer=None, schedul
         return configio.to_dict(cfg)
     ckpt = {
         'version': CHECKPOINT_VERSION,
-        'model': {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        # Contiguous whatever layout the model trained in (TrainConfig.memory_format): the
+        # same bytes for the same weights.
+        'model': {k: v.detach().cpu().clone(memory_format=torch.contiguous_format)
+                  for k, v in model.state_dict().items()},
         'model_cfg': plain(model_cfg),
         'train_cfg': plain(train_cfg),
         'optimizer': optimizer.state_dict() if optimizer is not None else None,

@@ -7,7 +7,7 @@ import json
 import os
 import platform
 
-from monet_ros import configio
+from monet_ros import configio, machine
 from monet_ros.model.config import ModelConfig, VARIANTS
 
 TABLE_COLUMNS = (
@@ -16,7 +16,13 @@ TABLE_COLUMNS = (
     ('flops_per_frame', 'GFLOP/frame', '{:.3f}'),
     ('infer_ms_per_frame', 'infer ms/frame (B=1)', '{:.2f}'),
     ('train_step_ms', 'train ms/step', '{:.1f}'),
+    ('train_step_ms_channels_last', 'channels_last', '{:.1f}'),
+    ('channels_last_speedup', 'x', '{:.2f}'),
 )
+
+
+# The ISA flags that decide these figures (AVX2 / AVX-512 GEMMs, native bf16), as recorded.
+ISA_FLAGS = ('avx2', 'fma', 'avx512f', 'avx512_vnni', 'avx512_bf16', 'amx_tile', 'amx_bf16')
 
 
 def random_batch(cfg, batch, *, seed=0):
@@ -74,26 +80,39 @@ def inference_ms(model, cfg, *, steps=5, warmup=2):
     return _median(times)
 
 
-def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1):
-    """Median wall time in ms of forward + compute_losses + backward + Adam step at ``batch``."""
+def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1, layouts=None):
+    """Median wall time in ms of forward + compute_losses + backward + Adam step at ``batch``.
+
+    ``layouts``: {name: torch memory format} to time the step in, each on its own copy of
+    ``model`` (the same weights), the copies' steps alternating so a noisy machine slows them
+    alike (TrainConfig.memory_format); returns {name: ms}. Without it, the model as it is; ms.
+    """
+    import copy
     import time
 
     import torch
 
     from monet_ros.model.losses import compute_losses
     image, topology_map, target = random_batch(cfg, batch)
-    model.train()
-    optimizer = torch.optim.Adam(model.parameters(), lr=3e-4)
-    times = []
+    runs = {}
+    for name, fmt in (layouts or {None: None}).items():
+        net = model if layouts is None else copy.deepcopy(model).to(memory_format=fmt)
+        net.train()
+        inputs = ((image, topology_map) if fmt is None else
+                  (image.contiguous(memory_format=fmt),
+                   topology_map.contiguous(memory_format=fmt)))
+        runs[name] = (net, inputs, torch.optim.Adam(net.parameters(), lr=3e-4), [])
     for i in range(warmup + steps):
-        start = time.perf_counter()
-        optimizer.zero_grad(set_to_none=True)
-        losses = compute_losses(model(image, topology_map), target, loss_cfg, cfg.variant)
-        losses['total'].backward()
-        optimizer.step()
-        if i >= warmup:
-            times.append((time.perf_counter() - start) * 1e3)
-    return _median(times)
+        for net, inputs, optimizer, times in runs.values():
+            start = time.perf_counter()
+            optimizer.zero_grad(set_to_none=True)
+            losses = compute_losses(net(*inputs), target, loss_cfg, cfg.variant)
+            losses['total'].backward()
+            optimizer.step()
+            if i >= warmup:
+                times.append((time.perf_counter() - start) * 1e3)
+    medians = {name: _median(run[3]) for name, run in runs.items()}
+    return medians if layouts is not None else medians[None]
 
 
 def benchmark(*, base_cfg=None, variants=VARIANTS, batch=64, steps=5, threads=None, seed=0):
@@ -121,8 +140,13 @@ def benchmark(*, base_cfg=None, variants=VARIANTS, batch=64, steps=5, threads=No
             'parameters': count_parameters(model),
             'flops_per_frame': flops_per_frame(model, cfg),
             'infer_ms_per_frame': inference_ms(model, cfg, steps=steps),
-            'train_step_ms': train_step_ms(model, cfg, loss_cfg, batch=batch, steps=steps),
         })
+        step = train_step_ms(model, cfg, loss_cfg, batch=batch, steps=steps,
+                             layouts={'contiguous': torch.contiguous_format,
+                                      'channels_last': torch.channels_last})
+        rows[-1].update({'train_step_ms': step['contiguous'],
+                         'train_step_ms_channels_last': step['channels_last'],
+                         'channels_last_speedup': step['contiguous'] / step['channels_last']})
     return {
         'date': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
         'torch_version': torch.__version__,
@@ -130,6 +154,8 @@ def benchmark(*, base_cfg=None, variants=VARIANTS, batch=64, steps=5, threads=No
         'cpu_count': os.cpu_count(),
         'machine': platform.machine(),
         'processor': platform.processor(),
+        'cpu': machine.cpu_model(),
+        'cpu_flags': sorted(machine.cpu_flags() & set(ISA_FLAGS)),
         'python': platform.python_version(),
         'device': 'cpu',
         'batch': batch,
@@ -153,7 +179,8 @@ def format_table(result):
     lines += ['  '.join(v.rjust(w) for v, w in zip(r, widths)) for r in rows]
     lines.append(f'torch {result["torch_version"]}, {result["threads"]} thread(s), '
                  f'train batch {result["batch"]}, median of {result["steps"]} step(s), '
-                 f'{result["date"]}')
+                 f'{result["date"]}; train ms/step in the contiguous (NCHW) layout, beside '
+                 "channels_last (NHWC, the trainer's default) and its speed-up")
     return '\n'.join(lines)
 
 

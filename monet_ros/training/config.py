@@ -104,6 +104,7 @@ class DataConfig:
 
 
 PRECISIONS = ('fp32', 'bf16', 'auto')
+MEMORY_FORMATS = ('channels_last', 'contiguous')
 # CPU flags of native bfloat16 arithmetic. Without them torch emulates bf16 convolutions: 52x
 # slower than fp32 on an AVX2-only AMD EPYC (tools/build_reference.sh has the measurement).
 NATIVE_BF16_FLAGS = ('avx512_bf16', 'amx_bf16')
@@ -158,6 +159,13 @@ class TrainConfig:
     # bf16 (NATIVE_BF16_FLAGS), else fp32; the config keeps what was resolved, so config.yaml
     # and the checkpoint beside the results say what ran.
     precision: str = 'fp32'
+    # Layout of the image and map activations in training: 'channels_last' (NHWC) or
+    # 'contiguous' (NCHW). The same results to float rounding (about 1e-7); oneDNN's
+    # convolutions, batch norms and poolings run faster on NHWC: a batch-32 step of the paper
+    # architecture on one thread of the 2-core AMD EPYC took 1,250 ms against 1,954 ms
+    # (`monet-ros bench-model`, README "Benchmarks"). Checkpoints store the weights
+    # contiguous either way; evaluation, export and inference do not depend on it.
+    memory_format: str = 'channels_last'
     # Fine-tuning: a checkpoint whose weights the model starts from (same model config); the
     # optimizer, schedule and step start fresh. Empty: the seeded initialisation.
     init_checkpoint: str = ''
@@ -176,6 +184,9 @@ class TrainConfig:
                      'init_centre_latent'):
             if getattr(self, name) < 0:
                 raise ValueError(f'{name} must be >= 0')
+        if self.memory_format not in MEMORY_FORMATS:
+            raise ValueError(f'memory_format must be one of {MEMORY_FORMATS}, got '
+                             f'{self.memory_format!r}')
         if self.precision not in PRECISIONS:
             raise ValueError(f'precision must be one of {PRECISIONS}, got {self.precision!r}')
         self.precision = resolve_precision(self.precision)

@@ -24,6 +24,7 @@ from monet_ros.training.seed import get_rng_state, seed_everything, set_rng_stat
 CORE_COLUMNS = ('step', 'epoch', 'train_l1', 'train_lgc', 'train_loss', 'val_l1',
                 'val_steer_l1', 'val_throttle_l1', 'lr', 'grad_norm', 'elapsed_s')
 LOOPBACK = ('127.0.0.1', 'localhost')
+_MEMORY_FORMATS = {'channels_last': torch.channels_last, 'contiguous': torch.contiguous_format}
 
 
 class TrainingError(RuntimeError):
@@ -120,6 +121,10 @@ class Trainer:
                 if cfg.init_centre_latent:
                     self.latent_mean_moved = _move_latent_mean(model, train_set,
                                                                cfg.init_centre_latent)
+        # The activations' layout (TrainConfig.memory_format): the weights move with it, each
+        # batch is laid out alike (_laid_out), checkpoints store contiguous copies.
+        self.memory_format = _MEMORY_FORMATS[cfg.memory_format]
+        model.to(memory_format=self.memory_format)
         self.model = model
         self.model_cfg = getattr(model, 'cfg', cfg.model)
         self.train_set = train_set
@@ -247,12 +252,17 @@ class Trainer:
         return drawn[self.rank::self.world_size].tolist()
 
     # ---- one step ---------------------------------------------------------------------------
+    def _laid_out(self, batch):
+        """Return the batch's image and map in the training layout (TrainConfig.memory_format)."""
+        return tuple(x.contiguous(memory_format=self.memory_format) if x.dim() == 4 else x
+                     for x in (batch['image'], batch['map']))
+
     def train_step(self, batch):
         """One optimizer step on ``batch``; returns the float losses and the gradient norm."""
         self.net.train()
         with torch.autocast('cpu', dtype=torch.bfloat16,
                             enabled=self.cfg.precision == 'bf16'):
-            output = self.net(batch['image'], batch['map'])
+            output = self.net(*self._laid_out(batch))
         # The losses (cosines of LGC included) are computed in fp32 on fp32 copies.
         losses = self.loss_fn(_float32(output), batch)
         self.optimizer.zero_grad(set_to_none=True)
@@ -301,7 +311,7 @@ class Trainer:
         h_sum, h_energy = None, 0.0
         latents, tasks = [], []
         for batch in self._loader(self.val_set, batches):
-            output = self.model(batch['image'], batch['map'])
+            output = self.model(*self._laid_out(batch))
             error = (output.action - batch['action']).abs()  # (B, 2)
             sums[0] += float(error[:, 0].sum())
             sums[1] += float(error[:, 1].sum())
