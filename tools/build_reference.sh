@@ -197,10 +197,19 @@ dagger() {  # dagger NAME STAGE SEED1 SEED2 [MINUTES [COLLECT_ARGS...]]: the sta
     need "$2"
     t0=$(date +%s)
     driver=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$2")")
+    # The stage drives as its fp32 ONNX export (checked against torch when made, and recording
+    # the checkpoint's SHA-256): a minute of DAgger driving took 12.8 s against 26.4 s with the
+    # checkpoint in eager torch here.
+    mkdir -p "$W/drivers"
+    if [ ! -f "$W/drivers/$2.onnx" ]; then   # written whole or not at all
+        $BIN/monet-ros export-onnx "$driver" --out "$W/drivers/partial-$2.onnx"
+        mv "$W/drivers/partial-$2.onnx" "$W/drivers/$2.onnx"
+    fi
     for world in env1_boxes:$3 env2_boxes:$4; do
         seed=${world#*:}; world=${world%:*}
         collect "$W/bags/dagger_${world}_s$seed" --world "tools/reference_worlds/$world.yaml" \
-            --minutes "$minutes" --seed "$seed" -o driver="$driver" -o expert.perturb_rate_hz=0 \
+            --minutes "$minutes" --seed "$seed" -o driver="$W/drivers/$2.onnx" \
+            -o expert.perturb_rate_hz=0 \
             -o expert.steering_noise_std=0 -o expert.throttle_noise_std=0 "${extra[@]}"
     done
     mark_done "$name" "$t0" "$W/bags/dagger_${world}_s$seed/metadata.yaml" "$driver"
