@@ -498,34 +498,51 @@ class VirtualArduino:
             mask = 0
             for _, ev in events:
                 mask |= ev
-            if mask & (select.POLLHUP | select.POLLERR):
-                self.host_open = False
-                with self._lock:
-                    self.model.step()
-                # POLLHUP stays set while the port is closed: sleep rather than spin.
-                self._stop.wait(interval)
-                continue
-            if not self.host_open:
-                self.host_open = True
-                self.host_opens += 1
-                if self.cfg.reset_on_open:
-                    with self._lock:
-                        self.model.reset(ResetCause.EXTERNAL)
+            hangup = bool(mask & (select.POLLHUP | select.POLLERR))
             data = b''
             if mask & select.POLLIN:
                 try:
                     data = os.read(self._master, 4096)
                 except BlockingIOError:
                     pass
-                except OSError:
+                except OSError:     # EIO: the host closed the port and nothing is left
+                    if not hangup:
+                        self.host_open = False
+                        continue
+            if data and not self.host_open:
+                self._host_opened()
+            if hangup:
+                # What the host wrote before it closed the port is still received, as a UART
+                # receives every byte sent: the DISARM a stopping bridge writes as it exits
+                # (a loaded fresh-clone run read the hang-up first and left the board to its
+                # watchdog, FAILSAFE).
+                with self._lock:
+                    if data:
+                        self.model.receive(data)
+                    out = self.model.step()
+                if out and data:    # while it drains; a closed port's bytes go nowhere
+                    self._write(out)
+                if not data:
+                    # Drained: the port is closed. POLLHUP stays set while it is: sleep rather
+                    # than spin.
                     self.host_open = False
-                    continue
+                    self._stop.wait(interval)
+                continue
+            if not self.host_open:
+                self._host_opened()
             with self._lock:
                 if data:
                     self.model.receive(data)
                 out = self.model.step()
             if out:
                 self._write(out)
+
+    def _host_opened(self):
+        self.host_open = True
+        self.host_opens += 1
+        if self.cfg.reset_on_open:
+            with self._lock:
+                self.model.reset(ResetCause.EXTERNAL)
 
     def _write(self, data):
         try:
