@@ -298,7 +298,7 @@ for s in "${STAGES[@]}"; do [ "$s" = install ] || continue
     if ! $BIN/python -c 'import json, sys
 sys.exit(0 if json.load(open(sys.argv[1]))["verdict"] == "promoted" else 1)' \
             "$W/judge/promote.json" && [ "${FORCE:-0}" != 1 ]; then
-        echo "build_reference: the judge refused $W/reference/monet_ref.pt" \
+        echo "build_reference: the judge refused $W/reference/monet_ref.onnx" \
              "($W/judge/promote.json); FORCE=1 installs it anyway" >&2
         exit 1
     fi

@@ -80,12 +80,12 @@ def inference_ms(model, cfg, *, steps=5, warmup=2):
     return _median(times)
 
 
-def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1, layouts=None):
+def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1):
     """Median wall time in ms of forward + compute_losses + backward + Adam step at ``batch``.
 
-    ``layouts``: {name: torch memory format} to time the step in, each on its own copy of
+    Timed in both activation layouts (TrainConfig.memory_format), each on its own copy of
     ``model`` (the same weights), the copies' steps alternating so a noisy machine slows them
-    alike (TrainConfig.memory_format); returns {name: ms}. Without it, the model as it is; ms.
+    alike; returns {'contiguous': ms, 'channels_last': ms}.
     """
     import copy
     import time
@@ -95,12 +95,10 @@ def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1, layouts=
     from monet_ros.model.losses import compute_losses
     image, topology_map, target = random_batch(cfg, batch)
     runs = {}
-    for name, fmt in (layouts or {None: None}).items():
-        net = model if layouts is None else copy.deepcopy(model).to(memory_format=fmt)
-        net.train()
-        inputs = ((image, topology_map) if fmt is None else
-                  (image.contiguous(memory_format=fmt),
-                   topology_map.contiguous(memory_format=fmt)))
+    for name, fmt in (('contiguous', torch.contiguous_format),
+                      ('channels_last', torch.channels_last)):
+        net = copy.deepcopy(model).to(memory_format=fmt).train()
+        inputs = (image.contiguous(memory_format=fmt), topology_map.contiguous(memory_format=fmt))
         runs[name] = (net, inputs, torch.optim.Adam(net.parameters(), lr=3e-4), [])
     for i in range(warmup + steps):
         for net, inputs, optimizer, times in runs.values():
@@ -111,8 +109,7 @@ def train_step_ms(model, cfg, loss_cfg, *, batch=64, steps=5, warmup=1, layouts=
             optimizer.step()
             if i >= warmup:
                 times.append((time.perf_counter() - start) * 1e3)
-    medians = {name: _median(run[3]) for name, run in runs.items()}
-    return medians if layouts is not None else medians[None]
+    return {name: _median(run[3]) for name, run in runs.items()}
 
 
 def benchmark(*, base_cfg=None, variants=VARIANTS, batch=64, steps=5, threads=None, seed=0):
@@ -141,9 +138,7 @@ def benchmark(*, base_cfg=None, variants=VARIANTS, batch=64, steps=5, threads=No
             'flops_per_frame': flops_per_frame(model, cfg),
             'infer_ms_per_frame': inference_ms(model, cfg, steps=steps),
         })
-        step = train_step_ms(model, cfg, loss_cfg, batch=batch, steps=steps,
-                             layouts={'contiguous': torch.contiguous_format,
-                                      'channels_last': torch.channels_last})
+        step = train_step_ms(model, cfg, loss_cfg, batch=batch, steps=steps)
         rows[-1].update({'train_step_ms': step['contiguous'],
                          'train_step_ms_channels_last': step['channels_last'],
                          'channels_last_speedup': step['contiguous'] / step['channels_last']})
