@@ -264,6 +264,33 @@ def with_board_id(elf, board_id, out_dir):
     return out
 
 
+def test_bytes_written_before_the_port_closed_reach_the_board(sim_build, tmp_path):
+    """A host that opens the port, writes a DISARM and closes it while the emulator is not
+    scheduled: the board still receives the frame (a UART receives every byte sent). Before,
+    monet_sim saw the hang-up first and dropped the pending bytes, as the virtual Arduino did
+    when a loaded CI run starved it (the bridge's last DISARM lost, the board FAILSAFE)."""
+    sim_exe, elf = sim_build
+    link = tmp_path / 'ttyNANO'
+    frame = p.encode_frame(p.Disarm(), 7)
+    with fh.SimBoard(sim_exe, elf, link) as board:
+        # Stopped, it cannot poll between the open, the write and the close: it finds the
+        # hang-up and the bytes together when it runs again.
+        os.kill(board.proc.pid, signal.SIGSTOP)
+        try:
+            fd = os.open(str(link), os.O_RDWR | os.O_NOCTTY)
+            try:
+                assert os.write(fd, frame) == len(frame)
+            finally:
+                os.close(fd)
+        finally:
+            os.kill(board.proc.pid, signal.SIGCONT)
+        received = board.wait_event(lambda e: e[0] == 'RX' and any(
+            f.type is p.FrameType.DISARM for f in _frames(e)), 30.0)
+        assert received is not None, board.output()
+        assert board.wait_event(lambda e: e[0] == 'OPEN', 1.0) is not None, board.output()
+        assert board.wait_event(lambda e: e[0] == 'CLOSE', 30.0) is not None, board.output()
+
+
 def test_teleop_does_not_arm_the_emulated_nano(sim_build, tmp_path):
     """Issue 20, item 3 on the firmware: fresh /teleop/command without /vehicle/arm drove the
     Nano at 1750/1950 us. Now no ARM and no command leave the host; armed, teleop drives; stamped

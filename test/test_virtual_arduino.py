@@ -1,5 +1,6 @@
 """The virtual Arduino: the firmware model on a fake clock, then the real thing over a pty."""
 import os
+import threading
 import time
 
 import pytest
@@ -361,3 +362,49 @@ def test_pty_unplug_and_replug(board):
                            lambda fs: any(f.type is p.FrameType.HELLO for f in fs))
         assert any(f.type is p.FrameType.HELLO for f in got)
     assert board.host_opens == 2
+
+
+class _GatedPoller:
+    """The board thread's poller, held before its next poll while ``gate`` is clear."""
+
+    def __init__(self, real):
+        self._real = real
+        self.gate = threading.Event()
+        self.gate.set()
+        self.parked = threading.Event()
+
+    def poll(self, timeout_ms):
+        if not self.gate.is_set():
+            self.parked.set()
+            self.gate.wait()
+        return self._real.poll(timeout_ms)
+
+    def register(self, *args):
+        return self._real.register(*args)
+
+    def unregister(self, *args):
+        return self._real.unregister(*args)
+
+
+def test_pty_bytes_written_before_the_host_closed_are_received(board):
+    """The host writes a DISARM and closes the port while the board's thread is not polling:
+    the board still receives it (a UART receives every byte sent). The thread read the
+    hang-up first and dropped the bytes, so a loaded CI run lost a stopping bridge's last
+    DISARM and the board went FAILSAFE (test_supervisor_death)."""
+    ser = serial.Serial(board.port, 115200, timeout=0.02)
+    gated = _GatedPoller(board._poller)
+    try:
+        got = _read_frames(ser, p.FrameDecoder(),
+                           lambda fs: any(f.type is p.FrameType.HELLO for f in fs))
+        assert any(f.type is p.FrameType.HELLO for f in got)
+        board._poller = gated
+        gated.gate.clear()
+        assert gated.parked.wait(2.0)
+        ser.write(p.encode_frame(p.Disarm(), 1))
+        ser.flush()
+    finally:
+        ser.close()
+        gated.gate.set()
+    assert board.wait_for(lambda b: any(f.type is p.FrameType.DISARM
+                                        for _, _, f in b.received()), 2.0), board.received()
+    assert board.wait_for(lambda b: not b.host_open, 2.0)

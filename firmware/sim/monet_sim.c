@@ -195,7 +195,18 @@ static void poll_port(void)
     struct pollfd p = {.fd = master, .events = POLLIN};
     if (poll(&p, 1, 0) < 0)
         return;
-    if (p.revents & POLLHUP) {
+    /* What the host wrote before it closed the port is still received, as a UART receives
+     * every byte sent: read first, and count the port as closed only once it is drained (the
+     * DISARM a stopping bridge writes as it exits; monet_ros/vehicle/virtual_arduino.py reads
+     * in the same order, for the same reason). */
+    unsigned char buf[256];
+    ssize_t n = 0;
+    if (p.revents & POLLIN) {
+        n = read(master, buf, sizeof buf);  /* -1 (EIO) once the closed port is drained */
+        if (n < 0)
+            n = 0;
+    }
+    if ((p.revents & POLLHUP) && n == 0) {
         if (host_open) {
             host_open = 0;
             printf("CLOSE %llu\n", t_us());
@@ -207,13 +218,9 @@ static void poll_port(void)
         printf("OPEN %llu\n", t_us());
         board_reset();
     }
-    if (p.revents & POLLIN) {
-        unsigned char buf[256];
-        ssize_t n = read(master, buf, sizeof buf);
-        for (ssize_t i = 0; i < n; i++) {
-            if (rx_head - rx_tail < sizeof rx_fifo)
-                rx_fifo[rx_head++ % sizeof rx_fifo] = buf[i];
-        }
+    for (ssize_t i = 0; i < n; i++) {
+        if (rx_head - rx_tail < sizeof rx_fifo)
+            rx_fifo[rx_head++ % sizeof rx_fifo] = buf[i];
     }
 }
 
