@@ -7,6 +7,12 @@ STAMP := $(VENV)/.installed
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export ROS_DOMAIN_ID ?= $(shell echo $$(( $$$$ % 90 + 5 )))
 export PYTHONUNBUFFERED := 1
+# Python keeps its compiled modules (__pycache__, git-ignored), where a shell that sets
+# PYTHONDONTWRITEBYTECODE would have every process compile them again: each node start its
+# monet_ros modules, each pytest worker its rewritten test files (10 s of CPU a worker).
+# make test-fast here: 42.3 s with the variable set; without it 45.2 s on a first (cold) run
+# and 37.2 s on the next.
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: venv test test-fast lint demo bench clean firmware-deps firmware upload
 
