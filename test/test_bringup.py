@@ -59,16 +59,27 @@ def test_finite_node_finishing_is_a_clean_end():
 
 @pytest.mark.slow
 def test_time_limit_stops_everything_even_a_node_ignoring_sigint():
-    """A node that ignores SIGINT and SIGTERM is killed after the stop timeout."""
-    stubborn = ('import signal, time\nsignal.signal(signal.SIGINT, signal.SIG_IGN)\n'
+    """A node that ignores SIGINT and SIGTERM is killed after the stop timeout, and first
+    says where its threads are (monet_ros/stackdump.py, registered as every node does)."""
+    stubborn = ('import signal, time\nfrom monet_ros import stackdump\nstackdump.enable()\n'
+                'signal.signal(signal.SIGINT, signal.SIG_IGN)\n'
                 'signal.signal(signal.SIGTERM, signal.SIG_IGN)\n'
-                'while True: time.sleep(0.1)')
+                'def stuck_in_its_shutdown():\n'
+                '    print("ready", flush=True)\n'
+                '    while True: time.sleep(0.1)\n'
+                'stuck_in_its_shutdown()')
     out = io.StringIO()
     sup = bringup.Supervisor([_spec('stubborn', stubborn)], out=out, env={},
                              stop_timeout_s=1.0)
     sup.start()
-    assert sup.wait(timeout_s=1.0) == 0
-    assert 'killing it' in out.getvalue()
+    deadline = time.monotonic() + 60.0
+    while 'ready' not in out.getvalue() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sup.wait(timeout_s=0.1) == 0
+    text = out.getvalue()
+    assert 'stubborn ignored SIGTERM for 1 s; where its threads are:' in text, text
+    assert 'in stuck_in_its_shutdown' in text, text
+    assert text.index('in stuck_in_its_shutdown') < text.index('killing stubborn'), text
     assert sup.procs['stubborn'].poll() is not None
 
 

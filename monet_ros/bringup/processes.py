@@ -14,6 +14,7 @@ import sys
 import threading
 import time
 
+from monet_ros import stackdump
 from monet_ros.bringup.stack import BRIDGE_NODE
 
 
@@ -330,13 +331,25 @@ class Supervisor:
                 proc.wait(timeout=0.1 if hurry else max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 if not hurry:
-                    self._say(f'monet-ros up: {spec.name} ignored SIGTERM, killing it')
+                    self._say(f'monet-ros up: {spec.name} ignored SIGTERM for '
+                              f'{self.stop_timeout_s:g} s; where its threads are:')
+                    self._dump_stacks(proc)
+                    self._say(f'monet-ros up: killing {spec.name}')
                 self._kill(proc)
             except KeyboardInterrupt as exc:
                 self._say(f'monet-ros up: {stop_reason(exc)} again, killing the nodes left')
                 hurry = True
                 self._kill(proc)
         return hurry
+
+    @staticmethod
+    def _dump_stacks(proc, wait_s=1.0):
+        """Have a stuck node print its threads' stacks (stackdump), then wait for the lines."""
+        if stackdump.request(proc.pid):
+            try:
+                proc.wait(timeout=wait_s)
+            except subprocess.TimeoutExpired:
+                pass
 
     @staticmethod
     def _kill(proc):

@@ -21,6 +21,8 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
+from monet_ros import stackdump
+
 # How often the spin loop looks whether SIGINT or SIGTERM asked it to stop, s.
 STOP_POLL_S = 0.1
 EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
@@ -111,6 +113,8 @@ def spin_node(node_factory, args=None):
     # start-up at once (test_runner.py).
     stop = _STATE['stop'] = threading.Event()
     building = []
+    # `up` asks a node that ignored SIGTERM where it is stuck before it kills it.
+    stackdump.enable()
 
     def request_stop(signum, frame):
         if stop.is_set() or _STATE['cut']:
