@@ -14,6 +14,7 @@ no frame while every diagnostic said OK, and ``up`` exited 0; a replay that deci
 ended with status 0 and no word about it.
 """
 import math
+import re
 import time
 
 from geometry_msgs.msg import PoseStamped, TwistStamped
@@ -31,7 +32,6 @@ from monet_ros.nodes import qos
 pytestmark = pytest.mark.slow
 
 SECONDS = 3.0
-CLOCK_TICK_NS = 10_000_000     # the replay's /clock period (clock_rate_hz 100)
 COMMAND, POSE = '/monet/command', '/localization/pose'
 DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 DEEP_BEST_EFFORT = QoSProfile(depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -194,16 +194,24 @@ def test_the_clock_runs_on_past_the_end_only_with_a_tail(tmp_path, tail_s):
             code = node.wait(60.0)
         # The replay has ended: wait (not a fixed 0.5 s) for the probe to take the last clocks
         # it sent (a loaded host is slow to spin the probe), up to what the test asks of them.
-        # /clock is best effort (as ros2 bag play's is): the replay's last clock, sent as it
-        # ends, may be lost on a loaded host (one run got 190.6 of the 200 ms), so without a
-        # tail the clock must reach the last message within two of its 10 ms ticks.
-        last = end_ns + int(0.5 * tail_s * bags.NS) if tail_s else end_ns - 2 * CLOCK_TICK_NS
-        probe.wait_for(lambda: max((conv.stamp_to_ns(m.clock)
-                                    for m in probe.messages('/clock')), default=0) >= last, 20.0)
+        if tail_s:
+            probe.wait_for(lambda: max((conv.stamp_to_ns(m.clock) for m in probe.messages(
+                '/clock')), default=0) >= end_ns + int(0.5 * tail_s * bags.NS), 20.0)
         clocks = [conv.stamp_to_ns(m.clock) for m in probe.messages('/clock')]
     assert code == 0, node.output
+    # Whatever reached the probe never passed the bag's end plus the tail.
     assert clocks and max(clocks) <= end_ns + int(tail_s * bags.NS), node.output
+    # Where the clock stopped, as the replay sent it. /clock is best effort (as ros2 bag
+    # play's is), and the shared-memory samples of a process that has ended can be gone
+    # before a starved subscriber reads them: one loaded CI run's probe had nothing after
+    # 49 of the 200 ms; so the end is read from the replay's own last line.
+    stopped = re.search(r'end of bag after 3 messages; /clock stopped at (\d+)\.(\d{9}) s',
+                        node.output)
+    assert stopped, node.output
+    stopped_ns = int(stopped.group(1)) * bags.NS + int(stopped.group(2))
     if tail_s:
+        assert end_ns + int(0.5 * tail_s * bags.NS) <= stopped_ns <= end_ns + int(
+            tail_s * bags.NS), stopped_ns - end_ns
         assert max(clocks) >= end_ns + int(0.5 * tail_s * bags.NS), (max(clocks) - end_ns)
     else:
-        assert max(clocks) >= end_ns - 2 * CLOCK_TICK_NS, (end_ns - max(clocks))
+        assert stopped_ns == end_ns, stopped_ns - end_ns

@@ -331,7 +331,14 @@ class ReplayNode(Node):
             self._last = None
         self._diag.publish_final()
         if self.exit_code == 0:
-            self.get_logger().info(f'end of bag after {self._pacer.published} messages')
+            clock = ''
+            if self._clock_pub is not None:
+                # Where bag time stopped, as sent: /clock is best effort, so a subscriber may
+                # not have had the last one.
+                with self._clock_lock:
+                    sec, nsec = divmod(self._clock_ns, 1_000_000_000)
+                clock = f'; /clock stopped at {sec}.{nsec:09d} s'
+            self.get_logger().info(f'end of bag after {self._pacer.published} messages{clock}')
         self.context.try_shutdown()
 
     def _publish_clock(self, stamp_ns, loop):
