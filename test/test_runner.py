@@ -54,14 +54,24 @@ class Case(Node):
             print('announced', flush=True)
         elif CASE == 'running':        # says so from a timer: the spin loop runs it
             self._timer = self.create_timer(0.05, self._spinning)
+        elif CASE == 'stuck':          # its stop never ends: a lock nobody releases
+            self.stop_grace_s = 2.0
+            self._lock = threading.Lock()
+            self._lock.acquire()
+            self._timer = self.create_timer(0.05, self._spinning)
 
     def _spinning(self):
         print('spinning', flush=True)
         self._timer.cancel()
 
     def destroy_node(self):
+        if CASE == 'stuck':
+            self.stuck_in_destroy_node()
         print('destroyed', flush=True)
         return super().destroy_node()
+
+    def stuck_in_destroy_node(self):
+        self._lock.acquire()
 
 
 sys.exit(spin_node(Case))
@@ -127,3 +137,22 @@ def test_sigterm_while_running_destroys_the_node():
         status, _, output = _sigterm(node)
         assert status == 0, output
         assert 'destroyed' in output and 'stopped while starting' not in output, output
+
+
+def test_a_node_whose_stop_is_stuck_says_where_and_ends():
+    """SIGTERM to a node whose destroy_node never returns: after its stop grace
+    (``stop_grace_s``, runner.STOP_GRACE_S by default) it prints every thread's stack and
+    ends with status 1 by itself, with no supervisor left to kill it (``up`` SIGKILLed: its
+    nodes get the parent-death SIGTERM). One interpreter ignored SIGTERM for 45 s in CI."""
+    with _started('stuck') as node:
+        assert _wait_for(node, 'spinning', 120.0), node.output
+        sent = time.monotonic()
+        node.proc.send_signal(signal.SIGTERM)
+        status = node.wait(END_S)
+        took = time.monotonic() - sent
+        node.stop()
+        assert status == 1, node.output
+        assert took >= 2.0, (took, node.output)
+        assert 'Timeout (0:00:02)!' in node.output, node.output
+        assert 'in stuck_in_destroy_node' in node.output, node.output
+        assert 'destroyed' not in node.output, node.output

@@ -27,7 +27,7 @@ from monet_ros.nodes.clock_jump import ClockJumpWatch
 from monet_ros.nodes.conversions import message_class
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
-from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.runner import spin_node, StartupError, STOP_GRACE_S
 
 NODE_NAME = 'flight_recorder'
 SNAPSHOT_SERVICE = '~/snapshot'
@@ -80,6 +80,9 @@ class FlightRecorderNode(Node):
             raise StartupError(f'flight_recorder: parameter topics: {unknown} are not stack '
                                'topics (monet_ros/topics.py)')
         self._diag = Diagnostics(self)
+        # Its orderly stop waits up to close_timeout_s for the snapshots being written: the
+        # runner's stop watchdog (runner.STOP_GRACE_S) must not cut that short.
+        self.stop_grace_s = self.params.close_timeout_s + STOP_GRACE_S
         namespace = self.get_namespace().rstrip('/')
         try:
             self.core = FlightRecorder(config, qos_kinds=topics.QOS,

@@ -25,6 +25,12 @@ from monet_ros import stackdump
 
 # How often the spin loop looks whether SIGINT or SIGTERM asked it to stop, s.
 STOP_POLL_S = 0.1
+# A node still not stopped this long after the request prints its threads' stacks and exits
+# with status 1 (stackdump.exit_if_stuck), rather than linger when no supervisor is left to
+# kill it. Longer than up's default --sigterm-timeout (10 s), so under up the supervisor asks
+# first; a node with a longer orderly stop (the flight recorder writing its snapshots) sets
+# its own ``stop_grace_s``.
+STOP_GRACE_S = 15.0
 EXECUTOR_ENV = 'MONET_ROS_EXECUTOR'
 EXECUTORS = ('single', 'events')
 DEFAULT_EXECUTOR = 'events'
@@ -112,6 +118,7 @@ def spin_node(node_factory, args=None):
     # node marks ``interruptible`` (a model loading, backend auto timing its exports) ends the
     # start-up at once (test_runner.py).
     stop = _STATE['stop'] = threading.Event()
+    _STATE['grace_s'] = STOP_GRACE_S
     building = []
     # `up` asks a node that ignored SIGTERM where it is stuck before it kills it.
     stackdump.enable()
@@ -121,6 +128,7 @@ def spin_node(node_factory, args=None):
             stop.set()
             raise KeyboardInterrupt
         stop.set()
+        stackdump.exit_if_stuck(_STATE['grace_s'])
 
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, request_stop)
@@ -151,6 +159,7 @@ def spin_node(node_factory, args=None):
         building.append(True)
         node = node_factory()
         building.clear()
+        _STATE['grace_s'] = float(getattr(node, 'stop_grace_s', STOP_GRACE_S))
         executor.add_node(node)
         while not stop.is_set() and rclpy.ok():
             try:
@@ -185,7 +194,7 @@ def spin_node(node_factory, args=None):
 
 
 # The stop request of the running spin_node, and how many interruptible steps are open.
-_STATE = {'stop': None, 'cut': 0}
+_STATE = {'stop': None, 'cut': 0, 'grace_s': STOP_GRACE_S}
 
 
 @contextlib.contextmanager
