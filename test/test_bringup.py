@@ -42,7 +42,29 @@ def test_a_dying_node_stops_the_others_and_is_named():
     assert status == 1
     assert sup.ended == ('beta', 3)
     assert 'node beta exited with status 3' in text and 'model file missing' in text
+    assert 'while stopping' not in text, text   # beta had ended before the stop
     assert all(p.poll() is not None for p in sup.procs.values())
+
+
+@pytest.mark.slow
+def test_a_node_that_fails_its_stop_is_named():
+    """A node that ends with an error status on SIGTERM (its stop watchdog gives 1,
+    nodes/runner.py) is named: an orderly stop ends with 0."""
+    failing = ('import signal, sys, time\n'
+               'signal.signal(signal.SIGTERM, lambda *a: sys.exit(1))\n'
+               'print("ready", flush=True)\n'
+               'while True: time.sleep(0.1)')
+    out = io.StringIO()
+    sup = bringup.Supervisor([_spec('failing', failing), _spec('fine', SLEEPER)], out=out,
+                             env={})
+    sup.start()
+    deadline = time.monotonic() + 60.0
+    while 'ready' not in out.getvalue() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sup.wait(timeout_s=0.1) == 0
+    text = out.getvalue()
+    assert 'monet-ros up: failing ended with status 1 while stopping' in text, text
+    assert 'fine ended' not in text, text
 
 
 @pytest.mark.slow

@@ -101,7 +101,8 @@ def _assert_clean_stop(up, status):
     assert status == 0, text[-4000:]
     assert 'Ctrl-C, stopping all nodes' in text, text[-4000:]
     assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text[-6000:]
-    bad = [ln for ln in text.splitlines() if '[FATAL]' in ln or 'ignored SIGTERM' in ln]
+    bad = [ln for ln in text.splitlines()
+           if '[FATAL]' in ln or 'ignored SIGTERM' in ln or 'while stopping' in ln]
     assert not bad, '\n'.join(bad) + '\n' + text[-4000:]
     # The map files up sim wrote for pose and topology_map went with the run.
     for folder in re.findall(r'localising on map file (\S+)/[^/\s]+\.yaml', text):

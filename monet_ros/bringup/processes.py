@@ -315,9 +315,11 @@ class Supervisor:
 
     def _stop_group(self, specs, hurry):
         """Stop the nodes of ``specs`` together; return whether a second Ctrl-C came."""
+        running = set()
         for spec in specs:
             proc = self.procs.get(spec.name)
             if proc is not None and proc.poll() is None:
+                running.add(spec.name)
                 try:
                     os.killpg(proc.pid, signal.SIGTERM)
                 except ProcessLookupError:
@@ -328,7 +330,12 @@ class Supervisor:
             if proc is None:
                 continue
             try:
-                proc.wait(timeout=0.1 if hurry else max(0.1, deadline - time.monotonic()))
+                rc = proc.wait(timeout=0.1 if hurry else max(0.1, deadline - time.monotonic()))
+                if rc > 0 and spec.name in running:
+                    # A node's orderly stop ends with 0; 1 from its own stop watchdog
+                    # (nodes/runner.STOP_GRACE_S: its threads' stacks are printed above).
+                    self._say(f'monet-ros up: {spec.name} ended with status {rc} while '
+                              'stopping')
             except subprocess.TimeoutExpired:
                 if not hurry:
                     self._say(f'monet-ros up: {spec.name} ignored SIGTERM for '
