@@ -118,3 +118,73 @@ def test_install_refuses_a_refused_or_changed_candidate(tmp_path, case):
         forced, ref = _install_case(tmp_path / 'forced', 'refused', force=True)
         assert forced.returncode == 0, forced.stderr
         assert (ref / 'SHA256SUMS').exists()
+
+
+def _function(text, name):
+    """One function of the script, by name (a one-line one or up to its closing brace)."""
+    start = text.index(f'\n{name}() {{') + 1
+    line_end = text.index('\n', start)
+    if text[start:line_end].rstrip().endswith('}'):
+        return text[start:line_end + 1]
+    return text[start:text.index('\n}\n', start) + 3]
+
+
+STUB = '''#!/usr/bin/env bash
+# monet-ros as the fine-tune needs it: build-dataset makes a manifest, study run a last.pt
+echo "$*" >> "$STUB_LOG"
+prev=
+for a; do
+    [ "$1" = build-dataset ] && [ "$prev" = --out ] && mkdir -p "$a" && touch "$a/manifest.json"
+    case $a in runs_dir=*) runs=${a#runs_dir=} ;; esac
+    prev=$a
+done
+if [ "$1" = study ]; then
+    mkdir -p "$runs/monet-0/checkpoints" && echo weights > "$runs/monet-0/checkpoints/last.pt"
+fi
+'''
+
+
+@pytest.mark.parametrize('call, status, wanted', [
+    ('ft_stage stage3 stage2+dagger1 $W/ds3 1500 3 $W/bag_a', 0, 'from stage2'),
+    ('ft_stage stage3 stage2+dagger9 $W/ds3 1500 3 $W/bag_a', 2, 'stage dagger9 is not done'),
+    # How the script called it until 2026-12-24: the DAgger round's recording as the start.
+    ('ft_stage stage3 dagger1 $W/ds3 1500 3 $W/bag_a', 2, 'not a checkpoint'),
+])
+def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path, call, status,
+                                                                       wanted):
+    """stage3 trains on DAgger 1's recordings from stage 2's checkpoint: the round's product
+    is its recording (a bag's metadata.yaml), which the rebuild's seed 0 once passed to its
+    trainer as init_checkpoint (CheckpointError, the run stopped)."""
+    text = SCRIPT.read_text(encoding='utf-8')
+    names = ('log', 'sha', 'done_file', 'is_done', 'mark_done', 'wants', 'need', 'dataset',
+             'ft_stage')
+    source = tmp_path / 'functions.sh'
+    source.write_text(''.join(_function(text, n) for n in names), encoding='utf-8')
+    bin_dir = tmp_path / 'bin'
+    bin_dir.mkdir()
+    (bin_dir / 'monet-ros').write_text(STUB, encoding='utf-8')
+    (bin_dir / 'monet-ros').chmod(0o755)
+    work = tmp_path / 'w'
+    (work / 'done').mkdir(parents=True)
+    stage2_ckpt = work / 'stages' / 'stage2' / 'last.pt'
+    stage2_ckpt.parent.mkdir(parents=True)
+    stage2_ckpt.write_bytes(b'stage 2')
+    bag = work / 'bags' / 'dagger_env1_boxes_s21' / 'metadata.yaml'
+    bag.parent.mkdir(parents=True)
+    bag.write_text('rosbag2_bagfile_information: {}\n', encoding='utf-8')
+    log = tmp_path / 'calls.log'
+    script = (f'set -eu; SEED=0; MODEL=monet; PRECISION=fp32; W={work}; WORK={work}; '
+              f'BIN={bin_dir}; STAGES=(all); export STUB_LOG={log}; source {source}\n'
+              f'mark_done stage2 $(date +%s) {stage2_ckpt}\n'
+              f'mark_done dagger1 $(date +%s) {bag} {stage2_ckpt}\n'
+              f'{call}\n')
+    out = subprocess.run(['bash', '-c', script], capture_output=True, text=True)
+    assert out.returncode == status, out.stderr
+    calls = log.read_text(encoding='utf-8') if log.exists() else ''
+    if status == 0:
+        assert f'train.init_checkpoint={stage2_ckpt} ' in calls, calls
+        done = json.loads((work / 'done' / 'stage3.json').read_text(encoding='utf-8'))
+        assert done['from_sha256'] == hashlib.sha256(b'stage 2').hexdigest()
+    else:
+        assert wanted in out.stderr, out.stderr
+        assert 'study run' not in calls, calls

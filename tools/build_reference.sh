@@ -169,13 +169,20 @@ fi
 # 2000 training frames into control's bias (init_centre_latent: no action changes), then trains
 # with LGC at 0.25 on all pairs labelled on batch-centred z_p and the tasks balanced, CA drawn
 # more often.
-ft_stage() {  # ft_stage NAME PREVIOUS DATA STEPS CA_WEIGHT BAGS...
-    local name=$1 prev=$2 data=$3 steps=$4 ca=$5 from last t0
+ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start from stage
+    # FROM's checkpoint, once stage AFTER (the DAgger round whose recordings are among BAGS)
+    # is done too. A DAgger round's product is its recording, never a checkpoint to start from.
+    local name=$1 prev=${2%%+*} after=${2#*+} data=$3 steps=$4 ca=$5 from last t0
     shift 5
     wants "$name" && ! is_done "$name" || return 0
     need "$prev"
+    [ "$after" = "$prev" ] || need "$after"
     t0=$(date +%s)
     from=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$prev")")
+    case $from in
+        *.pt) ;;
+        *) echo "build_reference: $name would start from $from, not a checkpoint" >&2; exit 2 ;;
+    esac
     dataset "$data" "$@"
     last="$W/stages/$name/$MODEL-$SEED/checkpoints/last.pt"
     [ -f "$W/results/$name/$MODEL-$SEED/result.json" ] || $BIN/monet-ros study run \
@@ -229,11 +236,11 @@ D3="$W/bags/dagger_env1_boxes_s33 $W/bags/dagger_env2_boxes_s34"
     ft_stage stage1 base "$W/ds_stage1" 2500 2 $STUDY_BAGS
     ft_stage stage2 stage1 "$W/ds_stage2" 1500 3 $CA_BAGS
     dagger dagger1 stage2 21 22
-    ft_stage stage3 dagger1 "$W/ds_stage3" 1500 3 $CA_BAGS $D1
+    ft_stage stage3 stage2+dagger1 "$W/ds_stage3" 1500 3 $CA_BAGS $D1
     dagger dagger2 stage3 23 24
-    ft_stage stage4 dagger2 "$W/ds_stage4" 1500 3 $CA_BAGS $D1 $D2
+    ft_stage stage4 stage3+dagger2 "$W/ds_stage4" 1500 3 $CA_BAGS $D1 $D2
     dagger dagger3 stage4 33 34 6 -o box_spawn_share=0.7 -o respawn_every_s=10
-    ft_stage stage5 dagger3 "$W/ds_stage5" 600 3 $B/env1_s1 $D3
+    ft_stage stage5 stage4+dagger3 "$W/ds_stage5" 600 3 $B/env1_s1 $D3
 }
 
 # ship: the last stage (stage5; LAST_STAGE=stage4 ships the recipe before issue 22) without
