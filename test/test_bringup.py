@@ -28,6 +28,16 @@ def _spec(name, code, finite=False):
 SLEEPER = 'import time\nwhile True: time.sleep(0.1)'
 
 
+def _stopped_once_ready(sup, out):
+    """Start ``sup``, wait until a node printed 'ready', stop it (status 0); return the output."""
+    sup.start()
+    deadline = time.monotonic() + 60.0
+    while 'ready' not in out.getvalue() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sup.wait(timeout_s=0.1) == 0
+    return out.getvalue()
+
+
 @pytest.mark.slow
 def test_a_dying_node_stops_the_others_and_is_named():
     """When one node exits with an error, the rest are stopped and the message names it."""
@@ -57,12 +67,7 @@ def test_a_node_that_fails_its_stop_is_named():
     out = io.StringIO()
     sup = bringup.Supervisor([_spec('failing', failing), _spec('fine', SLEEPER)], out=out,
                              env={})
-    sup.start()
-    deadline = time.monotonic() + 60.0
-    while 'ready' not in out.getvalue() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert sup.wait(timeout_s=0.1) == 0
-    text = out.getvalue()
+    text = _stopped_once_ready(sup, out)
     assert 'monet-ros up: failing ended with status 1 while stopping' in text, text
     assert 'fine ended' not in text, text
 
@@ -93,12 +98,7 @@ def test_time_limit_stops_everything_even_a_node_ignoring_sigint():
     out = io.StringIO()
     sup = bringup.Supervisor([_spec('stubborn', stubborn)], out=out, env={},
                              stop_timeout_s=1.0)
-    sup.start()
-    deadline = time.monotonic() + 60.0
-    while 'ready' not in out.getvalue() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert sup.wait(timeout_s=0.1) == 0
-    text = out.getvalue()
+    text = _stopped_once_ready(sup, out)
     assert 'stubborn ignored SIGTERM for 1 s; where its threads are:' in text, text
     assert 'in stuck_in_its_shutdown' in text, text
     assert text.index('in stuck_in_its_shutdown') < text.index('killing stubborn'), text

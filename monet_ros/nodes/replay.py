@@ -43,6 +43,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.params import declare_params, param
 from monet_ros.nodes.runner import spin_node, StartupError
+from monet_ros.nodes.stamps import seconds_text
 
 NODE_NAME = 'replay'
 CLOCK_TOPIC = topics.CLOCK
@@ -336,8 +337,7 @@ class ReplayNode(Node):
                 # Where bag time stopped, as sent: /clock is best effort, so a subscriber may
                 # not have had the last one.
                 with self._clock_lock:
-                    sec, nsec = divmod(self._clock_ns, 1_000_000_000)
-                clock = f'; /clock stopped at {sec}.{nsec:09d} s'
+                    clock = f'; /clock stopped at {seconds_text(self._clock_ns)} s'
             self.get_logger().info(f'end of bag after {self._pacer.published} messages{clock}')
         self.context.try_shutdown()
 

@@ -9,10 +9,15 @@ from std_msgs.msg import MultiArrayDimension
 STAMP_PREFIX = 'stamp='
 
 
+def seconds_text(stamp_ns):
+    """Return a stamp in nanoseconds as ``<sec>.<nanosec, 9 digits>``, exact (no float)."""
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return f'{sec}.{nanosec:09d}'
+
+
 def stamp_label(stamp_ns):
     """Return the layout label ``stamp=<sec>.<nanosec, 9 digits>`` of a stamp in nanoseconds."""
-    stamp_ns = int(stamp_ns)
-    return f'{STAMP_PREFIX}{stamp_ns // 1_000_000_000}.{stamp_ns % 1_000_000_000:09d}'
+    return STAMP_PREFIX + seconds_text(stamp_ns)
 
 
 def stamp_dimension(stamp_ns):
