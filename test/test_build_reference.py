@@ -149,6 +149,9 @@ fi
     ('ft_stage stage3 stage2+dagger9 $W/ds3 1500 3 $W/bag_a', 2, 'stage dagger9 is not done'),
     # How the script called it until 2026-12-24: the DAgger round's recording as the start.
     ('ft_stage stage3 dagger1 $W/ds3 1500 3 $W/bag_a', 2, 'not a checkpoint'),
+    # A stage whose weights cannot be kept is not done (the next run keeps it then).
+    ('KEEP_FAIL=1 ft_stage stage3 stage2+dagger1 $W/ds3 1500 3 $W/bag_a', 2,
+     'stage3 could not be kept'),
 ])
 def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path, call, status,
                                                                        wanted):
@@ -156,14 +159,19 @@ def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path,
     is its recording (a bag's metadata.yaml), which the rebuild's seed 0 once passed to its
     trainer as init_checkpoint (CheckpointError, the run stopped)."""
     text = SCRIPT.read_text(encoding='utf-8')
-    names = ('log', 'sha', 'done_file', 'is_done', 'mark_done', 'wants', 'need', 'dataset',
-             'ft_stage')
+    names = ('log', 'sha', 'done_file', 'is_done', 'mark_done', 'wants', 'keep', 'need',
+             'dataset', 'ft_stage')
     source = tmp_path / 'functions.sh'
     source.write_text(''.join(_function(text, n) for n in names), encoding='utf-8')
     bin_dir = tmp_path / 'bin'
     bin_dir.mkdir()
     (bin_dir / 'monet-ros').write_text(STUB, encoding='utf-8')
     (bin_dir / 'monet-ros').chmod(0o755)
+    # tools/keep_stage.py's call, recorded (test_a_kept_stage_survives_a_lost_work_folder runs it)
+    (bin_dir / 'python').write_text('#!/bin/sh\necho "python $*" >> "$STUB_LOG"\n'
+                                    '[ -z "$KEEP_FAIL" ]\n',
+                                    encoding='utf-8')
+    (bin_dir / 'python').chmod(0o755)
     work = tmp_path / 'w'
     (work / 'done').mkdir(parents=True)
     stage2_ckpt = work / 'stages' / 'stage2' / 'last.pt'
@@ -174,7 +182,8 @@ def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path,
     bag.write_text('rosbag2_bagfile_information: {}\n', encoding='utf-8')
     log = tmp_path / 'calls.log'
     script = (f'set -eu; SEED=0; MODEL=monet; PRECISION=fp32; W={work}; WORK={work}; '
-              f'BIN={bin_dir}; STAGES=(all); export STUB_LOG={log}; source {source}\n'
+              f'BIN={bin_dir}; KEEP={tmp_path}/kept; STAGES=(all); export STUB_LOG={log}; '
+              f'source {source}\n'
               f'mark_done stage2 $(date +%s) {stage2_ckpt}\n'
               f'mark_done dagger1 $(date +%s) {bag} {stage2_ckpt}\n'
               f'{call}\n')
@@ -185,6 +194,90 @@ def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path,
         assert f'train.init_checkpoint={stage2_ckpt} ' in calls, calls
         done = json.loads((work / 'done' / 'stage3.json').read_text(encoding='utf-8'))
         assert done['from_sha256'] == hashlib.sha256(b'stage 2').hexdigest()
+        assert (f'python tools/keep_stage.py keep stage3 --keep {tmp_path}/kept --done '
+                f'{work}/done --copy {work}/results/stage3/monet-0:stage3') in calls, calls
+    elif 'KEEP_FAIL' in call:
+        assert wanted in out.stderr, out.stderr
+        assert not (work / 'done' / 'stage3.json').exists()
     else:
         assert wanted in out.stderr, out.stderr
         assert 'study run' not in calls, calls
+
+
+def _stage_done(done_dir, stage, product):
+    """A done file as mark_done writes it, naming PRODUCT (a real checkpoint)."""
+    done_dir.mkdir(parents=True, exist_ok=True)
+    sha = hashlib.sha256(product.read_bytes()).hexdigest()
+    (done_dir / f'{stage}.json').write_text(
+        f'{{"stage": "{stage}", "model": "monet", "seed": 0, "precision": "fp32", '
+        f'"wall_s": 5,\n "finished": "2026-12-24T16:00:00Z",\n "product": "{product}",\n '
+        f'"product_sha256": "{sha}",\n "from_sha256": null}}\n', encoding='utf-8')
+    return sha
+
+
+def _checkpoint(path, step):
+    """A small real checkpoint with optimizer state, as training leaves one."""
+    import torch
+    from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
+    model = torch.nn.Linear(3, 2)
+    opt = torch.optim.Adam(model.parameters())
+    model(torch.ones(1, 3)).sum().backward()
+    opt.step()
+    return save_checkpoint(make_checkpoint(model=model, model_cfg={'variant': 'tiny'},
+                                           optimizer=opt, step=step), path)
+
+
+@pytest.mark.slow
+def test_a_kept_stage_survives_a_lost_work_folder(tmp_path):
+    """keep strips a stage into the committed folder; a new work folder's restore goes on
+    after it, the product the kept weights (their source SHA checked), and drops what no later
+    stage needs; weights that do not match their done file are refused."""
+    import torch
+    import importlib.util
+    spec = importlib.util.spec_from_file_location('keep_stage', ROOT / 'tools' / 'keep_stage.py')
+    ks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ks)
+    work, kept = tmp_path / 'work', tmp_path / 'kept'
+    results = work / 'results'
+    results.mkdir(parents=True)
+    (results / 'result.json').write_text('{"ok": 1}\n', encoding='utf-8')
+    shas = {}
+    for step, stage in ((10, 'base'), (20, 'stage1')):
+        product = _checkpoint(work / f'{stage}_last.pt', step)
+        shas[stage] = _stage_done(work / 'done', stage, product)
+        ks.keep(stage, kept, work / 'done', [f'{results}:{stage}'])
+    assert sorted(p.name for p in kept.iterdir()) == [
+        'base', 'done_base.json', 'done_stage1.json', 'stage1', 'stage1.pt']  # base.pt dropped
+    assert (kept / 'stage1' / 'result.json').read_text(encoding='utf-8') == '{"ok": 1}\n'
+    weights = torch.load(kept / 'stage1.pt', weights_only=True)
+    assert weights['optimizer'] is None and weights['step'] == 20
+    assert weights['source_checkpoint_sha256'] == shas['stage1']
+
+    # the machine is gone: a new work folder, nothing in it
+    new_done = tmp_path / 'new' / 'done'
+    got = ks.restore(['base', 'stage1', 'stage2'], kept, new_done)
+    assert [s for s, _ in got] == ['base', 'stage1']
+    assert sorted(p.name for p in new_done.iterdir()) == ['base.json', 'stage1.json']
+    out = subprocess.run(['sed', '-n', 's/.*"product": "\\(.*\\)",/\\1/p',
+                          str(new_done / 'stage1.json')], capture_output=True, text=True)
+    assert out.stdout.strip() == str(kept.resolve() / 'stage1.pt')  # what stage 2 starts from
+    done = json.loads((new_done / 'stage1.json').read_text(encoding='utf-8'))
+    assert done['product_sha256'] == hashlib.sha256(
+        (kept / 'stage1.pt').read_bytes()).hexdigest()
+    assert done['trained_product'] == str(work / 'stage1_last.pt')
+    assert ks.restore(['base', 'stage1', 'stage2'], kept, new_done) == []  # already done
+
+    # kept weights from another checkpoint than the done file names: refused, nothing written
+    ks.keep('stage1', tmp_path / 'bad', work / 'done')
+    bad_done = tmp_path / 'bad' / 'done_stage1.json'
+    bad_done.write_text(bad_done.read_text(encoding='utf-8').replace(
+        shas['stage1'], '0' * 64), encoding='utf-8')
+    with pytest.raises(ks.KeepError, match='refusing to go on'):
+        ks.restore(['stage1'], tmp_path / 'bad', tmp_path / 'new2' / 'done')
+    assert not (tmp_path / 'new2' / 'done' / 'stage1.json').exists()
+    # a DAgger round's product, a recording, is not kept
+    meta = work / 'metadata.yaml'
+    meta.write_text('rosbag2_bagfile_information: {}\n', encoding='utf-8')
+    _stage_done(work / 'done', 'dagger1', meta)
+    with pytest.raises(ks.KeepError, match='not a checkpoint'):
+        ks.keep('dagger1', kept, work / 'done')

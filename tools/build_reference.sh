@@ -19,7 +19,11 @@
 #
 # Every stage that ends writes <that folder>/done/<stage>.json: the wall time, the SHA-256
 # of the checkpoint it trained (or of the data it made) and of the one it started from, so the
-# lineage from recordings to the shipped files can be read back. `ship` writes the candidate
+# lineage from recordings to the shipped files can be read back. Each training stage also keeps
+# its weights (no optimizer state), done file and results in the committed folder KEEP_DIR
+# (default study/reference/rebuild-seed<SEED>, or rebuild-<MODEL>-seed<SEED>), and a run whose
+# work folder is new goes on after the last kept stage (tools/keep_stage.py); commit KEEP_DIR
+# as stages finish. `ship` writes the candidate
 # files into <that folder>/reference/ (the checkpoint records the SHA-256 of the training
 # checkpoint it was stripped from); `judge` gates them once on the held-out worlds against the
 # shipped model (`monet-ros promote`, heldout and heldout2, evaluation seeds 0 and 1); only
@@ -55,6 +59,8 @@ if [ -z "${PRECISION:-}" ]; then
     PRECISION=fp32
     grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo 2>/dev/null && PRECISION=bf16
 fi
+KEEP=${KEEP_DIR:-study/reference/rebuild-seed$SEED}
+[ "$MODEL" = monet ] || KEEP=${KEEP_DIR:-study/reference/rebuild-$MODEL-seed$SEED}
 B="$WORK/bags"           # recordings no model drives: shared by all seeds
 W="$WORK/seed$SEED"      # what this model and seed train, drive and ship
 [ "$MODEL" = monet ] || W="$WORK/$MODEL-seed$SEED"
@@ -98,6 +104,16 @@ sys.exit(0 if int(torch.load(sys.argv[1], map_location="cpu", weights_only=False
 resume_from() {  # resume_from CKPT: "--resume CKPT" when an interrupted run left it
     [ -f "$1" ] && echo "--resume $1" || true
 }
+keep() {  # keep STAGE [SRC[:NAME] ...]: STAGE's weights, done file and SRCs into $KEEP
+    # (after mark_done; a stage that cannot be kept is not done: the next run keeps it then)
+    local stage=$1 spec copies=()
+    shift
+    for spec in "$@"; do copies+=(--copy "$spec"); done
+    $BIN/python tools/keep_stage.py keep "$stage" --keep "$KEEP" --done "$W/done" \
+        "${copies[@]}" || { rm -f "$(done_file "$stage")"
+                            echo "build_reference: $stage could not be kept in $KEEP" >&2
+                            exit 2; }
+}
 need() {  # need STAGE: a later stage cannot start before an earlier one is done
     is_done "$1" || { echo "build_reference: stage $1 is not done yet (run it first)" >&2
                       exit 2; }
@@ -123,6 +139,13 @@ if wants data && ! is_done data; then
     collect "$B/heldout_s9" --world heldout --minutes 8 --seed 9
     dataset "$WORK/ds_heldout" "$B/heldout_s9" --val-fraction 0
     mark_done data "$t0" "$WORK/ds_heldout/manifest.json"
+    mkdir -p "$KEEP" && cp "$(done_file data)" "$KEEP/done_data.json"
+fi
+# A new work folder goes on after the stages kept in $KEEP (their recordings are made again).
+if wants base || wants stage1 || wants stage2 || wants stage3 || wants stage4 || wants stage5 \
+        || wants ship; then
+    $BIN/python tools/keep_stage.py restore --keep "$KEEP" --done "$W/done" \
+        base stage1 stage2 stage3 stage4 stage5
 fi
 BASE_BAGS="$B/env1_s1 $B/env2_s2"
 BOX_BAGS="$BASE_BAGS $B/env1b_s3 $B/env2b_s4"
@@ -161,6 +184,8 @@ if wants base && ! is_done base; then
             --resume "$from" -o max_steps=3500 -o stop_step=0 -o threads="$THREADS"
     fi
     mark_done base "$t0" "$W/base2/checkpoints/last.pt"
+    keep base "$W/base/metrics.csv:base_metrics.csv" "$W/base/config.yaml:base_config.yaml" \
+        "$W/base2/metrics.csv:base2_metrics.csv" "$W/base2/config.yaml:base2_config.yaml"
     rm -rf "$W/ds_base" "$W/ds_box"
 fi
 
@@ -195,6 +220,7 @@ ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start f
         -o train.eval_every=250 -o train.checkpoint_every=500 -o train.keep_checkpoints=2 \
         -o results_dir="$W/results/$name" -o runs_dir="$W/stages/$name"
     mark_done "$name" "$t0" "$last" "$from"
+    keep "$name" "$W/results/$name/$MODEL-$SEED:$name"
     rm -rf "$data"
 }
 dagger() {  # dagger NAME STAGE SEED1 SEED2 [MINUTES [COLLECT_ARGS...]]: the stage drives
@@ -220,6 +246,7 @@ dagger() {  # dagger NAME STAGE SEED1 SEED2 [MINUTES [COLLECT_ARGS...]]: the sta
             -o expert.steering_noise_std=0 -o expert.throttle_noise_std=0 "${extra[@]}"
     done
     mark_done "$name" "$t0" "$W/bags/dagger_${world}_s$seed/metadata.yaml" "$driver"
+    cp "$(done_file "$name")" "$KEEP/done_$name.json"   # the record; recordings stay outside
 }
 # Stage 1: 2,500 steps, CA 2x, the study's data; stage 2: 1,500 steps, CA 3x, two more
 # perturbed box drives; stages 3 and 4: 1,500 steps, CA 3x, with DAgger drives of the stage
@@ -271,8 +298,10 @@ PY
         --limit 10000 --out "$W/val_features.npz" --threads 2
     $BIN/monet-ros fit-decoder --features "$W/val_features.npz" \
         --checkpoint "$OUT/monet_ref.pt" --out "$OUT/decoder.json" --seed 0
-    cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/metrics.csv" "$OUT/metrics.csv"
-    cp "$W/stages/$LAST_STAGE/$MODEL-$SEED/config.yaml" "$OUT/train_config.yaml"
+    RUN="$W/stages/$LAST_STAGE/$MODEL-$SEED"
+    [ -f "$RUN/metrics.csv" ] || RUN="$KEEP/$LAST_STAGE"   # a stage restored from $KEEP
+    cp "$RUN/metrics.csv" "$OUT/metrics.csv"
+    cp "$RUN/config.yaml" "$OUT/train_config.yaml"
     (cd "$OUT" && sha256sum monet_ref.pt monet_ref.onnx monet_ref.int8.onnx decoder.json \
         > SHA256SUMS)
     cat "$OUT/SHA256SUMS"
