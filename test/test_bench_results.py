@@ -66,7 +66,7 @@ def test_result_files_are_small_and_say_where_they_come_from():
         assert {'cpu', 'isa', 'cpu_count', 'usable_cpus'} <= set(result['machine'])
         assert {'python', 'numpy', 'torch', 'onnxruntime'} <= set(result['versions'])
         assert {'threads', 'settings', 'date', 'sections'} <= set(result)
-        folder = f'{results.cpu_slug(result["machine"]["cpu"])}_{result["date"][:10]}'
+        folder = f'{results.machine_slug(result["machine"])}_{result["date"][:10]}'
         assert path.parent.name == folder, rel
         if 'run' in result:
             assert result['run']['command'].startswith('monet-ros bench'), rel
@@ -94,7 +94,7 @@ def _result(p50_ms=2.75, cpu='AMD EPYC', date='2026-12-23T16:00:00+00:00'):
             'sections': [{'name': 'camera', 'rows': rows}]}
 
 
-FILE = 'bench_results/AMD-EPYC_2026-12-23/camera.json'
+FILE = 'bench_results/AMD-EPYC-avx2_2026-12-23/camera.json'
 DOC = f'''# Title
 
 Set-up prose with no figures.
@@ -194,6 +194,19 @@ def test_cpu_slug_names_the_folder_as_committed():
                for p in RESULTS.iterdir() if p.is_dir())
 
 
+def test_the_folder_names_the_isa_tier():
+    """Two machines that both call themselves AMD EPYC get two folders."""
+    assert results.machine_slug({'cpu': 'AMD EPYC', 'isa': ['avx2', 'fma']}) == 'AMD-EPYC-avx2'
+    assert results.machine_slug({'cpu': 'AMD EPYC', 'isa': [
+        'avx2', 'avx512f', 'avx512_bf16', 'avx512_vnni']}) == 'AMD-EPYC-avx512'
+    assert results.machine_slug({'cpu': 'Intel Xeon', 'isa': ['avx512f', 'amx_tile']}) == (
+        'Intel-Xeon-amx')
+    assert results.machine_slug({'cpu': 'Cortex-A78AE', 'isa': ['asimd']}) == 'Cortex-A78AE'
+    result = {'machine': {'cpu': 'AMD EPYC', 'isa': ['avx2']}, 'date': '2026-12-24T16:00:00'}
+    assert results.result_path('r', result, 'stack').as_posix() == (
+        'r/AMD-EPYC-avx2_2026-12-24/stack.json')
+
+
 def test_cpu_flags_summarise_the_isa():
     assert results.cpu_flags(['avx2', 'fma']) == {
         'avx2': True, 'avx512': False, 'vnni': False, 'amx': False}
@@ -202,7 +215,7 @@ def test_cpu_flags_summarise_the_isa():
 
 
 def test_a_second_run_gets_a_distinct_name(tmp_path):
-    path = tmp_path / 'AMD-EPYC_2026-12-23' / 'model.json'
+    path = tmp_path / 'AMD-EPYC-avx2_2026-12-23' / 'model.json'
     assert results.write_new(path, {'a': 1}) == path
     second = results.write_new(path, {'a': 2})
     assert second.name == 'model-2.json' and results.write_new(path, {}).name == 'model-3.json'
@@ -242,7 +255,7 @@ def test_bench_results_option_keeps_the_run_on_file(tmp_path, monkeypatch, capsy
     written = sorted(tmp_path.glob('*/*.json'))
     assert [p.name for p in written] == ['other-2.json', 'other.json']
     result = json.loads(written[1].read_text(encoding='utf-8'))
-    assert written[1].parent.name == (f'{results.cpu_slug(result["machine"]["cpu"])}_'
+    assert written[1].parent.name == (f'{results.machine_slug(result["machine"])}_'
                                       f'{result["date"][:10]}')
     assert result['run']['command'] == 'monet-ros ' + ' '.join(args[:-1]) + " 'shared machine'"
     assert result['run']['note'] == 'shared machine' and result['run']['name'] == 'other'

@@ -1,7 +1,10 @@
 """Results on file: where a bench run's JSON goes under the committed results folder.
 
 ``monet-ros bench --results DIR`` (``make bench`` passes ``bench_results``) writes
-``DIR/<CPU model slug>_<YYYY-MM-DD>/<run name>.json``. The run name is ``--name``, else the
+``DIR/<CPU model slug>-<ISA tier>_<YYYY-MM-DD>/<run name>.json``: the tier (``avx2``,
+``avx512``, ``amx``) because a virtual machine's CPU may name no model number (two machines
+here both said ``AMD EPYC``: an AVX2-only one and an AVX-512 one with VNNI and BF16, int8
+and bf16 behave differently on them). The run name is ``--name``, else the
 sections joined by ``+`` (``model``, ``model+stack``), or ``bench`` for every section. A file
 is never overwritten: a second run of one name on one day and CPU gets ``-2``, ``-3``, ... and
 the command prints the path it wrote. The tables in README.md and docs/performance.md are built
@@ -30,6 +33,18 @@ def cpu_slug(model):
     """
     slug = re.sub(r'[^A-Za-z0-9]+', '-', _CPU_NOISE.sub(' ', model or '')).strip('-')
     return slug or 'unknown-cpu'
+
+
+def isa_tier(isa):
+    """Return the widest vector ISA of a result: ``amx``, ``avx512``, ``avx2``, else ``''``."""
+    flags = cpu_flags(isa)
+    return next((tier for tier in ('amx', 'avx512', 'avx2') if flags[tier]), '')
+
+
+def machine_slug(machine):
+    """Return a result's folder name before the date: CPU model slug and ISA tier."""
+    tier = isa_tier(machine.get('isa'))
+    return f'{cpu_slug(machine.get("cpu"))}-{tier}' if tier else cpu_slug(machine.get('cpu'))
 
 
 def cpu_flags(isa):
@@ -90,8 +105,8 @@ def _read_head(git):
 
 
 def result_path(root, result, stem):
-    """Return ``root/<cpu slug>_<date>/<stem>.json``, the date and CPU those of ``result``."""
-    folder = f'{cpu_slug(result["machine"]["cpu"])}_{result["date"][:10]}'
+    """Return ``root/<machine slug>_<date>/<stem>.json``, date and CPU those of ``result``."""
+    folder = f'{machine_slug(result["machine"])}_{result["date"][:10]}'
     return pathlib.Path(root) / folder / f'{stem}.json'
 
 

@@ -3,7 +3,7 @@
 A generated table sits between two comments that name its kind and the result file(s) it is
 built from (paths relative to the repository root)::
 
-    <!-- bench-table: model from bench_results/AMD-EPYC_2026-12-23/model.json -->
+    <!-- bench-table: model from bench_results/AMD-EPYC-avx2_2026-12-23/model.json -->
     ...                      (the table and a line naming the file, the command and machine)
     <!-- /bench-table -->
 
