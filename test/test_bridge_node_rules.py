@@ -13,7 +13,7 @@ from geometry_msgs.msg import TwistStamped
 import pytest
 from ros_harness import NodeProcess, Probe
 from std_msgs.msg import Bool
-from test_node_serial_bridge import _us, FAST, NEUTRAL, Rig
+from test_node_serial_bridge import _us, FAST, NEUTRAL, Rig, STEADY_TELEOP
 
 from monet_ros.nodes import qos
 from monet_ros.vehicle.protocol import Arm, Command, Mode, NEUTRAL_COMMAND
@@ -99,7 +99,7 @@ def test_teleop_drives_only_armed_and_fresh_by_stamp(arduino):
     counted; released, the car is disarmed."""
     va = arduino
     with Probe('bridge_rules_teleop') as probe, NodeProcess('serial_bridge', params={
-            'port': va.port, **FAST}) as node:
+            'port': va.port, **FAST, **STEADY_TELEOP}) as node:
         rig = Rig(probe)
         try:
             rig.human.send(0.5, 0.9)

@@ -25,6 +25,9 @@ pytestmark = pytest.mark.slow
 NEUTRAL = (1500, 1500)
 FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
         'backoff_max_s': 0.2}
+# The teleop stream may pause past the car's 0.2 s on a loaded machine, which reads as a release
+# (test_node_serial_bridge.STEADY_TELEOP).
+STEADY_TELEOP = {'override_timeout_s': 2.0}
 
 
 @pytest.fixture(scope='module')
@@ -299,7 +302,7 @@ def test_teleop_does_not_arm_the_emulated_nano(sim_build, tmp_path):
     link = tmp_path / 'ttyNANO'
     with fh.SimBoard(sim_exe, elf, link) as board, Probe('fitl_teleop') as probe, \
             NodeProcess('serial_bridge', params={'port': str(link), 'require_pty': True,
-                                                 **FAST}) as node:
+                                                 **FAST, **STEADY_TELEOP}) as node:
         diag = Diag(probe)
         human = Streamer(probe, '/teleop/command')
         arm = probe.publisher(Bool, '/vehicle/arm', qos.COMMAND)

@@ -128,10 +128,13 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             assert _wait_subscribed(probe, pub), node.output
             # No initial pose yet: nothing is published.
             # Scans are best effort: on a loaded machine a few may be lost, so keep sending one
-            # every 0.2 s until the node reports its state (or 30 s pass).
+            # every 0.2 s until the node reports its state (or 30 s pass). Each is kept in
+            # `sent`: the node keeps the newest scan, and one still in flight when the initial
+            # pose comes may be localised then, a pose stamped as that scan.
+            sent = {}
 
             def waiting():
-                _drive(probe, pub, lidar, [true_pose], period_s=0.2, lockstep=False)
+                sent.update(_drive(probe, pub, lidar, [true_pose], period_s=0.2, lockstep=False))
                 return _status(probe)[0].get('state') == 'waiting for /initialpose'
             assert probe.wait_for(waiting, 30.0), node.output
             assert probe.messages(POSE) == []
@@ -176,8 +179,8 @@ def test_map_file_initialpose_and_bad_input(tmp_path):
             # The search count is reported with the status after the search, not with each one.
             probe.wait_for(lambda: int(_status(probe)[0].get('searches', 0)) >= 1, 20.0)
             assert node.alive(), node.output
-    errors = _errors(probe, truth)
-    assert len(errors) >= 8
+    errors = _errors(probe, {**sent, **truth})
+    assert len([m for m in probe.messages(POSE) if conv.stamp_to_ns(m.header.stamp) in truth]) >= 8
     assert max(e for e, _ in errors[-5:]) < 0.1
     values, _ = _status(probe)
     assert int(values['bad_scans']) >= 1 and int(values['stale_scans']) >= 1

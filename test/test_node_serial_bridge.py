@@ -19,6 +19,10 @@ NEUTRAL = (1500, 1500)
 # Short link timeouts so that unplug and reconnect take a fraction of a second.
 FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
         'backoff_max_s': 0.2}
+# A teleop stream from the test process can pause for longer than the car's 0.2 s on a loaded
+# machine (CI: 2 cores, 4 workers, nodes beside), and a pause reads as the human letting go,
+# which disarms the car: the tests that stream /teleop/command give it 2 s.
+STEADY_TELEOP = {'override_timeout_s': 2.0}
 
 
 def _us(steering, throttle):
@@ -114,7 +118,7 @@ def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
     """
     va = arduino
     with Probe('bridge_probe') as probe, NodeProcess('serial_bridge', params={
-            'port': va.port, 'arm_on_start': True, **FAST}) as node:
+            'port': va.port, 'arm_on_start': True, **FAST, **STEADY_TELEOP}) as node:
         rig = Rig(probe)
         try:
             assert va.wait_for(lambda v: v.mode is Mode.ARMED, 20.0), node.output
@@ -168,7 +172,7 @@ def test_bridge_drives_the_board_and_falls_back_to_neutral(arduino):
             assert va.wait_for(lambda v: v.output_us == _us(-0.4, 0.1), 5.0)
             # ... and when it is released the car is disarmed, whatever the model says.
             rig.human.pause()
-            assert va.wait_for(lambda v: v.mode is Mode.DISARMED, 5.0)
+            assert va.wait_for(lambda v: v.mode is Mode.DISARMED, 20.0)
             assert rig.wait_mode('disarmed')
             time.sleep(0.3)
             assert va.output_us == NEUTRAL
