@@ -252,6 +252,10 @@ def test_a_kept_stage_survives_a_lost_work_folder(tmp_path):
     weights = torch.load(kept / 'stage1.pt', weights_only=True)
     assert weights['optimizer'] is None and weights['step'] == 20
     assert weights['source_checkpoint_sha256'] == shas['stage1']
+    # `ship` strips a restored stage's kept weights: the training checkpoint stays the source
+    shipped = torch.load(ks.strip(kept / 'stage1.pt', tmp_path / 'ship.pt'), weights_only=True)
+    assert shipped['source_checkpoint_sha256'] == shas['stage1']
+    assert torch.equal(shipped['model']['weight'], weights['model']['weight'])
 
     # the machine is gone: a new work folder, nothing in it
     new_done = tmp_path / 'new' / 'done'

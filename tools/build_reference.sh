@@ -280,14 +280,7 @@ if wants ship && ! is_done ship; then
     OUT="$W/reference"
     mkdir -p "$OUT"
     LAST=$(sed -n 's/.*"product": "\(.*\)",/\1/p' "$(done_file "$LAST_STAGE")")
-    $BIN/python - "$LAST" "$OUT/monet_ref.pt" <<'PY'
-import sys
-from monet_ros.hashing import file_sha256
-from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint, strip_training_state
-ckpt = strip_training_state(load_checkpoint(sys.argv[1]))
-ckpt['source_checkpoint_sha256'] = file_sha256(sys.argv[1])
-save_checkpoint(ckpt, sys.argv[2])
-PY
+    $BIN/python tools/keep_stage.py strip "$LAST" "$OUT/monet_ref.pt"
     $BIN/monet-ros export-onnx "$OUT/monet_ref.pt" --out "$OUT/monet_ref.onnx"
     # The int8 export beside it, so the node's backend auto has both to time (docs/performance.md,
     # "The backend auto picks"); it records the same checkpoint SHA-256.

@@ -23,6 +23,7 @@ rounds whose recordings `ship` reads); git history keeps every one.
 Usage:
   keep_stage.py keep --keep KEEP --done DONE_DIR STAGE [--copy SRC[:NAME] ...]
   keep_stage.py restore --keep KEEP --done DONE_DIR STAGE ...
+  keep_stage.py strip SRC DEST   (what `ship` and `keep` write: SRC without training state)
 """
 import argparse
 import json
@@ -58,9 +59,20 @@ def _write_done(done, path):
     tmp.replace(path)
 
 
+def strip(src, dest, source_sha256=None):
+    """Write checkpoint SRC to DEST without optimizer, scheduler and RNG state, recording the
+    SHA-256 of the training checkpoint (``source_checkpoint_sha256``: SRC's, or the one SRC
+    records when it was stripped already, a kept stage); return DEST."""
+    from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint, strip_training_state
+    ckpt = load_checkpoint(src)
+    source = source_sha256 or ckpt.get('source_checkpoint_sha256') or file_sha256(src)
+    ckpt = strip_training_state(ckpt)
+    ckpt['source_checkpoint_sha256'] = source
+    return save_checkpoint(ckpt, dest)
+
+
 def keep(stage, keep_dir, done_dir, copies=()):
     """Strip STAGE's product into KEEP/<stage>.pt, copy its done file and COPIES beside it."""
-    from monet_ros.model.checkpoint import load_checkpoint, save_checkpoint, strip_training_state
     keep_dir, done_dir = pathlib.Path(keep_dir), pathlib.Path(done_dir)
     done = _read_done(done_dir / f'{stage}.json')
     product = pathlib.Path(done['product'])
@@ -70,9 +82,7 @@ def keep(stage, keep_dir, done_dir, copies=()):
     if file_sha256(product) != done['product_sha256']:
         raise KeepError(f'{product}: changed since {stage} was marked done (SHA-256 differs)')
     keep_dir.mkdir(parents=True, exist_ok=True)
-    ckpt = strip_training_state(load_checkpoint(product))
-    ckpt['source_checkpoint_sha256'] = done['product_sha256']
-    save_checkpoint(ckpt, keep_dir / f'{stage}.pt')
+    strip(product, keep_dir / f'{stage}.pt', done['product_sha256'])
     shutil.copyfile(done_dir / f'{stage}.json', keep_dir / f'done_{stage}.json')
     for spec in copies:
         src, _, name = spec.partition(':')
@@ -134,12 +144,17 @@ def main(argv=None):
     k.add_argument('--copy', action='append', default=[], metavar='SRC[:NAME]')
     r = sub.add_parser('restore')
     r.add_argument('stages', nargs='+')
+    st = sub.add_parser('strip')
+    st.add_argument('src')
+    st.add_argument('dest')
     for p in (k, r):
         p.add_argument('--keep', required=True, help='the committed folder')
         p.add_argument('--done', required=True, help="the work folder's done/ folder")
     args = parser.parse_args(argv)
     try:
-        if args.cmd == 'keep':
+        if args.cmd == 'strip':
+            print(f'stripped {args.src} into {strip(args.src, args.dest)}')
+        elif args.cmd == 'keep':
             print(f'kept {args.stage}: {keep(args.stage, args.keep, args.done, args.copy)}')
         else:
             for stage, how in restore(args.stages, args.keep, args.done):
