@@ -32,6 +32,8 @@ def test_a_done_file_is_json_and_names_its_product(tmp_path):
     source.write_text(_functions(), encoding='utf-8')
     script = (f'SEED=1; MODEL=vitnet; PRECISION=fp32; W={tmp_path}; source {source}\n'
               f'mark_done stage1 $(( $(date +%s) - 3 )) {product} {product}\n'
+              # base trains fp32 whatever the fine-tunes use: its record says so
+              f'STAGE_PRECISION=bf16 mark_done base $(date +%s) {product}\n'
               # exactly how ft_stage and dagger read the previous stage's product
               f'sed -n \'s/.*"product": "\\(.*\\)",/\\1/p\' {tmp_path}/done/stage1.json\n')
     out = subprocess.run(['bash', '-c', script], check=True, capture_output=True, text=True)
@@ -40,6 +42,8 @@ def test_a_done_file_is_json_and_names_its_product(tmp_path):
     assert (done['stage'], done['model'], done['seed'], done['precision']) == (
         'stage1', 'vitnet', 1, 'fp32')
     assert out.stdout.strip().splitlines()[-1] == str(product)
+    base = json.loads((tmp_path / 'done' / 'base.json').read_text(encoding='utf-8'))
+    assert base['precision'] == 'bf16' and base['from_sha256'] is None
 
 
 def _resume_functions():

@@ -78,7 +78,8 @@ mark_done() {  # mark_done STAGE START_EPOCH PRODUCT_PATH [FROM_PATH]
     product=$(sha "$3")
     [ -n "${4:-}" ] && from="\"$(sha "$4")\""
     printf '{"stage": "%s", "model": "%s", "seed": %s, "precision": "%s", "wall_s": %s,\n "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s}\n' \
-        "$1" "$MODEL" "$SEED" "$PRECISION" "$(( $(date +%s) - $2 ))" "$(date -u +%FT%TZ)" "$3" \
+        "$1" "$MODEL" "$SEED" "${STAGE_PRECISION:-$PRECISION}" "$(( $(date +%s) - $2 ))" \
+        "$(date -u +%FT%TZ)" "$3" \
         "$product" "$from" \
         > "$(done_file "$1")"
     log "$1 done: $3 sha256 $product"
@@ -183,7 +184,8 @@ if wants base && ! is_done base; then
         $BIN/monet-ros train --data "$W/ds_box" --out "$W/base2" --quiet \
             --resume "$from" -o max_steps=3500 -o stop_step=0 -o threads="$THREADS"
     fi
-    mark_done base "$t0" "$W/base2/checkpoints/last.pt"
+    # base trains as config/train.yaml says (fp32), whatever PRECISION the fine-tunes use
+    STAGE_PRECISION=fp32 mark_done base "$t0" "$W/base2/checkpoints/last.pt"
     keep base "$W/base/metrics.csv:base_metrics.csv" "$W/base/config.yaml:base_config.yaml" \
         "$W/base2/metrics.csv:base2_metrics.csv" "$W/base2/config.yaml:base2_config.yaml"
     rm -rf "$W/ds_base" "$W/ds_box"
