@@ -14,6 +14,7 @@ from geometry_msgs.msg import TwistStamped
 import pytest
 from ros_harness import diagnostic_value, NodeProcess, Probe
 from std_msgs.msg import Bool
+from test_node_serial_bridge import FAST, STEADY_TELEOP
 
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
@@ -23,11 +24,6 @@ from monet_ros.vehicle import protocol as p
 pytestmark = pytest.mark.slow
 
 NEUTRAL = (1500, 1500)
-FAST = {'hello_timeout_s': 1.0, 'silence_timeout_s': 0.5, 'backoff_initial_s': 0.05,
-        'backoff_max_s': 0.2}
-# The teleop stream may pause past the car's 0.2 s on a loaded machine, which reads as a release
-# (test_node_serial_bridge.STEADY_TELEOP).
-STEADY_TELEOP = {'override_timeout_s': 2.0}
 
 
 @pytest.fixture(scope='module')
