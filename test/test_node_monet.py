@@ -6,7 +6,9 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import diagnostic, diagnostic_value, NodeProcess, Probe
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 import torch
@@ -291,3 +293,44 @@ def test_unusable_model_fails_at_start_with_one_line(models, tmp_path, case):
     fatal = [line for line in lines if line.startswith('[FATAL]')]
     assert len(fatal) == 1 and 'Traceback' not in node.output, node.output
     assert (params.get('model_path') or 'model_path') in fatal[0]
+
+
+def test_the_last_status_counts_the_commands_decided_after_the_last_tick(models):
+    """On bag time a stopped /clock stops the diagnostics timer, not the worker: the status
+    the node sends as it stops counts every command it published (up's summary reads it).
+
+    The clock is held at 100 s: the timer ticks once when it jumps there, before any frame,
+    and never again; three frames are then decided. Before the fix the last status the node
+    sent counted none of their commands.
+    """
+    t_ns = 100_000_000_000
+    with Probe('monet_probe_last') as probe, NodeProcess('monet', params={
+            'model_path': str(models['pt']), 'num_threads': 1, 'use_sim_time': True,
+            'map_tolerance_s': 0.2, 'max_frame_age_s': 2.0}) as node:
+        rig = Rig(probe)
+        clock = probe.publisher(Clock, '/clock', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE))
+
+        def on_bag_time():
+            clock.publish(Clock(clock=conv.ns_to_stamp(t_ns)))
+            status = [m for m in probe.messages(DIAG) for s in m.status if s.name == 'monet']
+            return bool(status) and conv.stamp_to_ns(status[-1].header.stamp) == t_ns
+        assert probe.wait_for(on_bag_time, 30.0, poll=0.1), node.output
+        sent = []
+        for k in range(3):
+            stamp = t_ns + (k + 1) * 1_000_000
+            deadline = time.monotonic() + 20.0
+            while not rig.stamped(CMD, stamp) and time.monotonic() < deadline:
+                rig.send_map(_map(0), stamp)
+                rig.send_frame(_frame(k), stamp)
+                probe.wait_for(lambda: rig.stamped(CMD, stamp), 0.5)
+            assert rig.stamped(CMD, stamp), node.output
+            sent.append(stamp)
+        assert rig.counter('commands') < len(sent)   # the timer sent nothing since the jump
+        assert node.stop() == 0, node.output
+        # A frame sent again before its command came may be decided twice: every command
+        # received is counted, whatever their number.
+        assert probe.wait_for(lambda: rig.counter('commands') == len(probe.messages(CMD)),
+                              10.0), (rig.counter('commands'), len(probe.messages(CMD)),
+                                      node.output)
+        assert len(probe.messages(CMD)) >= len(sent)

@@ -2,6 +2,7 @@
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.duration import Duration
 
 from monet_ros import topics
 from monet_ros.nodes import qos
@@ -95,6 +96,20 @@ class Diagnostics:
         """
         self._timer.cancel()
         self.publish()
+
+    def publish_last(self, ack_timeout_s=1.0):
+        """At a node's stop: publish its last status and wait for the listeners' acknowledgement.
+
+        For a node stopped by a signal whose threads counted past its last timer tick: on bag
+        time the timer stops with /clock at the replay's end, while a loaded host's worker may
+        still decide the last frames, and ``up``'s summary (each node's last status) would miss
+        them. Call it once those threads have stopped. Return whether every listener
+        acknowledged; a context already shut down publishes nothing (False).
+        """
+        if not self._node.context.ok():
+            return False
+        self.publish_final()
+        return self._pub.wait_for_all_acked(Duration(seconds=ack_timeout_s))
 
     def publish(self):
         """Publish the status now (also runs on the timer)."""

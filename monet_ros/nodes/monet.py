@@ -375,10 +375,13 @@ class MonetNode(Node):
         self.diag.clear()
 
     def destroy_node(self):
-        """Stop the worker before the publishers it uses go away."""
+        """Stop the worker before the publishers it uses go away, then report the last counts."""
         worker = getattr(self, '_worker', None)
         if worker is not None:
             worker.stop(timeout=5.0)
+            # Its counts as they stand now, the frames decided after the last tick among them
+            # (up's summary reads the last status: bringup/summary.py).
+            self.diag.publish_last()
         trace = getattr(self, '_trace', None)
         if trace is not None:
             trace.close()
