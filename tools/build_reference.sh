@@ -212,6 +212,8 @@ ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start f
     esac
     dataset "$data" "$@"
     last="$W/stages/$name/$MODEL-$SEED/checkpoints/last.pt"
+    # A checkpoint at every evaluation: a session that ends mid-stage loses at most 250 steps
+    # (with 500, seed 1's stage 3 lost its first 250 and began again).
     [ -f "$W/results/$name/$MODEL-$SEED/result.json" ] || $BIN/monet-ros study run \
         --config study/reference/reference.yaml -o "seeds=[$SEED]" -o "models=[$MODEL]" \
         -o data="$data" -o heldout_data="$WORK/ds_heldout" -o train.init_checkpoint="$from" \
@@ -219,7 +221,7 @@ ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start f
         -o train.loss.pairing=all -o train.loss.pair_features=centred \
         -o train.max_steps="$steps" -o train.data.task_weights.CA="$ca" \
         -o train.precision="$PRECISION" \
-        -o train.eval_every=250 -o train.checkpoint_every=500 -o train.keep_checkpoints=2 \
+        -o train.eval_every=250 -o train.checkpoint_every=250 -o train.keep_checkpoints=2 \
         -o results_dir="$W/results/$name" -o runs_dir="$W/stages/$name"
     mark_done "$name" "$t0" "$last" "$from"
     keep "$name" "$W/results/$name/$MODEL-$SEED:$name"
