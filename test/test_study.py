@@ -7,7 +7,8 @@ import yaml
 
 from monet_ros import cli
 from monet_ros.study.config import load_study_config, train_config
-from monet_ros.study.report import build_report, load_results, orderings
+from monet_ros.study.report import (build_report, load_recipe_runs, load_results, orderings,
+                                    recipe_lines)
 
 IMAGE = 96
 TINY_MODEL = {'image_size': IMAGE, 'cnn_channels': 8, 'attn_dim': 8, 'map_feature_dim': 8,
@@ -165,3 +166,59 @@ def test_report_names_the_runs_not_finished():
                     validation={'val_l1': 0.1, 'heldout_l1': {'steer': 0.1, 'throttle': 0.1}})]
     text = build_report(results, study_dir='.', expected=['monet-0', 'monet-1', 'vitnet-0'])
     assert 'runs not finished yet: monet-1, vitnet-0.' in text
+
+
+def _kept_run(root, name, stages, *, judge=None):
+    """A study/reference/rebuild-* folder as tools/build_reference.sh keeps it."""
+    d = root / name
+    d.mkdir(parents=True)
+    (d / 'done_data.json').write_text('{}')
+    (d / 'base2_config.yaml').write_text('batch_size: 32\nmax_steps: 3500\n')
+    for stage, steps in stages:
+        (d / f'done_{stage}.json').write_text('{}')
+        if stage == 'base':
+            continue
+        r = dict(_result('monet', 0, {'latent_decision': 1.3}, {}),
+                 budget={'steps': steps, 'batch_size': 32, 'paper_samples': 332_800_000},
+                 decoder={'heldout_correct': 2339, 'heldout_total': 3000},
+                 validation={'val_hd_score': 1.503})
+        r['closed_loop']['per_task'] = {t: {'success': 6 if t == 'CA' else 7, 'total': 7}
+                                        for t in ('ST', 'SI', 'LT', 'RT', 'CA')}
+        r['closed_loop']['per_task']['all'] = {'success': 34, 'total': 35}
+        (d / stage).mkdir()
+        (d / stage / 'result.json').write_text(json.dumps(r))
+    if judge is not None:
+        (d / 'judge').mkdir()
+        (d / 'judge' / 'promote.json').write_text(json.dumps(judge))
+    return d
+
+
+def test_the_recipe_runs_section_reads_the_kept_stages(tmp_path):
+    """The last stage's figures with the steps of every stage; heldout2 from the judge."""
+    fine = [('base', 0), ('stage1', 2500), ('stage2', 1500), ('stage3', 1500), ('stage4', 1500),
+            ('stage5', 600)]
+    per_task = {t: {'success': 7 if t != 'CA' else 5, 'total': 7}
+                for t in ('ST', 'SI', 'LT', 'RT', 'CA')}
+    per_task['all'] = {'success': 33, 'total': 35}
+    judge = {'verdict': 'refused', 'runs': [
+        {'world': w, 'seed': s, 'candidate': {'per_task': per_task}, 'baseline': {}}
+        for w in ('heldout', 'heldout2') for s in (0, 1)]}
+    _kept_run(tmp_path, 'rebuild-seed0', fine, judge=judge)
+    _kept_run(tmp_path, 'rebuild-seed1', fine[:4])
+    _kept_run(tmp_path, 'rebuild-vitnet-seed0', [])
+    (tmp_path / 'rebuild-seed0' / 'first-run').mkdir()       # records of a lost run: not a run
+    runs = load_recipe_runs(tmp_path)
+    assert [(r['model'], r['seed']) for r in runs] == [('monet', 0), ('monet', 1), ('vitnet', 0)]
+    assert runs[0]['steps'] == 11_100 and runs[1]['steps'] == 3500 + 2500 + 1500 + 1500
+    assert runs[1]['result'] is None and runs[1]['done'] == ['base', 'stage1', 'stage2', 'stage3']
+    text = '\n'.join(recipe_lines(runs))
+    row = next(ln for ln in text.splitlines() if ln.startswith('| monet-0 |'))
+    assert '| 11100 x 32 | 1.07e-03 | h_d | 1.300 | 1.503 |' in row
+    assert ('| 1.000 | 0.78 (2339/3000) | ST 7/7, SI 7/7, LT 7/7, RT 7/7, CA 6/7; all 34/35 |'
+            in row)
+    # heldout2 summed over the two evaluation seeds, and the judge's verdict.
+    assert row.endswith('| ST 14/14, SI 14/14, LT 14/14, RT 14/14, CA 10/14; all 66/70 '
+                        '| refused |')
+    assert 'Still training: monet-1 (done: base, stage1, stage2, stage3); vitnet-0 (done: data).' \
+        in text
+    assert recipe_lines([]) == []

@@ -181,12 +181,120 @@ def _hours(seconds):
     return f'{seconds / 60:.0f} min' if seconds < 5400 else f'{seconds / 3600:.1f} h'
 
 
+# The shipped recipe's training stages in order (tools/build_reference.sh): base, then the
+# fine-tunes; the last one's result is the run's, and `judge` drives its export on the second
+# held-out world too.
+RECIPE_STAGES = ('stage1', 'stage2', 'stage3', 'stage4', 'stage5')
+
+
+def _yaml_steps(path):
+    import yaml
+    return int((yaml.safe_load(path.read_text(encoding='utf-8')) or {}).get('max_steps', 0))
+
+
+def load_recipe_runs(reference_dir):
+    """Return the runs of the shipped recipe kept in ``reference_dir`` (study/reference/).
+
+    Each ``rebuild-seed<N>/`` (MoNet) or ``rebuild-<model>-seed<N>/`` folder that
+    tools/build_reference.sh keeps: {'model', 'seed', 'dir', 'done': [stages], 'steps' (base
+    and every finished fine-tune), 'batch_size', 'result' (the last stage's result.json, or
+    None before stage 5), 'judge' (judge/promote.json, or None)}.
+    """
+    runs = []
+    for d in sorted(pathlib.Path(reference_dir).glob('rebuild-*seed*')):
+        name = d.name[len('rebuild-'):]
+        model, _, seed = name.rpartition('seed')
+        model = model.rstrip('-') or 'monet'
+        if not seed.isdigit() or not (d / 'done_data.json').is_file():
+            continue
+        steps = _yaml_steps(d / 'base2_config.yaml') if (d / 'base2_config.yaml').is_file() \
+            else 0
+        done = [s for s in ('base', *RECIPE_STAGES) if (d / f'done_{s}.json').is_file()]
+        result = batch = None
+        for stage in RECIPE_STAGES:
+            path = d / stage / 'result.json'
+            if path.is_file():
+                r = json.loads(path.read_text(encoding='utf-8'))
+                steps += int(r['budget']['steps'])
+                batch = int(r['budget']['batch_size'])
+                result = r if stage == RECIPE_STAGES[-1] else None
+        judge = d / 'judge' / 'promote.json'
+        runs.append({'model': model, 'seed': int(seed), 'dir': d, 'done': done, 'steps': steps,
+                     'batch_size': batch, 'result': result,
+                     'judge': json.loads(judge.read_text(encoding='utf-8'))
+                     if judge.is_file() else None})
+    return sorted(runs, key=lambda r: (VARIANTS.index(r['model']) if r['model'] in VARIANTS
+                                       else len(VARIANTS), r['model'], r['seed']))
+
+
+def _candidate_world(judge, world):
+    """{task: (successes, total)} of the judged candidate on ``world``, summed over seeds."""
+    out = {}
+    for run in judge.get('runs', []):
+        if run.get('world') != world:
+            continue
+        for task, v in run['candidate']['per_task'].items():
+            k, n = out.get(task, (0, 0))
+            out[task] = (k + int(v['success']), n + int(v['total']))
+    return out
+
+
+def recipe_lines(runs, paper_samples=None):
+    """Return the report's section on the shipped recipe's runs (``load_recipe_runs``)."""
+    if not runs:
+        return []
+    lines = ["## At the shipped recipe's budget (issue 22)", '',
+             'The same recipe as the shipped model (`tools/build_reference.sh`: base, five '
+             'fine-tunes, three DAgger rounds), trained per model and seed, judged as the study '
+             'judges (held-out frames and the `heldout` world) after its last stage, and by '
+             '`monet-ros promote` on `heldout2` too (evaluation seeds 0 and 1, summed: for MoNet '
+             'the two drive the same, since the simulated camera has no noise; '
+             '`study/reference/rebuild-seed0/README.md`). Kept in `study/reference/rebuild-*`; '
+             'the steps count the base and every fine-tune.', '',
+             "| run | steps x batch | share of the paper's | feature | held-out score | "
+             'validation score | LT/RT row gap | decoder held-out | heldout | heldout2 | '
+             'judge |', '| --- |' + ' --- |' * 10]
+    unfinished = []
+    for run in runs:
+        r = run['result']
+        if r is None:
+            unfinished.append(f'{run["model"]}-{run["seed"]} (done: '
+                              f'{", ".join(run["done"]) or "data"})')
+            continue
+        feature = 'latent_decision' if 'latent_decision' in r['similarity'] else 'z_p'
+        sim = r['similarity'][feature]
+        d = r['decoder']
+        pt = r['closed_loop']['per_task']
+        share = (run['steps'] * run['batch_size'] / (paper_samples or
+                                                     r['budget']['paper_samples']))
+        judge = run['judge']
+        if judge is not None:
+            h2 = _candidate_world(judge, 'heldout2')
+            second = ', '.join(f'{t} {k}/{n}' for t, (k, n) in h2.items() if t != 'all') + \
+                f'; all {h2["all"][0]}/{h2["all"][1]}' if h2 else '-'
+            verdict = judge.get('verdict', '-')
+        else:
+            second, verdict = '-', 'not judged'
+        gap = lt_rt_gap(sim)
+        lines.append(
+            f'| {run["model"]}-{run["seed"]} | {run["steps"]} x {run["batch_size"]} | '
+            f'{share:.2e} | {FEATURE_NAMES[feature]} | {_f(sim["score"])} | '
+            f'{_f(r["validation"].get("val_hd_score"))} | {_f(gap)} | '
+            f'{_rate(d["heldout_correct"], d["heldout_total"])} | '
+            + ', '.join(f'{t} {pt[t]["success"]}/{pt[t]["total"]}' for t in TASKS)
+            + f'; all {pt["all"]["success"]}/{pt["all"]["total"]} | {second} | {verdict} |')
+    if unfinished:
+        lines += ['', 'Still training: ' + '; '.join(unfinished) + '.']
+    return lines + ['']
+
+
 def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=None,
-                 hybrid=None):
+                 hybrid=None, recipe=None):
     """Return the markdown of the report (and draw its figures into ``figure_dir``).
 
     ``expected`` lists the study's run names; those without a result are named as missing.
-    ``hybrid`` is the result of ``monet-ros study hybrid`` (study/hybrid.py), when there is one.
+    ``hybrid`` is the result of ``monet-ros study hybrid`` (study/hybrid.py), when there is one;
+    ``recipe`` the shipped recipe's runs (``load_recipe_runs``).
     """
     study_dir = pathlib.Path(study_dir)
     by = _by_model(results)
@@ -281,7 +389,8 @@ def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=No
         verdict = 'not measured' if holds is None else ('holds' if holds else 'does not hold')
         lines.append(f'| {claim} | {verdict} | {numbers} |')
 
-    lines += ['', '## Figures', '']
+    lines += [''] + recipe_lines(recipe or [])
+    lines += ['## Figures', '']
     if figure_dir is not None:
         rel = figure_dir.relative_to(study_dir) if figure_dir.is_relative_to(study_dir) \
             else figure_dir
@@ -315,6 +424,7 @@ def write_report(study, *, out=None):
     text = build_report(load_results(results_dir), study_dir=out.parent, notes=notes,
                         figure_dir=out.parent / 'figures',
                         expected=[name for _, _, name in study.run_names()],
-                        hybrid=load_result(study_dir / 'hybrid' / 'result.json'))
+                        hybrid=load_result(study_dir / 'hybrid' / 'result.json'),
+                        recipe=load_recipe_runs(study_dir / 'reference'))
     out.write_text(text, encoding='utf-8')
     return out
