@@ -6,7 +6,9 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import pytest
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ros_harness import diagnostic, diagnostic_value, diagnostics, NodeProcess, Probe
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32, Float32MultiArray, String
 
@@ -352,3 +354,39 @@ def test_live_view_draws_each_decision_with_the_frame_and_saliency_of_its_stamp(
                               and _counter(probe, 'live_view_inexact') == 1, 20.0)
         assert _counter(probe, 'decisions') == 2 and _counter(probe, 'live_view_errors') == 0
         assert node.alive()
+
+
+def test_the_last_status_counts_the_decisions_made_after_the_last_tick(decoder_file):
+    """On bag time a stopped /clock stops the diagnostics timer; the status the node sends as
+    it stops counts every decision it published (up's summary reads it).
+
+    The clock is held at 100 s: the timer ticks once when it jumps there, and never again.
+    """
+    path, _ = decoder_file
+    t_ns = 100_000_000_000
+    with Probe('interp_probe_last') as probe, NodeProcess('interpreter', params={
+            'decoder_path': str(path), 'checkpoint_sha256': SHA, 'use_sim_time': True}) as node:
+        probe.subscribe(Float32MultiArray, PROB, qos.DECISION)
+        probe.subscribe(DiagnosticArray, DIAG, qos.DIAGNOSTICS)
+        pub = probe.publisher(Float32MultiArray, '/monet/latent_decision', qos.DECISION)
+        clock = probe.publisher(Clock, '/clock', QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE))
+
+        def on_bag_time():
+            clock.publish(Clock(clock=conv.ns_to_stamp(t_ns)))
+            status = [m for m in probe.messages(DIAG) for s in m.status
+                      if s.name == 'interpreter']
+            return bool(status) and conv.stamp_to_ns(status[-1].header.stamp) == t_ns
+        assert probe.wait_for(on_bag_time, 30.0, poll=0.1), node.output
+        _announce(probe, SHA)
+        x, _, _ = _clusters(1, seed=3)
+        deadline = time.monotonic() + 30.0
+        while len(probe.messages(PROB)) < 3 and time.monotonic() < deadline:
+            pub.publish(_latent(np.asarray(x[0], np.float32), t_ns))
+            probe.wait_for(lambda: False, 0.2)
+        assert len(probe.messages(PROB)) >= 3, node.output
+        assert _counter(probe, 'decisions') < 3      # the timer sent nothing since the jump
+        assert node.stop() == 0, node.output
+        assert probe.wait_for(lambda: _counter(probe, 'decisions')
+                              == len(probe.messages(PROB)), 10.0), \
+            (_counter(probe, 'decisions'), len(probe.messages(PROB)), node.output)

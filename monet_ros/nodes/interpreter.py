@@ -283,10 +283,15 @@ class InterpreterNode(Node):
         self.diag.set('live_view_ms', f'{(time.perf_counter() - t0) * 1e3:.1f}')
 
     def destroy_node(self):
-        """Stop the live-view worker before the publisher it uses goes away."""
+        """Stop the live-view worker before the publisher it uses goes away; last counts."""
         worker = getattr(self, '_live_worker', None)
         if worker is not None:
             worker.stop(timeout=5.0)
+        diag = getattr(self, 'diag', None)
+        if diag is not None:
+            # Decisions interpreted after the last tick of a timer on bag time are counted too
+            # (up's summary reads the last status: nodes/diagnostics.py, publish_last).
+            diag.publish_last()
         return super().destroy_node()
 
     def _bound(self):

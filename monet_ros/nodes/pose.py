@@ -973,8 +973,11 @@ class PoseNode(Node):
         self._diag.problem(f'localisation failed on a scan: {exc}')
 
     def destroy_node(self):
-        """Stop the worker, then the node."""
+        """Stop the worker, report the last counts, then the node."""
         self._worker.stop()
+        # The poses localised after the last tick of a timer on bag time are counted too
+        # (up's summary reads the last status: nodes/diagnostics.py, publish_last).
+        self._diag.publish_last()
         super().destroy_node()
 
 
