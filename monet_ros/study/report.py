@@ -210,14 +210,11 @@ def load_recipe_runs(reference_dir):
         steps = _yaml_steps(d / 'base2_config.yaml') if (d / 'base2_config.yaml').is_file() \
             else 0
         done = [s for s in ('base', *RECIPE_STAGES) if (d / f'done_{s}.json').is_file()]
-        result = batch = None
-        for stage in RECIPE_STAGES:
-            path = d / stage / 'result.json'
-            if path.is_file():
-                r = json.loads(path.read_text(encoding='utf-8'))
-                steps += int(r['budget']['steps'])
-                batch = int(r['budget']['batch_size'])
-                result = r if stage == RECIPE_STAGES[-1] else None
+        results = {stage: json.loads((d / stage / 'result.json').read_text(encoding='utf-8'))
+                   for stage in RECIPE_STAGES if (d / stage / 'result.json').is_file()}
+        steps += sum(int(r['budget']['steps']) for r in results.values())
+        result = results.get(RECIPE_STAGES[-1])
+        batch = int(result['budget']['batch_size']) if result else None
         judge = d / 'judge' / 'promote.json'
         runs.append({'model': model, 'seed': int(seed), 'dir': d, 'done': done, 'steps': steps,
                      'batch_size': batch, 'result': result,
@@ -239,7 +236,7 @@ def _candidate_world(judge, world):
     return out
 
 
-def recipe_lines(runs, paper_samples=None):
+def recipe_lines(runs):
     """Return the report's section on the shipped recipe's runs (``load_recipe_runs``)."""
     if not runs:
         return []
@@ -265,8 +262,7 @@ def recipe_lines(runs, paper_samples=None):
         sim = r['similarity'][feature]
         d = r['decoder']
         pt = r['closed_loop']['per_task']
-        share = (run['steps'] * run['batch_size'] / (paper_samples or
-                                                     r['budget']['paper_samples']))
+        share = run['steps'] * run['batch_size'] / r['budget']['paper_samples']
         judge = run['judge']
         if judge is not None:
             h2 = _candidate_world(judge, 'heldout2')
