@@ -139,11 +139,12 @@ echo "$*" >> "$STUB_LOG"
 prev=
 for a; do
     [ "$1" = build-dataset ] && [ "$prev" = --out ] && mkdir -p "$a" && touch "$a/manifest.json"
-    case $a in runs_dir=*) runs=${a#runs_dir=} ;; esac
+    case $a in runs_dir=*) runs=${a#runs_dir=} ;; models=*) model=${a#models=[} ;; esac
     prev=$a
 done
 if [ "$1" = study ]; then
-    mkdir -p "$runs/monet-0/checkpoints" && echo weights > "$runs/monet-0/checkpoints/last.pt"
+    run="$runs/${model%]}-0/checkpoints"
+    mkdir -p "$run" && echo weights > "$run/last.pt"
 fi
 '''
 
@@ -162,6 +163,37 @@ def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path,
     """stage3 trains on DAgger 1's recordings from stage 2's checkpoint: the round's product
     is its recording (a bag's metadata.yaml), which the rebuild's seed 0 once passed to its
     trainer as init_checkpoint (CheckpointError, the run stopped)."""
+    out, calls, work, stage2_ckpt = _run_ft_stage(tmp_path, call)
+    assert out.returncode == status, out.stderr
+    if status == 0:
+        assert f'train.init_checkpoint={stage2_ckpt} ' in calls, calls
+        done = json.loads((work / 'done' / 'stage3.json').read_text(encoding='utf-8'))
+        assert done['from_sha256'] == hashlib.sha256(b'stage 2').hexdigest()
+        assert (f'python tools/keep_stage.py keep stage3 --keep {tmp_path}/kept --done '
+                f'{work}/done --copy {work}/results/stage3/monet-0:stage3') in calls, calls
+    elif 'KEEP_FAIL' in call:
+        assert wanted in out.stderr, out.stderr
+        assert not (work / 'done' / 'stage3.json').exists()
+    else:
+        assert wanted in out.stderr, out.stderr
+        assert 'study run' not in calls, calls
+
+
+@pytest.mark.parametrize('model, centre', [('monet', 2000), ('vitnet', 0)])
+def test_a_fine_tune_centres_h_d_only_for_a_model_that_has_one(tmp_path, model, centre):
+    """ViTNet has no h_d: its trainer refuses init_centre_latent, and ViTNet's stage 1 of the
+    rebuild stopped there (2026-12-24) until the script asked for it for MoNet only."""
+    out, calls, work, _ = _run_ft_stage(
+        tmp_path, 'ft_stage stage3 stage2+dagger1 $W/ds3 1500 3 $W/bag_a', model)
+    assert out.returncode == 0, out.stderr
+    assert f'models=[{model}]' in calls, calls
+    assert f'train.init_centre_latent={centre} ' in calls, calls
+    assert (work / 'done' / 'stage3.json').exists()
+
+
+def _run_ft_stage(tmp_path, call, model='monet'):
+    """Run the script's ft_stage CALL for MODEL with monet-ros and python stubbed; returns the
+    finished process, the stub's call log, the work folder and stage 2's checkpoint."""
     text = SCRIPT.read_text(encoding='utf-8')
     names = ('log', 'sha', 'done_file', 'is_done', 'mark_done', 'wants', 'keep', 'need',
              'dataset', 'ft_stage')
@@ -185,27 +217,15 @@ def test_a_fine_tune_after_a_dagger_round_starts_from_the_stage_before(tmp_path,
     bag.parent.mkdir(parents=True)
     bag.write_text('rosbag2_bagfile_information: {}\n', encoding='utf-8')
     log = tmp_path / 'calls.log'
-    script = (f'set -eu; SEED=0; MODEL=monet; PRECISION=fp32; W={work}; WORK={work}; '
+    script = (f'set -eu; SEED=0; MODEL={model}; PRECISION=fp32; W={work}; WORK={work}; '
               f'BIN={bin_dir}; KEEP={tmp_path}/kept; STAGES=(all); export STUB_LOG={log}; '
               f'source {source}\n'
               f'mark_done stage2 $(date +%s) {stage2_ckpt}\n'
               f'mark_done dagger1 $(date +%s) {bag} {stage2_ckpt}\n'
               f'{call}\n')
     out = subprocess.run(['bash', '-c', script], capture_output=True, text=True)
-    assert out.returncode == status, out.stderr
     calls = log.read_text(encoding='utf-8') if log.exists() else ''
-    if status == 0:
-        assert f'train.init_checkpoint={stage2_ckpt} ' in calls, calls
-        done = json.loads((work / 'done' / 'stage3.json').read_text(encoding='utf-8'))
-        assert done['from_sha256'] == hashlib.sha256(b'stage 2').hexdigest()
-        assert (f'python tools/keep_stage.py keep stage3 --keep {tmp_path}/kept --done '
-                f'{work}/done --copy {work}/results/stage3/monet-0:stage3') in calls, calls
-    elif 'KEEP_FAIL' in call:
-        assert wanted in out.stderr, out.stderr
-        assert not (work / 'done' / 'stage3.json').exists()
-    else:
-        assert wanted in out.stderr, out.stderr
-        assert 'study run' not in calls, calls
+    return out, calls, work, stage2_ckpt
 
 
 def _stage_done(done_dir, stage, product):

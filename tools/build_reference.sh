@@ -15,7 +15,8 @@
 #             or all (the default): each named stage runs its unfinished steps; a finished
 #             stage is skipped. `install` (never part of all) copies what `ship` made into
 #             monet_ros/reference/, for monet seed 0 only, once `judge` promoted it (FORCE=1
-#             installs a refused one)
+#             installs a refused one). The study's ViTNet rows name data to stage5: they read
+#             stage5's results, and ship and judge make and gate a car's files, which is MoNet's
 #
 # Every stage that ends writes <that folder>/done/<stage>.json: the wall time, the SHA-256
 # of the checkpoint it trained (or of the data it made) and of the one it started from, so the
@@ -199,7 +200,7 @@ fi
 ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start from stage
     # FROM's checkpoint, once stage AFTER (the DAgger round whose recordings are among BAGS)
     # is done too. A DAgger round's product is its recording, never a checkpoint to start from.
-    local name=$1 prev=${2%%+*} after=${2#*+} data=$3 steps=$4 ca=$5 from last t0
+    local name=$1 prev=${2%%+*} after=${2#*+} data=$3 steps=$4 ca=$5 from last t0 centre
     shift 5
     wants "$name" && ! is_done "$name" || return 0
     need "$prev"
@@ -211,13 +212,17 @@ ft_stage() {  # ft_stage NAME FROM[+AFTER] DATA STEPS CA_WEIGHT BAGS...: start f
         *) echo "build_reference: $name would start from $from, not a checkpoint" >&2; exit 2 ;;
     esac
     dataset "$data" "$@"
+    # ViTNet has no h_d to centre (its trainer refuses init_centre_latent; ViTNet's stage 1
+    # stopped there on 2026-12-24), and trains without LGC whatever the weight.
+    centre=2000
+    [ "$MODEL" = vitnet ] && centre=0
     last="$W/stages/$name/$MODEL-$SEED/checkpoints/last.pt"
     # A checkpoint at every evaluation: a session that ends mid-stage loses at most 250 steps
     # (with 500, seed 1's stage 3 lost its first 250 and began again).
     [ -f "$W/results/$name/$MODEL-$SEED/result.json" ] || $BIN/monet-ros study run \
         --config study/reference/reference.yaml -o "seeds=[$SEED]" -o "models=[$MODEL]" \
         -o data="$data" -o heldout_data="$WORK/ds_heldout" -o train.init_checkpoint="$from" \
-        -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
+        -o train.init_centre_latent="$centre" -o train.loss.lambda_lgc=0.25 \
         -o train.loss.pairing=all -o train.loss.pair_features=centred \
         -o train.max_steps="$steps" -o train.data.task_weights.CA="$ca" \
         -o train.precision="$PRECISION" \
