@@ -7,9 +7,9 @@ import pytest
 
 from monet_ros import cli
 from monet_ros.sim.episode import EpisodeConfig, SimCar
-from monet_ros.sim.evaluate import (controller_factory, ControllerDriver, evaluate,
-                                    EvaluationResults, load_policy, NetworkDriver, run_scenario,
-                                    scenario_seed)
+from monet_ros.sim.evaluate import (controller_factory, ControllerDriver, episode_config_for,
+                                    evaluate, EvaluationResults, load_policy, NetworkDriver,
+                                    run_scenario, scenario_seed, SENSOR_NOISE)
 from monet_ros.sim.expert import expert_factory, ExpertConfig
 from monet_ros.sim.scenarios import (build_scenario, load_scenario_file, load_scenarios,
                                      ObstacleSpec, ScenarioError, ScenarioSpec)
@@ -136,6 +136,33 @@ def test_seeded_episode_is_deterministic(heldout):
     assert trace(7) != trace(8)
 
 
+def test_an_evaluation_seed_changes_the_camera_only_with_sensor_noise(heldout):
+    """The default camera is noiseless and MoNet reads no scan, so evaluation seeds 0 and 1
+    drove every MoNet scenario the same way (2026-12-24). With --sensor-noise each seed sees
+    other frames, the same seed the same ones."""
+    sc = heldout['ca_south_weave']
+
+    def frames(seed, cfg):
+        car = SimCar(sc.world, sc.route, start_pose=sc.start_pose, seed=seed, cfg=cfg)
+        out = []
+        for _ in range(3):
+            out.append(car.observe().camera.copy())
+            car.step(0.0, 0.3)
+        return np.stack(out)
+    noisy = episode_config_for(**{'camera_noise': SENSOR_NOISE['noise_std'],
+                                  'brightness_jitter': SENSOR_NOISE['brightness_jitter']})
+    assert np.array_equal(frames(0, None), frames(1, None))
+    a, b = frames(0, noisy), frames(1, noisy)
+    assert not np.array_equal(a, b)
+    assert np.array_equal(a, frames(0, noisy))
+    # Noise about the sensor's size, not a different scene.
+    clean = frames(0, None).astype(float)
+    assert 1.0 < np.abs(a - clean).mean() < 12.0
+    assert episode_config_for(0.0, 0.0) is None
+    with pytest.raises(ValueError, match='must be >= 0'):
+        episode_config_for(-1.0, 0.0)
+
+
 def test_stamps_rates_and_scan_ticks(heldout):
     sc = heldout['st_south_east_bound']
     car = SimCar(sc.world, sc.route, start_pose=sc.start_pose)
@@ -231,7 +258,18 @@ def test_cli_evaluate_writes_results(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert data['per_task']['ST'] == {'success': 1, 'total': 1, 'rate': 1.0}
     assert data['seed'] == 3 and data['policy'] == 'expert'
+    assert data['sensor'] == {'noise_std': 0.0, 'brightness_jitter': 0.0}
     assert 'tiny' in capsys.readouterr().out
+    # --sensor-noise is recorded with the results; an option names its own value over it.
+    code = cli.main(['evaluate', '--world', 'heldout', '--scenarios', str(scenarios),
+                     '--sensor-noise', '--brightness-jitter', '0.1', '--out', str(out),
+                     '--quiet'])
+    assert code == 0
+    data = json.loads(out.read_text())
+    assert data['sensor'] == {'noise_std': SENSOR_NOISE['noise_std'], 'brightness_jitter': 0.1}
+    assert 'camera noise 2, brightness jitter 0.1' in capsys.readouterr().out
+    assert cli.main(['evaluate', '--world', 'heldout', '--camera-noise', '-1']) == 2
+    assert 'must be >= 0' in capsys.readouterr().err
     assert cli.main(['evaluate', '--world', 'nowhere']) == 2
     assert cli.main(['evaluate', '--policy', str(tmp_path / 'missing.pt')]) == 2
     assert 'missing.pt' in capsys.readouterr().err

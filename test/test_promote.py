@@ -128,6 +128,17 @@ def test_shipped_model_against_itself_is_promoted(tmp_path, capsys):
     assert again['baseline_cache']['hits'] == 1 and again['per_task'] == report['per_task']
     for key in ('per_task', 'outcomes', 'scenarios'):
         assert again['runs'][0]['baseline'][key] == report['runs'][0]['baseline'][key]
+    # With camera noise the baseline is driven again (another key), and the report says so.
+    assert report['sensor'] == {'noise_std': 0.0, 'brightness_jitter': 0.0}
+    capsys.readouterr()
+    assert cli.main([*args, '--sensor-noise', '--out', str(tmp_path / 'noisy')]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [ln.split()[2] for ln in lines if ln.startswith('  heldout')] == [
+        'baseline', 'candidate'], lines
+    assert any('camera noise 2, brightness jitter 0.05' in ln for ln in lines), lines
+    noisy = json.loads((tmp_path / 'noisy' / promote.REPORT_FILE).read_text())
+    assert noisy['sensor'] == {'noise_std': 2.0, 'brightness_jitter': 0.05}
+    assert noisy['baseline_cache']['misses'] == 1
 
 
 def test_a_cached_row_is_read_back_by_its_key_only(tmp_path):
@@ -146,7 +157,7 @@ def test_a_cached_row_is_read_back_by_its_key_only(tmp_path):
 
 
 def test_the_cache_key_changes_with_what_the_drives_depend_on(tmp_path):
-    """Baseline, world, seed, tasks, limit, threads and code each change the key."""
+    """Baseline, world, seed, tasks, limit, threads, code and camera noise each change the key."""
     base = dict(tasks=None, limit=0, threads=1, code='c' * 64)
     key = promote.baseline_cache_key('a' * 64, 'heldout', 0, **base)[0]
     assert key == promote.baseline_cache_key('a' * 64, 'heldout', 0, **base)[0]
@@ -156,8 +167,13 @@ def test_the_cache_key_changes_with_what_the_drives_depend_on(tmp_path):
               promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'tasks': ['CA']}),
               promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'limit': 2}),
               promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'threads': 2}),
-              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'code': 'd' * 64})]
-    assert len({k for k, _ in others} | {key}) == 8
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **{**base, 'code': 'd' * 64}),
+              promote.baseline_cache_key('a' * 64, 'heldout', 0, **base,
+                                         sensor={'noise_std': 2.0, 'brightness_jitter': 0.05})]
+    assert len({k for k, _ in others} | {key}) == 9
+    # The noiseless camera named or not is one key.
+    assert key == promote.baseline_cache_key('a' * 64, 'heldout', 0, **base, sensor={
+        'noise_std': 0.0, 'brightness_jitter': 0.0})[0]
     # The code digest follows a file's bytes and its name.
     (tmp_path / 'a.py').write_text('x = 1\n')
     one = promote.code_digest(tmp_path)

@@ -34,6 +34,8 @@ class EvaluationResults:
     scenarios: List[ScenarioResult]
     wall_time_s: float = 0.0
     sim_steps: int = 0
+    # The camera noise it ran with (sensor_fields): zeros for the noiseless default.
+    sensor: dict = dataclasses.field(default_factory=lambda: sensor_fields(None))
 
     def per_task(self):
         """{task: {'success': k, 'total': n, 'rate': k / n or None}} in TASKS order + 'all'."""
@@ -54,11 +56,16 @@ class EvaluationResults:
         return {'world': self.world, 'seed': self.seed, 'policy': self.policy,
                 'per_task': self.per_task(), 'outcomes': self.outcome_counts(),
                 'wall_time_s': self.wall_time_s, 'sim_steps': self.sim_steps,
+                'sensor': dict(self.sensor),
                 'scenarios': [asdict(r) for r in self.scenarios]}
 
     def table(self):
         """Human-readable per-task table followed by the per-scenario rows."""
-        lines = [f'world {self.world}, policy {self.policy}, seed {self.seed}',
+        noise = ''
+        if any(self.sensor.values()):
+            noise = (f', camera noise {self.sensor["noise_std"]:g}, brightness jitter '
+                     f'{self.sensor["brightness_jitter"]:g}')
+        lines = [f'world {self.world}, policy {self.policy}, seed {self.seed}{noise}',
                  f'{"task":<6}{"success":>9}{"total":>7}{"rate":>7}']
         for task, row in self.per_task().items():
             rate = '-' if row['rate'] is None else f'{row["rate"]:.2f}'
@@ -70,6 +77,56 @@ class EvaluationResults:
             lines.append(f'{r.name:<28}{r.task:<5}{r.outcome:<15}{r.time_s:>8.1f}'
                          f'{r.distance_m:>8.1f}{r.goal_m:>8.1f}{r.max_deviation_m:>8.2f}')
         return '\n'.join(lines)
+
+
+# Camera noise for an evaluation whose seed matters (docs/model.md, "Evaluation seeds"):
+# the simulated camera is noiseless by default, and MoNet reads no LiDAR, so without these two
+# every evaluation seed drives MoNet the same way. They are chosen from the sensor, not from
+# results: about 2 grey levels of read noise in the D435i's 8-bit IR stream and 5% frame-to-frame
+# gain from its auto exposure.
+SENSOR_NOISE = {'noise_std': 2.0, 'brightness_jitter': 0.05}
+
+
+def episode_config_for(camera_noise=0.0, brightness_jitter=0.0):
+    """Return the EpisodeConfig of an evaluation with this camera noise (None: the default)."""
+    if camera_noise < 0 or brightness_jitter < 0:
+        raise ValueError(f'camera noise {camera_noise} and brightness jitter '
+                         f'{brightness_jitter} must be >= 0')
+    if not camera_noise and not brightness_jitter:
+        return None
+    from monet_ros.sim.camera import CameraConfig
+    from monet_ros.sim.episode import EpisodeConfig
+    return EpisodeConfig(camera=CameraConfig(noise_std=float(camera_noise),
+                                             brightness_jitter=float(brightness_jitter)))
+
+
+def sensor_fields(cfg):
+    """The camera noise an evaluation ran with, as {'noise_std', 'brightness_jitter'}."""
+    camera = getattr(cfg, 'camera', None)
+    return {'noise_std': float(getattr(camera, 'noise_std', 0.0)),
+            'brightness_jitter': float(getattr(camera, 'brightness_jitter', 0.0))}
+
+
+def add_sensor_arguments(parser):
+    """Register --sensor-noise, --camera-noise and --brightness-jitter on ``parser``."""
+    parser.add_argument('--sensor-noise', action='store_true',
+                        help=f"camera noise as the car's camera has it: grey-level noise "
+                             f'{SENSOR_NOISE["noise_std"]:g} and brightness jitter '
+                             f'{SENSOR_NOISE["brightness_jitter"]:g}, so each seed sees other '
+                             f'frames (default: a noiseless camera, every seed the same drive)')
+    parser.add_argument('--camera-noise', type=float, default=None, metavar='STD',
+                        help='Gaussian camera noise in grey levels (overrides --sensor-noise)')
+    parser.add_argument('--brightness-jitter', type=float, default=None, metavar='SIGMA',
+                        help='per-frame log-gain jitter (overrides --sensor-noise)')
+
+
+def sensor_config_from(args):
+    """Return the EpisodeConfig the sensor arguments ask for (None: the default); ValueError."""
+    base = SENSOR_NOISE if getattr(args, 'sensor_noise', False) else {}
+    noise = args.camera_noise if args.camera_noise is not None else base.get('noise_std', 0.0)
+    jitter = (args.brightness_jitter if args.brightness_jitter is not None
+              else base.get('brightness_jitter', 0.0))
+    return episode_config_for(noise, jitter)
 
 
 def scenario_seed(seed, index):
@@ -126,7 +183,7 @@ def evaluate(policy_factory, world, scenarios, seed=0, *, cfg=None, policy_name=
             progress(result)
     return EvaluationResults(world=world_name, seed=int(seed), policy=policy_name,
                              scenarios=rows, wall_time_s=time.perf_counter() - t0,
-                             sim_steps=total_steps)
+                             sim_steps=total_steps, sensor=sensor_fields(cfg))
 
 
 # ----- learnt policies -------------------------------------------------------------------------
@@ -353,6 +410,7 @@ def add_arguments(parser):
     parser.add_argument('--tasks', default=None, metavar='ST,SI,...',
                         help='only scenarios of these tasks (comma-separated)')
     parser.add_argument('--seed', type=int, default=0, help='run seed (default: %(default)s)')
+    add_sensor_arguments(parser)
     parser.add_argument('--out', default=None, metavar='results.json',
                         help='write the results as JSON here')
     parser.add_argument('--quiet', action='store_true', help='no per-scenario progress lines')
@@ -369,6 +427,7 @@ def run(args):
             tasks = [t.strip().upper() for t in args.tasks.split(',') if t.strip()]
         scenarios = load_scenarios(args.scenarios or world.name, world, args.seed, tasks=tasks)
         factory, name = policy_factory_for(args.policy)
+        cfg = sensor_config_from(args)
     except (ScenarioError, WorldError, ValueError, OSError) as exc:
         print(f'monet-ros evaluate: {exc}', file=sys.stderr)
         return 2
@@ -379,7 +438,8 @@ def run(args):
     def report(r):
         if not args.quiet:
             print(f'  {r.name:<28}{r.task:<5}{r.outcome:<15}{r.time_s:6.1f} s', flush=True)
-    results = evaluate(factory, world, scenarios, args.seed, policy_name=name, progress=report)
+    results = evaluate(factory, world, scenarios, args.seed, cfg=cfg, policy_name=name,
+                       progress=report)
     print(results.table())
     print(f'{results.sim_steps} control steps in {results.wall_time_s:.1f} s '
           f'({results.sim_steps / max(results.wall_time_s, 1e-9):.0f} steps/s)')

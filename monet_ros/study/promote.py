@@ -160,12 +160,15 @@ def code_digest(root=None):
     return digest.hexdigest()
 
 
-def baseline_cache_key(baseline_sha256, world, seed, *, tasks, limit, threads, code):
+def baseline_cache_key(baseline_sha256, world, seed, *, tasks, limit, threads, code,
+                       sensor=None):
     """Return (digest, fields): what one (world, seed) of the baseline's drives depends on."""
     from monet_ros import machine
+    from monet_ros.sim.evaluate import sensor_fields
     fields = {
         'format': CACHE_FORMAT, 'baseline_sha256': baseline_sha256, 'world': world,
         'seed': int(seed), 'tasks': list(tasks) if tasks else None, 'limit': int(limit),
+        'sensor': sensor or sensor_fields(None),
         'threads': int(threads), 'cpu_count': os.cpu_count() if not threads else None,
         'cpu': machine.cpu_model(),
         'cpu_flags': hashlib.sha256(' '.join(sorted(machine.cpu_flags())).encode()).hexdigest(),
@@ -196,8 +199,11 @@ def _write_cached(cache, key, fields, row):
 
 
 def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=None, limit=0,
-             threads=0, candidate_sha256=None, progress=None, cache=None):
+             threads=0, candidate_sha256=None, progress=None, cache=None, cfg=None):
     """Evaluate both models on the same scenarios and seeds; return the report dict.
+
+    ``cfg`` is the episodes' EpisodeConfig (``sim.evaluate.episode_config_for``: camera noise,
+    so that each seed sees other frames), None for the default noiseless camera.
 
     ``tasks`` keeps only scenarios of those tasks, ``limit`` the first so many of each world
     (both for quick checks). ``progress(world, seed, role, result)`` follows each scenario.
@@ -205,7 +211,7 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
     docstring): a (world, seed) found there is not driven again. Raises PromoteError on bad
     input, before anything is driven.
     """
-    from monet_ros.sim.evaluate import evaluate, NetworkDriver
+    from monet_ros.sim.evaluate import evaluate, NetworkDriver, sensor_fields
     from monet_ros.sim.scenarios import ScenarioError
     from monet_ros.sim.world import EVALUATION_WORLDS, WorldError
     bad = [w for w in worlds if w not in EVALUATION_WORLDS]
@@ -230,7 +236,7 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
             if cache is not None:
                 key, fields = baseline_cache_key(models['baseline'][1], world_name, seed,
                                                  tasks=tasks, limit=limit, threads=threads,
-                                                 code=code)
+                                                 code=code, sensor=sensor_fields(cfg))
                 cached = _read_cached(pathlib.Path(cache), key)
                 if cached is not None:
                     row['baseline'] = dict(cached, cached=key)
@@ -249,7 +255,7 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
                 report = None if progress is None else (
                     lambda r, role=role: progress(world_name, seed, role, r))
                 results = evaluate(lambda car, s, d=driver: d, world, scenarios, seed,
-                                   policy_name=str(policy.path), progress=report)
+                                   cfg=cfg, policy_name=str(policy.path), progress=report)
                 row[role] = {'per_task': results.per_task(),
                              'outcomes': results.outcome_counts(),
                              'scenarios': [{'name': r.name, 'task': r.task,
@@ -270,6 +276,7 @@ def run_gate(candidate, baseline, *, worlds=DEFAULT_WORLDS, seeds=(0,), tasks=No
         'baseline': {'path': str(pathlib.Path(baseline).resolve()),
                      'sha256': models['baseline'][1]},
         'worlds': list(worlds), 'seeds': [int(s) for s in seeds],
+        'sensor': sensor_fields(cfg),
         'tasks': list(tasks) if tasks else None, 'limit': int(limit),
         'runs': runs, 'baseline_cache': cache_use, 'wall_s': round(time.monotonic() - t0, 1),
         'versions': _versions(), 'created_unix': time.time(), 'installed': None,
@@ -322,6 +329,14 @@ def install(candidate, sha256, folder, name=None):
     return target
 
 
+def _sensor_words(sensor):
+    """', camera noise 2, brightness jitter 0.05' for a noisy camera, '' for the default."""
+    if not sensor or not any(sensor.values()):
+        return ''
+    return (f', camera noise {sensor["noise_std"]:g}, brightness jitter '
+            f'{sensor["brightness_jitter"]:g}')
+
+
 # ---- command line -----------------------------------------------------------------------------
 def add_arguments(parser):
     """Register the promote subcommand's arguments."""
@@ -335,6 +350,8 @@ def add_arguments(parser):
                              'tuning world)')
     parser.add_argument('--seeds', nargs='+', type=int, default=[0], metavar='SEED',
                         help='evaluation seeds, each run for both models (default: 0)')
+    from monet_ros.sim.evaluate import add_sensor_arguments
+    add_sensor_arguments(parser)
     parser.add_argument('--tasks', default=None, metavar='ST,SI,...',
                         help='only scenarios of these tasks (a quick check, not a gate)')
     parser.add_argument('--limit', type=int, default=0, metavar='N',
@@ -361,6 +378,7 @@ def add_arguments(parser):
 def run(args):
     """Run the gate: 0 promoted, 1 refused, 2 bad input."""
     from monet_ros import reference
+    from monet_ros.sim.evaluate import sensor_config_from
 
     def fail(message):
         print(f'monet-ros promote: error: {message}', file=sys.stderr)
@@ -369,6 +387,10 @@ def run(args):
     if args.tasks:
         tasks = [t.strip().upper() for t in args.tasks.split(',') if t.strip()]
     baseline = args.baseline or str(reference.CHECKPOINT)
+    try:
+        cfg = sensor_config_from(args)
+    except ValueError as exc:
+        return fail(exc)
 
     def progress(world, seed, role, r):
         if not args.quiet:
@@ -381,7 +403,7 @@ def run(args):
     try:
         report = run_gate(args.candidate, baseline, worlds=args.worlds, seeds=args.seeds,
                           tasks=tasks, limit=args.limit, threads=args.threads,
-                          candidate_sha256=args.sha256, progress=progress,
+                          candidate_sha256=args.sha256, progress=progress, cfg=cfg,
                           cache=None if args.no_baseline_cache
                           else pathlib.Path(args.baseline_cache or default_cache_dir()))
     except PromoteError as exc:
@@ -390,7 +412,8 @@ def run(args):
                'promoted': report['verdict'] == 'promoted'}
     print(f'candidate {report["candidate"]["path"]} ({report["candidate"]["sha256"][:12]}) '
           f'against {report["baseline"]["path"]} ({report["baseline"]["sha256"][:12]}), '
-          f'worlds {" ".join(report["worlds"])}, seeds {" ".join(map(str, report["seeds"]))}')
+          f'worlds {" ".join(report["worlds"])}, seeds {" ".join(map(str, report["seeds"]))}'
+          + _sensor_words(report.get('sensor')))
     print(table(verdict))
     use = report.get('baseline_cache') or {}
     if use.get('hits'):
