@@ -101,7 +101,7 @@ def episode_config_for(camera_noise=0.0, brightness_jitter=0.0):
 
 
 def sensor_fields(cfg):
-    """The camera noise an evaluation ran with, as {'noise_std', 'brightness_jitter'}."""
+    """Return the camera noise of an EpisodeConfig (None: the default) as a dict."""
     camera = getattr(cfg, 'camera', None)
     return {'noise_std': float(getattr(camera, 'noise_std', 0.0)),
             'brightness_jitter': float(getattr(camera, 'brightness_jitter', 0.0))}
