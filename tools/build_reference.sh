@@ -27,7 +27,8 @@
 # as stages finish. `ship` writes the candidate
 # files into <that folder>/reference/ (the checkpoint records the SHA-256 of the training
 # checkpoint it was stripped from); `judge` gates them once on the held-out worlds against the
-# shipped model (`monet-ros promote`, heldout and heldout2, evaluation seeds 0 and 1); only
+# shipped model (`monet-ros promote`, heldout and heldout2, evaluation seeds 0 and 1, the
+# car's camera noise); only
 # `install`, named by hand, changes the repository's monet_ros/reference/.
 #
 # Wall time here (AMD EPYC, 2 cores): data 40 min, base 1 h, stage1 45 min, stage2 30 min, each
@@ -312,8 +313,11 @@ if wants ship && ! is_done ship; then
 fi
 
 # judge: the candidate against the shipped model, once, on the two held-out worlds no stage
-# trained or was tuned on, over two evaluation seeds (monet_ros/study/promote.py; exit 1, a
-# refusal, is a verdict, recorded like a pass). The report is $W/judge/promote.json.
+# trained or was tuned on, over two evaluation seeds with the car's camera noise
+# (--sensor-noise: without it both seeds drive MoNet the same way; docs/model.md, "Evaluation
+# seeds") (monet_ros/study/promote.py; exit 1, a refusal, is a verdict, recorded like a pass).
+# The report is $W/judge/promote.json. The first judging of MoNet seeds 0 and 1 (2026-12-24)
+# ran without the noise, so one evaluation twice; it is kept as judge-noiseless/.
 if wants judge && ! is_done judge; then
     need ship
     t0=$(date +%s)
@@ -321,7 +325,8 @@ if wants judge && ! is_done judge; then
     # The fp32 ONNX exports (matching torch to 1e-6; the car runs an export): heldout's LT
     # scenarios took 18.7 s to drive against the checkpoint's 42.2 s in eager torch here.
     $BIN/monet-ros promote "$W/reference/monet_ref.onnx" --baseline "$REF/monet_ref.onnx" \
-        --worlds heldout heldout2 --seeds 0 1 --threads "$THREADS" --out "$W/judge" \
+        --worlds heldout heldout2 --seeds 0 1 --sensor-noise --threads "$THREADS" \
+        --out "$W/judge" \
         --quiet || rc=$?
     [ "$rc" -le 1 ] || { echo "build_reference: judge failed (exit $rc)" >&2; exit "$rc"; }
     mark_done judge "$t0" "$W/judge/promote.json" "$W/reference/monet_ref.onnx"
