@@ -40,7 +40,7 @@ schedule:
   warmup_steps: 50
   final_factor: 0.1
 data:
-  source: /work/main/data/study/ds_dagger2
+  source: /work/data/reference_build/seed0/ds_stage5
   synthetic_train_size: 4096
   synthetic_val_size: 1024
   num_workers: 0
@@ -54,18 +54,20 @@ data:
   balance_tasks: true
   task_weights:
     CA: 3
+  intervention_weight: 1.0
 seed: 0
 batch_size: 32
-max_steps: 1500
+max_steps: 600
 stop_step: 0
 eval_every: 250
-checkpoint_every: 250
-keep_checkpoints: 6
+checkpoint_every: 500
+keep_checkpoints: 2
 val_batch_size: 64
 max_val_batches: 16
 log_every: 20
 quiet: true
 threads: 1
 precision: bf16
-init_checkpoint: /work/main/data/study/reference_runs/dagger-stage3/monet-0/checkpoints/last.pt
+memory_format: channels_last
+init_checkpoint: /work/data/reference_build/seed0/stages/stage4/monet-0/checkpoints/last.pt
 init_centre_latent: 2000
