@@ -200,7 +200,8 @@ def test_the_recipe_runs_section_reads_the_kept_stages(tmp_path):
     per_task = {t: {'success': 7 if t != 'CA' else 5, 'total': 7}
                 for t in ('ST', 'SI', 'LT', 'RT', 'CA')}
     per_task['all'] = {'success': 33, 'total': 35}
-    judge = {'verdict': 'refused', 'runs': [
+    judge = {'verdict': 'refused', 'sensor': {'noise_std': 2.0, 'brightness_jitter': 0.05},
+             'runs': [
         {'world': w, 'seed': s, 'candidate': {'per_task': per_task}, 'baseline': {}}
         for w in ('heldout', 'heldout2') for s in (0, 1)]}
     _kept_run(tmp_path, 'rebuild-seed0', fine, judge=judge)
@@ -219,6 +220,11 @@ def test_the_recipe_runs_section_reads_the_kept_stages(tmp_path):
     # heldout2 summed over the two evaluation seeds, and the judge's verdict.
     assert row.endswith('| ST 14/14, SI 14/14, LT 14/14, RT 14/14, CA 10/14; all 66/70 '
                         '| refused |')
+    # A judge without camera noise (or from before the field) drove one evaluation twice.
+    judge.pop('sensor')
+    _kept_run(tmp_path / 'old', 'rebuild-seed0', fine, judge=judge)
+    old = '\n'.join(recipe_lines(load_recipe_runs(tmp_path / 'old')))
+    assert '| refused (noiseless) |' in old
     assert 'Still training: monet-1 (done: base, stage1, stage2, stage3); vitnet-0 (done: data).' \
         in text
     assert recipe_lines([]) == []

@@ -244,10 +244,11 @@ def recipe_lines(runs):
              'The same recipe as the shipped model (`tools/build_reference.sh`: base, five '
              'fine-tunes, three DAgger rounds), trained per model and seed, judged as the study '
              'judges (held-out frames and the `heldout` world) after its last stage, and by '
-             '`monet-ros promote` on `heldout2` too (evaluation seeds 0 and 1, summed: for MoNet '
-             'the two drive the same, since the simulated camera has no noise; '
-             '`study/reference/rebuild-seed0/README.md`). Kept in `study/reference/rebuild-*`; '
-             'the steps count the base and every fine-tune.', '',
+             '`monet-ros promote` on `heldout2` too (evaluation seeds 0 and 1, summed, with the '
+             "car's camera noise, `--sensor-noise`: without it the two seeds drive MoNet the same "
+             'way, and a judge that ran so is marked noiseless; docs/model.md, "Evaluation '
+             'seeds"). Kept in `study/reference/rebuild-*`; the steps count the base and every '
+             'fine-tune.', '',
              "| run | steps x batch | share of the paper's | feature | held-out score | "
              'validation score | LT/RT row gap | decoder held-out | heldout | heldout2 | '
              'judge |', '| --- |' + ' --- |' * 10]
@@ -269,6 +270,8 @@ def recipe_lines(runs):
             second = ', '.join(f'{t} {k}/{n}' for t, (k, n) in h2.items() if t != 'all') + \
                 f'; all {h2["all"][0]}/{h2["all"][1]}' if h2 else '-'
             verdict = judge.get('verdict', '-')
+            if not any((judge.get('sensor') or {}).values()):
+                verdict += ' (noiseless)'
         else:
             second, verdict = '-', 'not judged'
         gap = lt_rt_gap(sim)
