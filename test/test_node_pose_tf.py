@@ -74,6 +74,14 @@ def _tf_by_stamp(probe):
     return out
 
 
+def _complete_stamps(probe):
+    """Stamps of the poses whose Odometry and whole /tf chain the probe has received."""
+    odoms = {conv.stamp_to_ns(m.header.stamp) for m in probe.messages(ODOM)}
+    chains = {k for k, v in _tf_by_stamp(probe).items()
+              if {('map', 'odom'), ('odom', 'base_link')} <= set(v)}
+    return {conv.stamp_to_ns(m.header.stamp) for m in probe.messages(POSE)} & odoms & chains
+
+
 def _planar(m):
     return m[0, 3], m[1, 3], math.atan2(m[1, 0], m[0, 0])
 
@@ -112,11 +120,12 @@ def test_odometry_and_tf_chain_compose_to_the_pose(env1_map):
         with NodeProcess('pose', params=params) as node:
             assert probe.wait_for(lambda: pub.get_subscription_count() > 0, 20.0), node.output
             _drive(probe, pub, lidar, poses)
-            probe.wait_for(lambda: len(probe.messages(POSE)) >= 10
-                           and len(probe.messages('/tf')) >= len(probe.messages(POSE))
-                           and len(probe.messages(ODOM)) >= len(probe.messages(POSE)), 20.0)
+            assert probe.wait_for(lambda: len(_complete_stamps(probe)) >= 10, 30.0), node.output
             assert node.alive(), node.output
-    pose_msgs = probe.messages(POSE)
+    # Up to the last pose whose Odometry and /tf arrived, every pose has both. A pose after it
+    # may have been published as the node was stopped, before its Odometry (CI, 2026-12-24).
+    done = max(_complete_stamps(probe))
+    pose_msgs = [m for m in probe.messages(POSE) if conv.stamp_to_ns(m.header.stamp) <= done]
     assert len(pose_msgs) >= 10, node.output
     odoms = {conv.stamp_to_ns(m.header.stamp): m for m in probe.messages(ODOM)}
     tfs = _tf_by_stamp(probe)
