@@ -61,11 +61,8 @@ class EvaluationResults:
 
     def table(self):
         """Human-readable per-task table followed by the per-scenario rows."""
-        noise = ''
-        if any(self.sensor.values()):
-            noise = (f', camera noise {self.sensor["noise_std"]:g}, brightness jitter '
-                     f'{self.sensor["brightness_jitter"]:g}')
-        lines = [f'world {self.world}, policy {self.policy}, seed {self.seed}{noise}',
+        lines = [f'world {self.world}, policy {self.policy}, seed {self.seed}'
+                 f'{sensor_words(self.sensor)}',
                  f'{"task":<6}{"success":>9}{"total":>7}{"rate":>7}']
         for task, row in self.per_task().items():
             rate = '-' if row['rate'] is None else f'{row["rate"]:.2f}'
@@ -105,6 +102,14 @@ def sensor_fields(cfg):
     camera = getattr(cfg, 'camera', None)
     return {'noise_std': float(getattr(camera, 'noise_std', 0.0)),
             'brightness_jitter': float(getattr(camera, 'brightness_jitter', 0.0))}
+
+
+def sensor_words(sensor):
+    """Return ', camera noise 2, brightness jitter 0.05' for a noisy camera, '' for none."""
+    if not sensor or not any(sensor.values()):
+        return ''
+    return (f', camera noise {sensor["noise_std"]:g}, brightness jitter '
+            f'{sensor["brightness_jitter"]:g}')
 
 
 def add_sensor_arguments(parser):

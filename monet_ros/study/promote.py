@@ -329,14 +329,6 @@ def install(candidate, sha256, folder, name=None):
     return target
 
 
-def _sensor_words(sensor):
-    """', camera noise 2, brightness jitter 0.05' for a noisy camera, '' for the default."""
-    if not sensor or not any(sensor.values()):
-        return ''
-    return (f', camera noise {sensor["noise_std"]:g}, brightness jitter '
-            f'{sensor["brightness_jitter"]:g}')
-
-
 # ---- command line -----------------------------------------------------------------------------
 def add_arguments(parser):
     """Register the promote subcommand's arguments."""
@@ -378,7 +370,7 @@ def add_arguments(parser):
 def run(args):
     """Run the gate: 0 promoted, 1 refused, 2 bad input."""
     from monet_ros import reference
-    from monet_ros.sim.evaluate import sensor_config_from
+    from monet_ros.sim.evaluate import sensor_config_from, sensor_words
 
     def fail(message):
         print(f'monet-ros promote: error: {message}', file=sys.stderr)
@@ -413,7 +405,7 @@ def run(args):
     print(f'candidate {report["candidate"]["path"]} ({report["candidate"]["sha256"][:12]}) '
           f'against {report["baseline"]["path"]} ({report["baseline"]["sha256"][:12]}), '
           f'worlds {" ".join(report["worlds"])}, seeds {" ".join(map(str, report["seeds"]))}'
-          + _sensor_words(report.get('sensor')))
+          + sensor_words(report.get('sensor')))
     print(table(verdict))
     use = report.get('baseline_cache') or {}
     if use.get('hits'):
