@@ -44,3 +44,7 @@ monet:
     #   (sensors/camera_input.py to_model_crop), instead of to the 640x480 training view and then
     #   the crop; the same view to within resampling (docs/performance.md)
     direct_crop: true
+    # SCHED_FIFO priority of every thread of this node (0: off, the normal scheduler). Needs
+    #   CAP_SYS_NICE or an rtprio limit; refused, the node runs on with a WARN (up robot sets 10)
+    #   [0, 49]
+    realtime_priority: 0

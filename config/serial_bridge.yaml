@@ -11,6 +11,10 @@ serial_bridge:
     # Append each command's arrival and each frame that carried it to this file (monet-ros bench;
     #   empty: off)
     trace_file: ''
+    # SCHED_FIFO priority of every thread of this node (0: off, the normal scheduler). Needs
+    #   CAP_SYS_NICE or an rtprio limit; refused, the node runs on with a WARN (up robot sets 10)
+    #   [0, 49]
+    realtime_priority: 0
     # --- BridgeConfig
     # Never open a port: decisions are computed and counted, zero bytes written (replay)
     dry_run: false

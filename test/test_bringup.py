@@ -699,6 +699,30 @@ def test_up_robot_has_no_simulator_default(capsys, tmp_path):
     assert code == 0 and 'map_file:=/maps/track.yaml' in lines['pose'], err
 
 
+def test_up_robot_puts_the_control_path_on_fifo_and_sim_leaves_it(capsys, tmp_path):
+    """robot: monet and serial_bridge ask for SCHED_FIFO ROBOT_PRIORITY; sim asks for nothing.
+
+    A user setting (--param or an overlay) wins: it is a platform setting, not a safety one.
+    """
+    from monet_ros import realtime
+    rt = f'realtime_priority:={realtime.ROBOT_PRIORITY}'
+    code, lines, err = _up(capsys, 'robot', *ROBOT_MAPS)
+    assert code == 0, err
+    assert rt in lines['monet'].split() and rt in lines['serial_bridge'].split(), lines
+    assert not any('realtime_priority' in lines[n] for n in ('camera', 'pose', 'topology_map'))
+    code, lines, err = _up(capsys, 'sim')
+    assert code == 0 and not any('realtime_priority' in ln for ln in lines.values()), lines
+    code, lines, err = _up(capsys, 'robot', *ROBOT_MAPS, '--param',
+                           'serial_bridge.realtime_priority=0')
+    assert code == 0 and 'realtime_priority:=0' in lines['serial_bridge'].split(), err
+    assert rt in lines['monet'].split()
+    overlay = tmp_path / 'car.yaml'
+    overlay.write_text('monet:\n  ros__parameters:\n    realtime_priority: 20\n')
+    code, lines, err = _up(capsys, 'robot', *ROBOT_MAPS, '--overlay', overlay)
+    assert code == 0 and rt not in lines['monet'].split(), err     # the overlay's 20 holds
+    assert str(overlay) in lines['monet'] and rt in lines['serial_bridge'].split()
+
+
 @pytest.mark.slow
 def test_up_sim_wires_the_bridge_to_the_virtual_arduino_and_robot_to_its_port(capsys):
     """sim: the sim hosts the board, the bridge takes its pty from /sim/serial_port, ptys only.

@@ -27,7 +27,8 @@ ROOT = 'monet_ros'
 PKG = pathlib.Path(__file__).resolve().parents[1] / ROOT
 # Bottom to top. Foundation modules (plain helpers with no project imports) sit below all.
 LAYERS = (
-    ('cachefile', 'configio', 'hashing', 'handoff', 'machine', 'stackdump', 'topics'),
+    ('cachefile', 'configio', 'hashing', 'handoff', 'machine', 'realtime', 'stackdump',
+     'topics'),
     ('vehicle', 'bags', 'navigation', 'sensors'),
     ('model', 'control'),
     ('sim',),

@@ -1,5 +1,7 @@
 """monet node contract: the real node over loopback DDS, fed frames and maps by a probe."""
 import math
+import os
+import resource
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -13,6 +15,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
 import torch
 
+from monet_ros import realtime
 from monet_ros.hashing import file_sha256
 from monet_ros.interpret.saliency import saliency_mono8
 from monet_ros.model.checkpoint import make_checkpoint, save_checkpoint
@@ -241,6 +244,30 @@ def test_onnx_backend_gives_the_same_command(models, tmp_path, io_binding):
     assert set(commanded) <= set(events['command']) <= set(events['receive'])
     assert all(events['command'][s] >= events['receive'][s] for s in commanded)
     assert set(events['stale']) == {stale} and stale in events['receive']
+
+
+def test_realtime_priority_puts_the_inference_worker_and_the_rest_on_fifo(models):
+    """realtime_priority 5: after a frame is decided every thread of the node (the worker that
+    ran it among them) is on SCHED_FIFO 5, and /diagnostics' ``realtime`` says so; where the
+    system refuses it the node decides on at the normal priority, with one WARN."""
+    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] in (
+        resource.RLIM_INFINITY, *range(5, 100))
+    with Probe('monet_probe_rt') as probe, NodeProcess('monet', params={
+            'model_path': str(models['onnx']), 'num_threads': 1,
+            'realtime_priority': 5}) as node:
+        rig = Rig(probe)
+        stamp, cmd = rig.drive(_frame(4), _map(4))
+        assert conv.msg_to_command(cmd)[2] == stamp
+        assert probe.wait_for(lambda: diagnostic_value(probe, 'monet', 'realtime') is not None,
+                              30.0), node.output
+        text = diagnostic_value(probe, 'monet', 'realtime')
+        kinds = realtime.summary(node.proc.pid)
+        if permitted:
+            assert text.startswith('SCHED_FIFO 5 on '), text
+            assert list(kinds) == ['SCHED_FIFO 5'] and kinds['SCHED_FIFO 5'] > 2, kinds
+        else:
+            assert text.startswith('SCHED_FIFO 5 refused') and 'normal scheduler' in node.output
+            assert list(kinds) == ['SCHED_OTHER'], kinds
 
 
 @pytest.mark.parametrize('kind', ['pt', 'onnx', 'bound_onnx'])

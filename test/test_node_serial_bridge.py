@@ -1,5 +1,7 @@
 """serial_bridge node contract: the real node over loopback DDS, a virtual Arduino on a pty."""
 import math
+import os
+import resource
 import threading
 import time
 
@@ -9,6 +11,7 @@ import pytest
 from ros_harness import NodeProcess, Probe
 from std_msgs.msg import Bool, String
 
+from monet_ros import realtime
 from monet_ros.nodes import conversions as conv
 from monet_ros.nodes import qos
 from monet_ros.nodes import runner
@@ -219,6 +222,33 @@ def test_dry_run_never_opens_the_port(arduino):
                                   and int(rig.diag('action_command') or 0) > 10, 20.0)
             assert rig.diag('bytes_written') == '0' and rig.diag('dry_run') == 'True'
             assert va.host_opens == 0 and va.received() == []
+        finally:
+            rig.close()
+
+
+@pytest.mark.slow
+def test_realtime_priority_puts_every_thread_on_fifo(arduino):
+    """realtime_priority: every thread of the node (the link's reader too) on SCHED_FIFO, and
+    /diagnostics says so; where the system refuses it the node drives on, saying why."""
+    va = arduino
+    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] in (
+        resource.RLIM_INFINITY, *range(7, 100))
+    with Probe('bridge_probe_rt') as probe, NodeProcess('serial_bridge', params={
+            'port': va.port, 'arm_on_start': True, 'realtime_priority': 7}) as node:
+        rig = Rig(probe)
+        try:
+            rig.model.send(0.25, 0.5)
+            assert va.wait_for(lambda v: v.output_us == _us(0.25, 0.5), 20.0), node.output
+            assert probe.wait_for(lambda: rig.diag('realtime') is not None, 10.0), node.output
+            policies = realtime.policies(node.proc.pid)
+            if permitted:
+                assert rig.diag('realtime').startswith('SCHED_FIFO 7 on '), rig.diag('realtime')
+                assert len(policies) > 1 and set(policies.values()) == {(os.SCHED_FIFO, 7)}, \
+                    policies
+            else:
+                assert rig.diag('realtime').startswith('SCHED_FIFO 7 refused'), node.output
+                assert 'running on the normal scheduler' in node.output
+                assert set(policies.values()) == {(os.SCHED_OTHER, 0)}, policies
         finally:
             rig.close()
 

@@ -38,7 +38,7 @@ def test_the_serial_bridge_declares_its_cores_dataclasses():
     """PARAMS is the node's own dataclass and the cores' as they are; no name is repeated."""
     assert serial_bridge.PARAMS == (serial_bridge.SerialBridgeParams,) + CORES
     own = {f.name for f in dataclasses.fields(serial_bridge.SerialBridgeParams)}
-    assert own == {'port_topic', 'frame_id', 'trace_file'}
+    assert own == {'port_topic', 'frame_id', 'trace_file', 'realtime_priority'}
     assert not own & _core_names(CORES)
 
 

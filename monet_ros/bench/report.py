@@ -93,6 +93,15 @@ def _auto_notes(auto):
     return lines
 
 
+def _scheduling_text(runs):
+    """Return 'monet SCHED_FIFO 10 x14, ...' for the nodes not all on SCHED_OTHER (first run)."""
+    first = next((r for r in runs or () if r), None)
+    if not first:
+        return ''
+    return ', '.join(f'{node} ' + ' + '.join(f'{policy} x{n}' for policy, n in kinds.items())
+                     for node, kinds in first.items() if set(kinds) - {'SCHED_OTHER'})
+
+
 def _stack_notes(section):
     """Frame counts at every node, CPU per process and the verdicts, one block per variant."""
     lines = [f'target: {section["target"]["rule"]}: model p50 {section["model_p50_ms"]:.2f} ms '
@@ -118,6 +127,9 @@ def _stack_notes(section):
             f'    CPU (cores): {cpu}',
             f'    target: p99 {"met" if t["latency_met"] else "NOT met"}, no drop '
             f'{"met" if t["no_drop_met"] else "NOT met"}']
+        scheduling = _scheduling_text(v.get('scheduling'))
+        if scheduling:
+            lines.append(f'    scheduling: {scheduling}')
     if section.get('verdicts'):
         lines += ['per run (hops p50/p99 ms; the model p50 timed before and after it):']
         lines += [f'  {line}' for line in section['verdicts']]

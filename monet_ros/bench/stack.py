@@ -20,7 +20,7 @@ import typing
 
 import numpy as np
 
-from monet_ros import bringup
+from monet_ros import bringup, realtime
 from monet_ros.bench.harness import interleaved, ratio, row, summarise
 from monet_ros.bringup.stack import FLIGHT_RECORDER_NODE
 
@@ -149,18 +149,20 @@ class StackVariant:
     dds: str = 'builtin'
     direct_crop: typing.Optional[bool] = False       # the camera rule straight to the crop
     flight_recorder: bool = False                    # the flight recorder runs beside the stack
+    # SCHED_FIFO of monet and serial_bridge (nodes/priority.py), as `up robot` sets it
+    realtime_priority: typing.Optional[int] = None
 
     def params(self):
         """Return {node: {parameter: value}} this variant sets."""
-        out = {}
-        if self.send_on_command is not None:
-            out['serial_bridge'] = {'send_on_command': self.send_on_command}
+        bridge = {key: value for key, value in (('send_on_command', self.send_on_command),
+                                                ('realtime_priority', self.realtime_priority))
+                  if value is not None}
         monet = {key: value for key, value in (('io_binding', self.io_binding),
-                                               ('direct_crop', self.direct_crop))
+                                               ('direct_crop', self.direct_crop),
+                                               ('realtime_priority', self.realtime_priority))
                  if value is not None}
-        if monet:
-            out['monet'] = monet
-        return out
+        return {node: values for node, values in (('serial_bridge', bridge), ('monet', monet))
+                if values}
 
     def env(self, config):
         """Return {variable: value, or None to unset it} this variant sets for every node."""
@@ -193,6 +195,11 @@ STACK_VARIANTS = (
     StackVariant('shipped_shm', 'as shipped, Fast DDS shared memory with 4 MiB segments (an '
                                 'rgb8 1280x720 frame is 2.7 MB)', executor=None,
                  send_on_command=None, io_binding=None, direct_crop=None, dds='shm'),
+    # The control path on SCHED_FIFO as `up robot` runs it (MODE_PARAMS; docs/performance.md).
+    StackVariant('realtime', f'as shipped, monet and serial_bridge on SCHED_FIFO '
+                             f'{realtime.ROBOT_PRIORITY} (as up robot runs them)',
+                 executor=None, send_on_command=None, io_binding=None, direct_crop=None,
+                 dds='auto', realtime_priority=realtime.ROBOT_PRIORITY),
     # Issue 25: what keeping the stack's topics in memory costs the control path (beside
     # 'shipped'; docs/flight_recorder.md).
     StackVariant('flight_recorder', 'as shipped, with the flight recorder keeping every stack '
@@ -631,8 +638,8 @@ def run_stack(variant, settings, folder, *, log=None, form=None, probes=None):
     beside the nodes; with the recorder on, its ~/snapshot is called ``SNAPSHOT_AT`` of the way
     into the window, so a snapshot is written while the window is measured.
     Returns {'traces', 't0_ns', 't1_ns', 'cpu_s', 'wall_s', 'busy', 'loadavg', 'domain_id',
-    'nodes'} (and 'flight_recorder': ``recorder_figures``, with the recorder on), the input of
-    ``variant_figures``.
+    'nodes', 'probes', 'scheduling'} (and 'flight_recorder': ``recorder_figures``, with the
+    recorder on), the input of ``variant_figures``.
     """
     log = log or (lambda text: None)
     form = form_by_key(DEFAULT_FORM) if form is None else form
@@ -679,6 +686,8 @@ def run_stack(variant, settings, folder, *, log=None, form=None, probes=None):
                                        + probe.tail())
             time.sleep(settings.stack_settle_s)
             pids = {name: proc.pid for name, proc in stack.procs.items()}
+            # What each node runs on, as the kernel has it (a refused realtime_priority shows)
+            scheduling = {name: realtime.summary(pid) for name, pid in pids.items()}
             cpu0 = {name: cpu_seconds(pid) for name, pid in pids.items()}
             busy0, load0 = machine_busy(), os.getloadavg()
             t0 = time.monotonic_ns()
@@ -711,7 +720,7 @@ def run_stack(variant, settings, folder, *, log=None, form=None, probes=None):
     out = {'traces': {role: read_trace(path) for role, path in trace.items()},
            't0_ns': t0, 't1_ns': t1, 'cpu_s': cpu, 'wall_s': (t1 - t0) / 1e9, 'busy': busy,
            'loadavg': [list(load0), list(load1)], 'domain_id': int(env['ROS_DOMAIN_ID']),
-           'nodes': list(names), 'probes': bool(probes)}
+           'nodes': list(names), 'probes': bool(probes), 'scheduling': scheduling}
     if variant.flight_recorder:
         replies = [dict(r, at_s=(r['t_ns'] - t0) / 1e9, reply_ms=r['reply_ns'] / 1e6)
                    for r in (probe.replies if probe is not None else ())]
@@ -743,6 +752,8 @@ def variant_figures(variant, runs, config=None):
         'machine_busy_cores': machine, 'loadavg': [runs[0]['loadavg'][0],
                                                    runs[-1]['loadavg'][1]],
         'probes': any(r.get('probes') for r in runs),
+        # {node: {policy: threads}} per run, read from the kernel once the window opened
+        'scheduling': [r.get('scheduling') for r in runs],
     })
     if variant.flight_recorder:
         figures['flight_recorder'] = [r.get('flight_recorder') for r in runs]

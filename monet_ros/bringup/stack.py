@@ -6,7 +6,7 @@ may change (``LOCKED``, ``HYBRID_LOCKED``). ``monet-ros up`` (up.py), the launch
 (launch/monet.launch.py) and the bench's stack runner (bench/stack.py) all start what is
 described here, through ``specs.node_plans``.
 """
-from monet_ros import topics
+from monet_ros import realtime, topics
 
 
 # The nodes of each mode, in start order (sensors first, the car link last).
@@ -78,7 +78,11 @@ MODE_PARAMS = {
     'sim': {'sim': {'bridge': True},
             'serial_bridge': {'port_topic': SIM_PORT_TOPIC, 'require_pty': True,
                               'arm_on_start': True}},
-    'robot': {'serial_bridge': {'port_topic': '', 'require_pty': False}},
+    # robot: the control path (camera frame -> serial frame) on SCHED_FIFO, each node refusing
+    # it with a WARN where the system does not allow it (nodes/priority.py; docs/performance.md)
+    'robot': {'serial_bridge': {'port_topic': '', 'require_pty': False,
+                                'realtime_priority': realtime.ROBOT_PRIORITY},
+              'monet': {'realtime_priority': realtime.ROBOT_PRIORITY}},
     # pose dead-reckons between scans from the commands that drive the car
     # (motion_command_topic, docs/control.md); in a replay the stack's commands drive nothing,
     # so pose predicts at constant velocity as it did before the hint.

@@ -39,6 +39,10 @@ node runs the export measured fastest on this machine among those whose actions 
 (``model/backend_choice.py``, cached per machine); one INFO line gives every candidate's
 figures and /diagnostics ``backend_choice`` the chosen one.
 
+With ``realtime_priority`` every thread of the node (the middleware's, the executor, the
+inference worker) runs on SCHED_FIFO at that priority (nodes/priority.py; ``up robot`` sets
+it); a system that refuses it leaves the node on the normal scheduler with one WARN.
+
 With ``trace_file`` the node records, per camera stamp, the frame's arrival, the command's
 publication and any refusal (nodes/trace.py, for monet-ros bench).
 """
@@ -65,6 +69,7 @@ from monet_ros.nodes.clock_jump import ClockJumpWatch
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.input_watch import InputWatch
 from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.priority import realtime_priority_field, take_realtime_priority
 from monet_ros.nodes.runner import interruptible, spin_node, StartupError
 from monet_ros.nodes.stamps import stamp_dimension
 from monet_ros.nodes.trace import Trace
@@ -128,6 +133,7 @@ class MonetParams:
         'Resize the source window under the model crop once, straight to the model input '
         '(sensors/camera_input.py to_model_crop), instead of to the 640x480 training view and '
         'then the crop; the same view to within resampling (docs/performance.md)'))
+    realtime_priority: int = realtime_priority_field()
 
 
 PARAMS = MonetParams
@@ -229,6 +235,8 @@ class MonetNode(Node):
         # One thread runs the network on the newest frame (drop-oldest, like BufferQueue).
         self._worker = LatestWorker(self._process, name='monet-inference',
                                     on_error=self._on_worker_error).start()
+        # After the worker and the middleware's threads exist: every one of them goes on it.
+        take_realtime_priority(self, self.diag, p.realtime_priority)
         if choice is not None:
             self.get_logger().info(backend_choice.describe(choice))
         self.get_logger().info(f'loaded {self.policy.model_cfg.variant} from '

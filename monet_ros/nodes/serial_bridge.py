@@ -30,6 +30,8 @@ With ``send_on_command`` (the default) a new command is written as it arrives
 (``BridgeCore.send_now``: the tick's own checks, a model COMMAND only) instead of waiting up to
 one tick period; the fixed-rate ticks go on as before. With ``trace_file`` the node records
 each command's arrival and every frame that carried it (nodes/trace.py, for monet-ros bench).
+With ``realtime_priority`` every thread of the node, the link's included, runs on SCHED_FIFO
+(nodes/priority.py; ``up robot`` sets it); refused, the node runs on with one WARN.
 """
 from dataclasses import dataclass, field, replace
 import sys
@@ -47,6 +49,7 @@ from monet_ros.nodes import qos
 from monet_ros.nodes.diagnostics import Diagnostics, ERROR
 from monet_ros.nodes.input_watch import InputWatch
 from monet_ros.nodes.params import declare_params, param
+from monet_ros.nodes.priority import realtime_priority_field, take_realtime_priority
 from monet_ros.nodes.runner import spin_node, StartupError
 from monet_ros.nodes.trace import Trace
 from monet_ros.vehicle.bridge_core import BridgeConfig, BridgeCore
@@ -91,6 +94,7 @@ class SerialBridgeParams:
     trace_file: str = field(default='', metadata=param(
         "Append each command's arrival and each frame that carried it to this file "
         '(monet-ros bench; empty: off)'))
+    realtime_priority: int = realtime_priority_field()
 
 
 PARAMS = (SerialBridgeParams, BridgeConfig, LinkConfig)
@@ -170,6 +174,8 @@ class SerialBridgeNode(Node):
                              else Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(GRAPH_CHECK_PERIOD_S, self._check_graph, clock=self._graph_clock)
         self._publish_status()
+        # The link's reader thread, started later with the port, inherits it.
+        take_realtime_priority(self, self.diag, p.realtime_priority)
         if self.core is None:
             self.get_logger().info(f'waiting for the port on {p.port_topic}'
                                    + (' (pseudo-terminals only)' if cfg.link.require_pty
