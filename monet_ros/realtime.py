@@ -18,8 +18,9 @@ import os
 import resource
 
 POLICY_NAME = 'SCHED_FIFO'
-# The highest priority the parameter accepts: above the kernel's own threaded interrupt
-# handlers (50) the control path could delay the drivers it reads from.
+# The highest priority the parameter accepts: where interrupts run as threads (PREEMPT_RT,
+# `threadirqs`) their handlers run at 50, and above them the control path could delay the
+# drivers it reads from (the USB serial, the camera).
 MAX_PRIORITY = 49
 # What `monet-ros up robot` asks of monet and serial_bridge: above every normal task, far below
 # the interrupt threads.
