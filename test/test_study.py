@@ -228,3 +228,28 @@ def test_the_recipe_runs_section_reads_the_kept_stages(tmp_path):
     assert 'Still training: monet-1 (done: base, stage1, stage2, stage3); vitnet-0 (done: data).' \
         in text
     assert recipe_lines([]) == []
+
+
+def test_orderings_at_the_recipe_s_budget_sit_beside_the_study_s():
+    """With finished recipe runs each claim gets a second verdict, and the changes are named."""
+    from monet_ros.study.report import ordering_lines
+    small = [dict(_result('monet', 0, {'latent_decision': 1.2}, {'CA': 0}),
+                  budget={'steps': 1000}),
+             dict(_result('vitnet', 0, {'z_p': 1.05, 'z_c': 1.06}, {'CA': 0}),
+                  budget={'steps': 1000})]
+    big = [_result('monet', 0, {'latent_decision': 1.3}, {'CA': 6}),
+           _result('vitnet', 0, {'z_p': 1.07, 'z_c': 1.05}, {'CA': 6})]
+    recipe = [{'result': r, 'steps': 11_100} for r in big] + [{'result': None, 'steps': 3500}]
+    lines = ordering_lines(small, recipe)
+    assert "| claim | study | numbers | at the recipe's budget | numbers |" in lines
+    row = next(ln for ln in lines if ln.startswith('| ViTNet z_p above ViTNet z_c |'))
+    assert row == ('| ViTNet z_p above ViTNet z_c | does not hold | 1.050 vs 1.060 | holds | '
+                   '1.070 vs 1.050 |')
+    assert '(1,000 steps)' in lines[2] and '(11,100 steps; monet, vitnet only' in lines[2]
+    nolgc = next(ln for ln in lines if ln.startswith('| MoNet h_d above MoNet-NoLGC'))
+    assert nolgc.endswith('| not measured | 1.200 vs - | not measured | 1.300 vs - |')
+    assert lines[-2] == ('Changed with the budget: ViTNet z_p above ViTNet z_c (does not hold '
+                         '-> holds).')
+    # Without a finished recipe run the section is the study's alone, as before.
+    plain = ordering_lines(small, [{'result': None, 'steps': 3500}])
+    assert plain[2] == '| claim | here | numbers |' and not any('Changed' in ln for ln in plain)

@@ -121,6 +121,43 @@ def orderings(results):
     return checks
 
 
+def _verdict(holds):
+    return 'not measured' if holds is None else ('holds' if holds else 'does not hold')
+
+
+def ordering_lines(results, recipe=()):
+    """Return the orderings section: the study's runs, and beside them the recipe's finished
+    runs (``load_recipe_runs``) where there are any, with the claims whose verdict changes."""
+    lines = ["## The paper's orderings", '']
+    at_budget = [run['result'] for run in recipe if run['result'] is not None]
+    if not at_budget:
+        lines += ['| claim | here | numbers |', '| --- | --- | --- |']
+        lines += [f'| {claim} | {_verdict(holds)} | {numbers} |'
+                  for claim, holds, numbers in orderings(results)]
+        return lines + ['']
+    models = sorted({r['model'] for r in at_budget}, key=lambda m: (
+        VARIANTS.index(m) if m in VARIANTS else len(VARIANTS), m))
+    steps = sorted({run['steps'] for run in recipe if run['result'] is not None})
+    small = sorted({int(r['budget']['steps']) for r in results if 'budget' in r})
+    lines += [f"Each claim on the study's runs ({' or '.join(f'{n:,}' for n in small) or '?'} "
+              "steps), and on the shipped recipe's finished runs "
+              f"({' or '.join(f'{n:,}' for n in steps)} steps; {', '.join(models)} only, so a "
+              'claim about another model is not measured there).', '',
+              "| claim | study | numbers | at the recipe's budget | numbers |",
+              '| --- | --- | --- | --- | --- |']
+    recipe_checks = {claim: (holds, numbers) for claim, holds, numbers in orderings(at_budget)}
+    changed = []
+    for claim, holds, numbers in orderings(results):
+        big, big_numbers = recipe_checks.get(claim, (None, '-'))
+        lines.append(f'| {claim} | {_verdict(holds)} | {numbers} | {_verdict(big)} | '
+                     f'{big_numbers} |')
+        if holds is not None and big is not None and holds != big:
+            changed.append(f'{claim} ({_verdict(holds)} -> {_verdict(big)})')
+    lines += ['', 'Changed with the budget: ' + ('; '.join(changed) if changed else 'none') +
+              '.']
+    return lines + ['']
+
+
 def _pyplot():
     import matplotlib
     matplotlib.use('Agg')
@@ -382,13 +419,8 @@ def build_report(results, *, study_dir, notes=None, figure_dir=None, expected=No
         lines.append(f'| {r["name"]} | ' + ' | '.join(
             f'{pt[t]["success"]}/{pt[t]["total"]}' for t in TASKS) + f' | {outcomes} |')
 
-    lines += ['', "## The paper's orderings", '', '| claim | here | numbers |',
-              '| --- | --- | --- |']
-    for claim, holds, numbers in orderings(results):
-        verdict = 'not measured' if holds is None else ('holds' if holds else 'does not hold')
-        lines.append(f'| {claim} | {verdict} | {numbers} |')
-
-    lines += [''] + recipe_lines(recipe or [])
+    lines += [''] + ordering_lines(results, recipe or [])
+    lines += recipe_lines(recipe or [])
     lines += ['## Figures', '']
     if figure_dir is not None:
         rel = figure_dir.relative_to(study_dir) if figure_dir.is_relative_to(study_dir) \
