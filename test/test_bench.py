@@ -6,7 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from monet_ros import bench, cli
+from monet_ros import bench, bringup, cli
 from monet_ros.nodes.trace import Trace
 
 TINY = ['--repeats', '2', '--frames', '3', '--calibration-frames', '4', '--eval-frames', '2']
@@ -118,6 +118,29 @@ def test_bad_settings_are_one_line(capsys):
     assert '--stack-duration must be > 0' in capsys.readouterr().err
     with pytest.raises(ValueError, match='frames'):
         bench.BenchSettings(frames=0)
+    assert cli.main(['bench', '--stack-domain-id', '102']) == 2
+    assert '--stack-domain-id must be 0 to 101' in capsys.readouterr().err
+
+
+def test_the_stack_runs_on_the_domain_asked_for_else_a_random_other_one(monkeypatch):
+    """--stack-domain-id reaches the nodes' environment; without it, never the caller's own."""
+    from monet_ros.bench import cli as bench_cli
+    from monet_ros.bench import stack
+    seen = []
+
+    def benchmark(settings, log=None):
+        seen.append(settings)
+        raise ValueError('stopped before running')
+    monkeypatch.setattr(bench_cli, 'benchmark', benchmark)
+    assert cli.main(['bench', '--sections', 'stack', '--stack-domain-id', '42']) == 2
+    assert seen[0].stack_domain_id == 42
+    variant = stack.STACK_VARIANTS[0]
+    config = bringup.config_dir()
+    assert stack.stack_environment(variant, config, seen[0].stack_domain_id)[
+        'ROS_DOMAIN_ID'] == '42'
+    monkeypatch.setenv('ROS_DOMAIN_ID', '50')
+    picked = {stack.stack_environment(variant, config)['ROS_DOMAIN_ID'] for _ in range(300)}
+    assert '50' not in picked and picked <= {str(d) for d in range(10, 100)} and len(picked) > 20
 
 
 # ----- the stack section -----------------------------------------------------------------------
@@ -228,30 +251,25 @@ def _processes_naming(text):
 
 
 @pytest.fixture
-def own_domain(monkeypatch):
+def own_domain():
     """The bench's stack on this test process's own ROS domain (conftest: one per xdist worker).
 
     Left to itself the bench picks a random domain 10..99 other than its caller's (it must not
     join a stack the caller runs): under parallel workers that is at times another worker's,
     whose nodes and probes then trade messages with the bench's stack. Nothing else of this
-    worker runs meanwhile, so its own domain is free.
+    worker runs meanwhile, so its own domain is free (``BenchSettings.stack_domain_id``).
     """
-    from monet_ros.bench import stack
-    own = stack.stack_environment
-
-    def on_own_domain(variant, config, domain_id=None):
-        return own(variant, config, domain_id=os.environ['ROS_DOMAIN_ID'])
-    monkeypatch.setattr(stack, 'stack_environment', on_own_domain)
+    return int(os.environ['ROS_DOMAIN_ID'])
 
 
-@pytest.mark.slow
 def test_stack_runs_the_real_nodes_and_counts_what_flowed(tmp_path, own_domain):
     """A few seconds of the shipped stack: frames flowed to the port, counts add up, CPU read.
 
     No timing is asserted (the machine is shared); every node process is gone afterwards.
     """
     settings = bench.BenchSettings(repeats=1, frames=20, warmup=2, stack_duration=3.0,
-                                   stack_settle_s=1.0, stack_variants=('shipped',))
+                                   stack_settle_s=1.0, stack_variants=('shipped',),
+                                   stack_domain_id=own_domain)
     variant = {v.key: v for v in bench.STACK_VARIANTS}['shipped']
     run = bench.run_stack(variant, settings, tmp_path)
     assert _processes_naming(str(tmp_path)) == []
@@ -283,7 +301,7 @@ def test_stack_runs_the_real_nodes_and_counts_what_flowed(tmp_path, own_domain):
 def test_a_node_that_cannot_start_stops_the_run_and_leaves_nothing(tmp_path, own_domain):
     """A camera rate the sim refuses: one error naming the node; no process is left behind."""
     settings = bench.BenchSettings(stack_camera='sim', stack_rate_hz=7.0,
-                                   stack_start_timeout_s=60.0)
+                                   stack_start_timeout_s=60.0, stack_domain_id=own_domain)
     variant = bench.STACK_VARIANTS[0]
     with pytest.raises(RuntimeError, match='node sim exited with status 1'):
         bench.run_stack(variant, settings, tmp_path)

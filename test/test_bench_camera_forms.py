@@ -4,6 +4,8 @@ A few seconds per form, the shipped defaults: every form's run is there with its
 at every stage, drops that add up, the hops, the model p50 timed before and after it, and one
 verdict line. No figure is judged for speed (the machine is shared).
 """
+import os
+
 import pytest
 
 from monet_ros import bench
@@ -18,7 +20,9 @@ def test_three_camera_forms_are_measured_and_accounted(monkeypatch):
     monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     settings = bench.BenchSettings(repeats=1, frames=10, warmup=1, stack_duration=3.0,
                                    stack_settle_s=1.0, stack_variants=('shipped',),
-                                   stack_forms=FORMS)
+                                   stack_forms=FORMS,
+                                   # this worker's own domain: a random one may be another's
+                                   stack_domain_id=int(os.environ['ROS_DOMAIN_ID']))
     section = stack_section(settings)
     assert {f.key for f in STACK_FORMS} >= set(FORMS)
     assert len(section['verdicts']) == len(FORMS)

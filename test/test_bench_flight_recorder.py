@@ -173,10 +173,9 @@ def test_an_on_run_asks_its_snapshot_and_reads_the_recorder(tmp_path, monkeypatc
     No timing is asserted (the machine is shared), nor whether the write ended inside the window.
     """
     import os
-    own = stack.stack_environment
-    monkeypatch.setattr(stack, 'stack_environment', lambda variant, config, domain_id=None: own(
-        variant, config, domain_id=os.environ['ROS_DOMAIN_ID']))
-    settings = bench.BenchSettings(stack_duration=6.0, stack_settle_s=1.0)
+    # On this worker's own domain: a random one may be another worker's (test_bench.py)
+    settings = bench.BenchSettings(stack_duration=6.0, stack_settle_s=1.0,
+                                   stack_domain_id=int(os.environ['ROS_DOMAIN_ID']))
     run = stack.run_stack(VARIANTS['flight_recorder'], settings, tmp_path)
     assert run['probes'] and stack.FLIGHT_RECORDER_NODE in run['nodes']
     assert run['cpu_s'][stack.FLIGHT_RECORDER_NODE] is not None

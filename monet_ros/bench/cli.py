@@ -97,6 +97,9 @@ def add_arguments(parser):
     parser.add_argument('--stack-rate', type=float, default=30.0, metavar='HZ',
                         help='stack: camera rate (default 30; with --stack-camera sim it must '
                              'divide the sim physics rate, 120 Hz)')
+    parser.add_argument('--stack-domain-id', type=int, default=None, metavar='N',
+                        help="stack: the nodes' ROS_DOMAIN_ID (default a random one of 10-99 "
+                             "other than this shell's)")
     parser.add_argument('--stack-camera', choices=STACK_CAMERAS, default='node',
                         help='stack: node (the camera node plays frames the sim rendered '
                              "beforehand; the car's own camera node, no rendering during the "
@@ -166,7 +169,8 @@ def run(args):
                                  stack_rate_hz=args.stack_rate,
                                  stack_variants=variants,
                                  stack_forms=tuple(args.stack_forms or ()),
-                                 stack_nodes=args.stack_nodes)
+                                 stack_nodes=args.stack_nodes,
+                                 stack_domain_id=args.stack_domain_id)
         result = benchmark(settings, log=lambda text: print(text, file=sys.stderr, flush=True))
     except (ValueError, RuntimeError, OSError) as exc:
         # ShardError, QuantizeError, PolicyError, ReferenceError: one line naming the problem.

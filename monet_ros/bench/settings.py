@@ -1,5 +1,6 @@
 """What a bench run measures: ``BenchSettings``, checked when made."""
 import dataclasses
+import typing
 
 
 from monet_ros.bench.stack import STACK_CAMERAS, STACK_FORMS, STACK_NODE_SETS, STACK_VARIANTS
@@ -32,6 +33,9 @@ class BenchSettings:
     stack_settle_s: float = 3.0       # after the first command reached the port
     stack_grace_s: float = 1.0        # after the window, for its last frames
     stack_start_timeout_s: float = 180.0
+    # The nodes' ROS_DOMAIN_ID; None: a random one of 10-99 other than this shell's (a test
+    # passes its worker's own, so that no other worker's nodes can share it)
+    stack_domain_id: typing.Optional[int] = None
 
     def __post_init__(self):
         for name in ('repeats', 'frames', 'block', 'threads', 'calibration_frames',
@@ -45,6 +49,9 @@ class BenchSettings:
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f'--{name.replace("_", "-")} must be > 0, '
                                  f'got {getattr(self, name)}')
+        if self.stack_domain_id is not None and not 0 <= int(self.stack_domain_id) <= 101:
+            raise ValueError(f'--stack-domain-id must be 0 to 101 (Fast DDS on loopback), got '
+                             f'{self.stack_domain_id}')
         for name in ('stack_settle_s', 'stack_grace_s'):
             if not float(getattr(self, name)) >= 0:
                 raise ValueError(f'{name} must be >= 0, got {getattr(self, name)}')

@@ -648,7 +648,7 @@ def run_stack(variant, settings, folder, *, log=None, form=None, probes=None):
     plans, trace, names = plan_stack(variant, settings, folder, form=form)
     probes = variant.flight_recorder if probes is None else probes
     snapshots = folder / SNAPSHOT_FOLDER
-    env = stack_environment(variant, config)
+    env = stack_environment(variant, config, settings.stack_domain_id)
     if variant.dds == 'auto':
         from monet_ros.bringup.transport import large_frame_transport
         extra, note = large_frame_transport(form.frame_bytes, config, env)
