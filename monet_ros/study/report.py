@@ -126,8 +126,11 @@ def _verdict(holds):
 
 
 def ordering_lines(results, recipe=()):
-    """Return the orderings section: the study's runs, and beside them the recipe's finished
-    runs (``load_recipe_runs``) where there are any, with the claims whose verdict changes."""
+    """Return the orderings section, the recipe's finished runs beside the study's.
+
+    The recipe's runs (``load_recipe_runs``) get a second verdict per claim where any has
+    finished, and the claims whose verdict changes with the budget are named.
+    """
     lines = ["## The paper's orderings", '']
     at_budget = [run['result'] for run in recipe if run['result'] is not None]
     if not at_budget:
