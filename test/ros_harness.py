@@ -9,6 +9,7 @@ named after its node, counters cumulative). The environment (ROS_DOMAIN_ID,
 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST) comes from conftest, a domain per xdist worker.
 """
 import os
+import resource
 import signal
 import subprocess
 import sys
@@ -98,6 +99,14 @@ class NodeProcess:
     def __exit__(self, *exc):
         self.stop()
         return False
+
+
+def fifo_permitted(priority):
+    """Whether a process started here may take SCHED_FIFO ``priority`` (root, or an rtprio
+    limit that allows it): the node tests of ``realtime_priority`` check the refusal otherwise.
+    """
+    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
+    return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= priority
 
 
 def _param_text(value):

@@ -1,7 +1,5 @@
 """monet node contract: the real node over loopback DDS, fed frames and maps by a probe."""
 import math
-import os
-import resource
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -9,7 +7,7 @@ from geometry_msgs.msg import TwistStamped
 import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from ros_harness import diagnostic, diagnostic_value, NodeProcess, Probe
+from ros_harness import diagnostic, diagnostic_value, fifo_permitted, NodeProcess, Probe
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Image
 from std_msgs.msg import Float32MultiArray, String
@@ -250,8 +248,7 @@ def test_realtime_priority_puts_the_inference_worker_and_the_rest_on_fifo(models
     """realtime_priority 5: after a frame is decided every thread of the node (the worker that
     ran it among them) is on SCHED_FIFO 5, and /diagnostics' ``realtime`` says so; where the
     system refuses it the node decides on at the normal priority, with one WARN."""
-    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] in (
-        resource.RLIM_INFINITY, *range(5, 100))
+    permitted = fifo_permitted(5)
     with Probe('monet_probe_rt') as probe, NodeProcess('monet', params={
             'model_path': str(models['onnx']), 'num_threads': 1,
             'realtime_priority': 5}) as node:

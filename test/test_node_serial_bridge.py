@@ -1,14 +1,13 @@
 """serial_bridge node contract: the real node over loopback DDS, a virtual Arduino on a pty."""
 import math
 import os
-import resource
 import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TwistStamped
 import pytest
-from ros_harness import NodeProcess, Probe
+from ros_harness import fifo_permitted, NodeProcess, Probe
 from std_msgs.msg import Bool, String
 
 from monet_ros import realtime
@@ -231,8 +230,7 @@ def test_realtime_priority_puts_every_thread_on_fifo(arduino):
     """realtime_priority: every thread of the node (the link's reader too) on SCHED_FIFO, and
     /diagnostics says so; where the system refuses it the node drives on, saying why."""
     va = arduino
-    permitted = os.geteuid() == 0 or resource.getrlimit(resource.RLIMIT_RTPRIO)[0] in (
-        resource.RLIM_INFINITY, *range(7, 100))
+    permitted = fifo_permitted(7)
     with Probe('bridge_probe_rt') as probe, NodeProcess('serial_bridge', params={
             'port': va.port, 'arm_on_start': True, 'realtime_priority': 7}) as node:
         rig = Rig(probe)

@@ -11,6 +11,7 @@ import sys
 import textwrap
 
 import pytest
+from ros_harness import fifo_permitted
 
 from monet_ros import realtime
 
@@ -52,17 +53,10 @@ def _child(priority, *, unprivileged=False):
     return json.loads(proc.stdout)
 
 
-def _permitted(priority):
-    """Whether this process could take SCHED_FIFO ``priority`` (root, or an rtprio limit)."""
-    import resource
-    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-    return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= priority
-
-
 def test_every_thread_and_every_later_one_goes_on_fifo():
     """All threads at the call are set, and a thread started afterwards inherits it."""
     out = _child(7)
-    if not _permitted(7):
+    if not fifo_permitted(7):
         assert not out['applied'] and 'not permitted' in out['refused'], out
         assert all(policy == [os.SCHED_OTHER, 0] for policy in out['policies']), out
         return
