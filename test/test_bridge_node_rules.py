@@ -265,6 +265,7 @@ def test_a_second_bridge_disarms_both_and_another_namespace_does_not(boards):
                         and _level(_status(probe, port)[0]) == ERROR, 30.0), out.output
             assert a.wait_for(lambda v: v.output_us == _us(0.4, 0.2), 60.0), node.output
             assert len(_lines(node.output, 'second bridge', 'not arming')) == 1, node.output
+            refusals = len(_lines(node.output, 'not arming:'))
 
             with NodeProcess('serial_bridge', params={'port': b.port, **FAST},
                              ros_args=('-r', '__ns:=/car2')) as other_car:
@@ -274,7 +275,14 @@ def test_a_second_bridge_disarms_both_and_another_namespace_does_not(boards):
                                       .get('other_bridges', ''), 60.0), \
                     node.output + other_car.output
                 assert _status(probe, a.port)[1].get('conflict') == ''
-                assert a.mode is Mode.ARMED and a.output_us == _us(0.4, 0.2)
+                # The other car's bridge is no conflict: board a stays driven. On a loaded host
+                # a starved bridge can miss the board's 250 ms watchdog (FAILSAFE, once seen in
+                # CI); the bridge re-arms it by itself, while a conflict would hold it disarmed
+                # with a new 'not arming' line.
+                assert a.wait_for(lambda v: v.mode is Mode.ARMED
+                                  and v.output_us == _us(0.4, 0.2), 30.0), node.output
+                assert len(_lines(node.output, 'not arming:')) == refusals, node.output
+                assert _status(probe, a.port)[1].get('conflict') == ''
         finally:
             rig.close()
 
