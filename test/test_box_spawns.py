@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from monet_ros.sim.collect import box_spawn, collect, CollectConfig
+from monet_ros.sim.collect import box_spawn, collect, CollectConfig, turn_box_spawn
 from monet_ros.sim.world import load_world
 
 BOX_WORLD = 'tools/reference_worlds/env1_boxes.yaml'
@@ -41,6 +41,42 @@ def test_a_world_without_boxes_has_no_box_spawn():
     assert box_spawn(with_boxes(world, []), np.random.default_rng(0), 0.8, 3.0) is None
 
 
+def test_a_turn_spawn_faces_a_junction_onto_the_box_corridor():
+    """One box in cross15 (x = 15), 3 m north of the south corridor and 4 m south of the middle.
+
+    Every spawn stands 2-5 m before one of those two junctions, on the south corridor (either
+    side of x = 15, facing it) or on the middle one (it starts at x = 15: from the east only),
+    never in the box's own corridor.
+    """
+    from monet_ros.sim.scenarios import with_boxes
+    from monet_ros.sim.world import Box
+    world = with_boxes(load_world(BOX_WORLD, 3), [Box(15.0, 4.0, 0.5, 0.5, 0.0, 0.6)])
+    rng = np.random.default_rng(0)
+    poses = [turn_box_spawn(world, rng, 2.0, 5.0) for _ in range(60)]
+    assert all(p is not None for p in poses)
+    places = set()
+    for x, y, yaw in poses:
+        assert world.is_free(np.array([[x, y]]))[0] and not world.collides(np.array([x, y, yaw]))
+        heading = np.array([np.cos(yaw), np.sin(yaw)])
+        if abs(y - 1.0) < 0.6:      # the south corridor, facing (15, 1)
+            assert 2.0 - 0.05 <= abs(15.0 - x) <= 5.0 + 0.05, (x, y)
+            assert heading @ np.array([np.sign(15.0 - x), 0.0]) > 0.99
+            places.add('south west' if x < 15 else 'south east')
+        else:                       # the middle corridor, from the east, facing (15, 8)
+            assert abs(y - 8.0) < 0.6 and 17.0 - 0.05 <= x <= 20.0 + 0.05, (x, y)
+            assert heading @ np.array([-1.0, 0.0]) > 0.99
+            places.add('middle')
+    assert places == {'south west', 'south east', 'middle'}
+
+
+def test_no_junction_near_a_box_is_no_turn_spawn():
+    """A box far from every junction (30 m along the south corridor's 69 m) gives none."""
+    from monet_ros.sim.scenarios import with_boxes
+    from monet_ros.sim.world import Box
+    world = with_boxes(load_world(BOX_WORLD, 3), [Box(35.0, 1.0, 0.5, 0.5, 0.0, 0.6)])
+    assert turn_box_spawn(world, np.random.default_rng(0), 2.0, 5.0) is None
+
+
 @pytest.mark.slow
 def test_box_spawns_and_respawns_recur_in_a_recording(tmp_path):
     """share 1 and respawn_every_s 4: a box spawn every drive, most frames avoidance."""
@@ -49,11 +85,16 @@ def test_box_spawns_and_respawns_recur_in_a_recording(tmp_path):
     summary = collect(cfg, tmp_path / 'bag')
     assert summary.box_spawns >= 3 and summary.respawns >= 2
     assert summary.tasks.get('CA', 0) > summary.frames / 2, summary.tasks
+    # Turn spawns recur the same way.
+    cfg = CollectConfig(world=BOX_WORLD, seed=3, minutes=0.25, box_turn_share=1.0,
+                        respawn_every_s=4.0, fsync=False)
+    assert collect(cfg, tmp_path / 'turns').box_spawns >= 3
 
 
 @pytest.mark.parametrize('bad', [{'box_spawn_share': 1.5}, {'box_spawn_min_m': 0.0},
                                  {'box_spawn_min_m': 3.0, 'box_spawn_max_m': 1.0},
-                                 {'respawn_every_s': -1.0}])
+                                 {'respawn_every_s': -1.0}, {'box_turn_share': -0.1},
+                                 {'box_turn_min_m': 6.0, 'box_turn_max_m': 5.0}])
 def test_bad_box_spawn_settings_are_refused(bad):
     """Out-of-range settings are a ValueError naming the field."""
     with pytest.raises(ValueError, match=next(iter(bad))):

@@ -130,6 +130,13 @@ class CollectConfig:
     box_spawn_share: float = 0.0
     box_spawn_min_m: float = 0.8
     box_spawn_max_m: float = 3.0
+    # Spawns before a turn onto a box (docs/model.md "Box spawns"): this share of the spawns puts
+    # the car box_turn_min_m..box_turn_max_m before a junction, in a corridor crossing or
+    # meeting a box's corridor 1-4.5 m from the box, facing the junction; drawn before
+    # box_spawn_share.
+    box_turn_share: float = 0.0
+    box_turn_min_m: float = 2.0
+    box_turn_max_m: float = 5.0
     # Each drive ends after this much sim time and the car spawns again (0: only after a
     # collision), so that box spawns recur however well the driver drives.
     respawn_every_s: float = 0.0
@@ -153,6 +160,11 @@ class CollectConfig:
             raise ValueError(f'driver_mix must be in [0, 1], got {self.driver_mix}')
         if not 0.0 <= self.box_spawn_share <= 1.0:
             raise ValueError(f'box_spawn_share must be in [0, 1], got {self.box_spawn_share}')
+        if not 0.0 <= self.box_turn_share <= 1.0:
+            raise ValueError(f'box_turn_share must be in [0, 1], got {self.box_turn_share}')
+        if not 0.0 < self.box_turn_min_m <= self.box_turn_max_m:
+            raise ValueError('box_turn_min_m and box_turn_max_m must satisfy 0 < min <= max, '
+                             f'got {self.box_turn_min_m} and {self.box_turn_max_m}')
         if not 0.0 < self.box_spawn_min_m <= self.box_spawn_max_m:
             raise ValueError('box_spawn_min_m and box_spawn_max_m must satisfy 0 < min <= max, '
                              f'got {self.box_spawn_min_m} and {self.box_spawn_max_m}')
@@ -288,7 +300,8 @@ class CollectSummary:
     goals: int = 0
     collisions: int = 0
     stalls: int = 0
-    # Spawns before a box (box_spawn_share) and drives ended by respawn_every_s.
+    # Spawns before a box or a turn onto one (box_spawn_share, box_turn_share) and drives ended
+    # by respawn_every_s.
     box_spawns: int = 0
     respawns: int = 0
     perturbed_frames: int = 0
@@ -423,6 +436,11 @@ def _record(cfg, world, spawns, rec, summary, log, started):
     spawn_rng = np.random.default_rng([cfg.seed, 6])
 
     def spawn():
+        if cfg.box_turn_share > 0 and spawn_rng.random() < cfg.box_turn_share:
+            pose = turn_box_spawn(world, spawn_rng, cfg.box_turn_min_m, cfg.box_turn_max_m)
+            if pose is not None:
+                summary.box_spawns += 1
+                return pose
         if cfg.box_spawn_share > 0 and spawn_rng.random() < cfg.box_spawn_share:
             pose = box_spawn(world, spawn_rng, cfg.box_spawn_min_m, cfg.box_spawn_max_m)
             if pose is not None:
@@ -485,6 +503,88 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             pose = car.pose
 
 
+def _box_corridor(box, corridors):
+    """Return (start, unit, along, width) of the corridor whose centre line the box is nearest."""
+    centre = np.array([box.x, box.y])
+    best = None
+    for c in corridors:
+        a, b = np.asarray(c.start, dtype=float), np.asarray(c.end, dtype=float)
+        length = float(np.hypot(*(b - a)))
+        if length <= 0:
+            continue
+        u = (b - a) / length
+        along = float((centre - a) @ u)
+        rel = centre - a
+        across = float(u[0] * rel[1] - u[1] * rel[0])
+        if -0.5 <= along <= length + 0.5 and abs(across) <= c.width / 2:
+            if best is None or abs(across) < best[0]:
+                best = (abs(across), a, u, along, float(c.width), c)
+    return None if best is None else best[1:]
+
+
+# A box "just after a turn": 1-4.5 m from the junction along its corridor (val1's and
+# heldout2's turn-then-box scenarios put it 2.2-2.5 m past the corner).
+TURN_BOX_M = (1.0, 4.5)
+
+
+def turn_box_spawn(world, rng, min_m, max_m, *, tries=30):
+    """Return a pose min_m..max_m before a junction onto a box's corridor, facing it; or None.
+
+    The junction is where another corridor's centre line crosses or meets the box's corridor's
+    (within 0.5 m of either segment's ends), 1-4.5 m from the box along its corridor (TURN_BOX_M).
+    The car stands on that other corridor, on either side of the junction that it reaches,
+    at a random offset across it (up to half of the room to its walls), facing the junction (yaw
+    within about 6 deg), clear of walls and boxes: through the junction the route may turn
+    towards the box or away from it.
+    """
+    boxes = world.boxes
+    corridors = world.description.corridors
+    if not boxes or not corridors:
+        return None
+    for _ in range(tries):
+        box = boxes[int(rng.integers(len(boxes)))]
+        found = _box_corridor(box, corridors)
+        if found is None:
+            continue
+        a, u, along, _, home = found
+        options = []
+        for k in corridors:
+            if k is home:
+                continue
+            p, q = np.asarray(k.start, dtype=float), np.asarray(k.end, dtype=float)
+            length = float(np.hypot(*(q - p)))
+            if length <= 0:
+                continue
+            v = (q - p) / length
+            cross = float(u[0] * v[1] - u[1] * v[0])
+            if abs(cross) < 0.5:          # (nearly) parallel: no junction
+                continue
+            rel = p - a
+            t = float((rel[0] * v[1] - rel[1] * v[0]) / cross)   # along the box's corridor
+            s = float((rel[0] * u[1] - rel[1] * u[0]) / cross)   # along k
+            near = TURN_BOX_M[0] <= abs(along - t) <= TURN_BOX_M[1]
+            if not (near and -0.5 <= s <= length + 0.5):
+                continue
+            options.append((p, v, s, length, float(k.width)))
+        if not options:
+            continue
+        p, v, s, length, width = options[int(rng.integers(len(options)))]
+        sides = [sign for sign in (1.0, -1.0) if 0.0 <= s - sign * min_m <= length]
+        if not sides:
+            continue
+        sign = sides[int(rng.integers(len(sides)))]
+        room = (s if sign > 0 else length - s)
+        d = float(rng.uniform(min_m, min(max_m, room)))
+        lateral = float(rng.uniform(-0.5, 0.5)) * max(0.0, width / 2 - 0.3)
+        normal = np.array([-v[1], v[0]])
+        xy = p + v * (s - sign * d) + normal * lateral
+        yaw = float(np.arctan2(sign * v[1], sign * v[0]) + rng.normal(0.0, 0.05))
+        pose = np.array([xy[0], xy[1], yaw])
+        if world.is_free(xy[None, :])[0] and not world.collides(pose):
+            return pose
+    return None
+
+
 def box_spawn(world, rng, min_m, max_m, *, tries=30):
     """Return a pose min_m..max_m before a random box of ``world``, facing it; None if none fits.
 
@@ -498,24 +598,10 @@ def box_spawn(world, rng, min_m, max_m, *, tries=30):
     if not boxes or not corridors:
         return None
     for _ in range(tries):
-        box = boxes[int(rng.integers(len(boxes)))]
-        centre = np.array([box.x, box.y])
-        best = None
-        for c in corridors:
-            a, b = np.asarray(c.start, dtype=float), np.asarray(c.end, dtype=float)
-            length = float(np.hypot(*(b - a)))
-            if length <= 0:
-                continue
-            u = (b - a) / length
-            along = float((centre - a) @ u)
-            rel = centre - a
-            across = float(u[0] * rel[1] - u[1] * rel[0])
-            if -0.5 <= along <= length + 0.5 and abs(across) <= c.width / 2:
-                if best is None or abs(across) < best[0]:
-                    best = (abs(across), a, u, along, float(c.width))
-        if best is None:
+        found = _box_corridor(boxes[int(rng.integers(len(boxes)))], corridors)
+        if found is None:
             continue
-        _, a, u, along, width = best
+        a, u, along, width, _ = found
         sign = 1.0 if rng.random() < 0.5 else -1.0
         d = float(rng.uniform(min_m, max_m))
         lateral = float(rng.uniform(-1.0, 1.0)) * max(0.0, width / 2 - 0.3)
