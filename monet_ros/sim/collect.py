@@ -522,6 +522,21 @@ def _box_corridor(box, corridors):
     return None if best is None else best[1:]
 
 
+def _pose_on_line(world, rng, origin, unit, at, sign, lateral):
+    """Return the pose ``at`` m along a centre line and ``lateral`` m across, facing ``sign``.
+
+    Its yaw is the line's (``sign`` -1: the other way) within about 6 deg; None where the pose
+    is not free or collides.
+    """
+    normal = np.array([-unit[1], unit[0]])
+    xy = origin + unit * at + normal * lateral
+    yaw = float(np.arctan2(sign * unit[1], sign * unit[0]) + rng.normal(0.0, 0.05))
+    pose = np.array([xy[0], xy[1], yaw])
+    if world.is_free(xy[None, :])[0] and not world.collides(pose):
+        return pose
+    return None
+
+
 # A box "just after a turn": 1-4.5 m from the junction along its corridor (val1's and
 # heldout2's turn-then-box scenarios put it 2.2-2.5 m past the corner).
 TURN_BOX_M = (1.0, 4.5)
@@ -576,11 +591,8 @@ def turn_box_spawn(world, rng, min_m, max_m, *, tries=30):
         room = (s if sign > 0 else length - s)
         d = float(rng.uniform(min_m, min(max_m, room)))
         lateral = float(rng.uniform(-0.5, 0.5)) * max(0.0, width / 2 - 0.3)
-        normal = np.array([-v[1], v[0]])
-        xy = p + v * (s - sign * d) + normal * lateral
-        yaw = float(np.arctan2(sign * v[1], sign * v[0]) + rng.normal(0.0, 0.05))
-        pose = np.array([xy[0], xy[1], yaw])
-        if world.is_free(xy[None, :])[0] and not world.collides(pose):
+        pose = _pose_on_line(world, rng, p, v, s - sign * d, sign, lateral)
+        if pose is not None:
             return pose
     return None
 
@@ -605,11 +617,8 @@ def box_spawn(world, rng, min_m, max_m, *, tries=30):
         sign = 1.0 if rng.random() < 0.5 else -1.0
         d = float(rng.uniform(min_m, max_m))
         lateral = float(rng.uniform(-1.0, 1.0)) * max(0.0, width / 2 - 0.3)
-        normal = np.array([-u[1], u[0]])
-        xy = a + u * (along - sign * d) + normal * lateral
-        yaw = float(np.arctan2(sign * u[1], sign * u[0]) + rng.normal(0.0, 0.05))
-        pose = np.array([xy[0], xy[1], yaw])
-        if world.is_free(xy[None, :])[0] and not world.collides(pose):
+        pose = _pose_on_line(world, rng, a, u, along - sign * d, sign, lateral)
+        if pose is not None:
             return pose
     return None
 
