@@ -230,14 +230,21 @@ def test_a_second_publisher_of_the_command_topic_disarms_until_it_goes(arduino):
             assert va.wait_for(lambda v: v.output_us == _us(0.4, 0.2), 60.0), node.output
             assert len(_lines(node.output, 'second publisher', 'not arming')) == 1, node.output
             assert probe.wait_for(lambda: rig.diag('conflict') == '', 20.0)
+            refusals = len(_lines(node.output, 'not arming:'))
 
             with Probe('bridge_rules_echo') as echo:
                 echo.subscribe(TwistStamped, '/monet/command', qos.COMMAND)
                 # Witness: the bridge's own view of the graph has the echo in it.
                 assert probe.wait_for(lambda: rig.diag('command_subscribers') == '2', 60.0), \
                     node.output
-                assert rig.diag('conflict') == '' and va.mode is Mode.ARMED
-                assert va.output_us == _us(0.4, 0.2)
+                # The echo is no conflict: the board stays driven. On a loaded host a starved
+                # bridge can miss the board's 250 ms watchdog (FAILSAFE, seen in CI with two
+                # trainings beside it); the bridge re-arms it by itself, while a conflict would
+                # hold it disarmed with a new 'not arming' line.
+                assert va.wait_for(lambda v: v.mode is Mode.ARMED
+                                   and v.output_us == _us(0.4, 0.2), 30.0), node.output
+                assert len(_lines(node.output, 'not arming:')) == refusals, node.output
+                assert rig.diag('conflict') == ''
         finally:
             rig.close()
 
