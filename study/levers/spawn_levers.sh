@@ -9,12 +9,14 @@
 #            turn: stage 5 drives with half of its spawns 2-5 m before a junction onto a box's
 #                  corridor (box_turn_share 0.5; of the rest 60% box spawns 0.8-3 m), beside
 #                  dagger3's made again
+#            long: mix's recordings, 1500 steps instead of 600 (run with `mix` done: its shards)
 #     SEED   the recipe's training seed (its stage5.pt in study/reference/rebuild-seedSEED/)
 #     WORK   a folder outside the repository for recordings, shards, runs and results
 #     BUILD  tools/build_reference.sh's work folder: its bags/env1_s1, ds_heldout and
 #            seedSEED/drivers/stage4.onnx
 # Run from the repository root; each step is skipped when its product exists (a rerun resumes).
-# `far` runs before `mix` and `turn` need its stage-5 driver and `mix` before `turn` its dagger3.
+# `far` runs before `mix` and `turn` need its stage-5 driver, and `mix` before `turn` and
+# `long` need its dagger3 (and `long` its shards).
 set -euo pipefail
 LEVER=$1 S=$2 WORK=$3 BUILD=$4
 BIN=.venv/bin
@@ -36,8 +38,11 @@ case $LEVER in
     far) M=$F ;;
     mix) M=$X ;;
     turn) M=$T ;;
-    *) echo "spawn_levers: LEVER is far, mix or turn, not $LEVER" >&2; exit 2 ;;
+    long) M=$WORK/long-seed$S ;;
+    *) echo "spawn_levers: LEVER is far, mix, turn or long, not $LEVER" >&2; exit 2 ;;
 esac
+STEPS=600
+[ "$LEVER" = long ] && STEPS=1500
 mkdir -p "$M"
 [ -f "$F/stage5.onnx" ] || { mkdir -p "$F"; $BIN/monet-ros export-onnx "$FROM" \
     --out "$F/partial.onnx" && mv "$F/partial.onnx" "$F/stage5.onnx"; }
@@ -66,16 +71,19 @@ if [ "$LEVER" = turn ]; then
     done
     BAGS="$B/env1_s1 $D3 $TURN"
 fi
+DS=$M/ds
+[ "$LEVER" = long ] && DS=$X/ds
 # shellcheck disable=SC2086  # the bag lists are meant to split into words
-[ -f "$M/ds/manifest.json" ] || $BIN/monet-ros build-dataset $BAGS --out "$M/ds" --hash stat \
+[ -f "$DS/manifest.json" ] || $BIN/monet-ros build-dataset $BAGS --out "$DS" --hash stat \
     --quiet
-# The recipe's fine-tune settings (tools/build_reference.sh ft_stage), stage 5's step count.
+# The recipe's fine-tune settings (tools/build_reference.sh ft_stage), stage 5's step count
+# (long: 1500).
 [ -f "$M/results/monet-$S/result.json" ] || $BIN/monet-ros study run \
     --config study/reference/reference.yaml -o "seeds=[$S]" -o "models=[monet]" \
-    -o data="$M/ds" -o heldout_data="$BUILD/ds_heldout" -o train.init_checkpoint="$FROM" \
+    -o data="$DS" -o heldout_data="$BUILD/ds_heldout" -o train.init_checkpoint="$FROM" \
     -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
     -o train.loss.pairing=all -o train.loss.pair_features=centred \
-    -o train.max_steps=600 -o train.data.task_weights.CA=3 -o train.precision=bf16 \
+    -o train.max_steps="$STEPS" -o train.data.task_weights.CA=3 -o train.precision=bf16 \
     -o train.eval_every=250 -o train.checkpoint_every=250 -o train.keep_checkpoints=2 \
     -o results_dir="$M/results" -o runs_dir="$M/runs"
 [ -f "$M/cand.onnx" ] || { $BIN/monet-ros export-onnx "$M/runs/monet-$S/checkpoints/last.pt" \
