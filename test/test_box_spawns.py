@@ -99,3 +99,27 @@ def test_bad_box_spawn_settings_are_refused(bad):
     """Out-of-range settings are a ValueError naming the field."""
     with pytest.raises(ValueError, match=next(iter(bad))):
         CollectConfig(**bad)
+
+
+def test_a_crossing_beyond_the_box_corridors_end_is_no_junction():
+    """A line that crosses the box corridor's extension 1.5 m past its end meets no corridor."""
+    from types import SimpleNamespace as NS
+
+    class Plain:
+        def __init__(self, corridors, box):
+            self.boxes, self.description = [box], NS(corridors=corridors)
+
+        def is_free(self, xy):
+            return np.ones(len(xy), bool)
+
+        def collides(self, pose):
+            return False
+
+    box = NS(x=9.5, y=0.0)
+    home = NS(start=(0.0, 0.0), end=(10.0, 0.0), width=2.0)
+    for x, expected in ((7.0, True), (12.0, False)):
+        cross = NS(start=(x, -6.0), end=(x, 6.0), width=2.0)
+        pose = turn_box_spawn(Plain([home, cross], box), np.random.default_rng(0), 2.0, 5.0)
+        assert (pose is not None) == expected, x
+        if expected:
+            assert abs(pose[0] - x) < 0.5 and 2.0 - 0.01 <= abs(pose[1]) <= 5.0 + 0.01

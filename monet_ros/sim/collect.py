@@ -503,22 +503,28 @@ def _record(cfg, world, spawns, rec, summary, log, started):
             pose = car.pose
 
 
+def _centre_line(corridor):
+    """Return (start, unit, length) of a corridor's centre line, or None for a zero length."""
+    a, b = np.asarray(corridor.start, dtype=float), np.asarray(corridor.end, dtype=float)
+    length = float(np.hypot(*(b - a)))
+    return None if length <= 0 else (a, (b - a) / length, length)
+
+
 def _box_corridor(box, corridors):
-    """Return (start, unit, along, width) of the corridor whose centre line the box is nearest."""
+    """Return (start, unit, along, width, length, corridor) of the box's nearest centre line."""
     centre = np.array([box.x, box.y])
     best = None
     for c in corridors:
-        a, b = np.asarray(c.start, dtype=float), np.asarray(c.end, dtype=float)
-        length = float(np.hypot(*(b - a)))
-        if length <= 0:
+        line = _centre_line(c)
+        if line is None:
             continue
-        u = (b - a) / length
-        along = float((centre - a) @ u)
+        a, u, length = line
         rel = centre - a
+        along = float(rel @ u)
         across = float(u[0] * rel[1] - u[1] * rel[0])
         if -0.5 <= along <= length + 0.5 and abs(across) <= c.width / 2:
             if best is None or abs(across) < best[0]:
-                best = (abs(across), a, u, along, float(c.width), c)
+                best = (abs(across), a, u, along, float(c.width), length, c)
     return None if best is None else best[1:]
 
 
@@ -546,7 +552,7 @@ def turn_box_spawn(world, rng, min_m, max_m, *, tries=30):
     """Return a pose min_m..max_m before a junction onto a box's corridor, facing it; or None.
 
     The junction is where another corridor's centre line crosses or meets the box's corridor's
-    (within 0.5 m of either segment's ends), 1-4.5 m from the box along its corridor (TURN_BOX_M).
+    (within 0.5 m of both segments' ends), 1-4.5 m from the box along its corridor (TURN_BOX_M).
     The car stands on that other corridor, on either side of the junction that it reaches,
     at a random offset across it (up to half of the room to its walls), facing the junction (yaw
     within about 6 deg), clear of walls and boxes: through the junction the route may turn
@@ -561,16 +567,13 @@ def turn_box_spawn(world, rng, min_m, max_m, *, tries=30):
         found = _box_corridor(box, corridors)
         if found is None:
             continue
-        a, u, along, _, home = found
+        a, u, along, _, home_length, home = found
         options = []
         for k in corridors:
-            if k is home:
+            line = None if k is home else _centre_line(k)
+            if line is None:
                 continue
-            p, q = np.asarray(k.start, dtype=float), np.asarray(k.end, dtype=float)
-            length = float(np.hypot(*(q - p)))
-            if length <= 0:
-                continue
-            v = (q - p) / length
+            p, v, length = line
             cross = float(u[0] * v[1] - u[1] * v[0])
             if abs(cross) < 0.5:          # (nearly) parallel: no junction
                 continue
@@ -578,7 +581,8 @@ def turn_box_spawn(world, rng, min_m, max_m, *, tries=30):
             t = float((rel[0] * v[1] - rel[1] * v[0]) / cross)   # along the box's corridor
             s = float((rel[0] * u[1] - rel[1] * u[0]) / cross)   # along k
             near = TURN_BOX_M[0] <= abs(along - t) <= TURN_BOX_M[1]
-            if not (near and -0.5 <= s <= length + 0.5):
+            on_both = -0.5 <= t <= home_length + 0.5 and -0.5 <= s <= length + 0.5
+            if not (near and on_both):
                 continue
             options.append((p, v, s, length, float(k.width)))
         if not options:
@@ -613,7 +617,7 @@ def box_spawn(world, rng, min_m, max_m, *, tries=30):
         found = _box_corridor(boxes[int(rng.integers(len(boxes)))], corridors)
         if found is None:
             continue
-        a, u, along, width, _ = found
+        a, u, along, width, _, _ = found
         sign = 1.0 if rng.random() < 0.5 else -1.0
         d = float(rng.uniform(min_m, max_m))
         lateral = float(rng.uniform(-1.0, 1.0)) * max(0.0, width / 2 - 0.3)
