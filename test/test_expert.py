@@ -88,6 +88,32 @@ def test_avoidance_passes_on_the_freer_side_and_ignores_boxes_beside_the_path():
     assert Expert(corridor_world([beside]), cfg=cfg).geometry(route).shifts == ()
 
 
+def test_pass_left_within_m_keeps_a_near_centred_box_on_one_side():
+    # South corridor as above (2.4 m wide, centre y = 1.2, driving east, left = +y). By default
+    # the side flips where the box crosses the centre line; with pass_left_within_m = 0.25 a box
+    # up to 0.25 m left of it is passed on the left too, and one further left on the right.
+    route = Route(np.array([[3.5, 1.2], [20.0, 1.2]]))
+
+    def side(box_y, cfg):
+        (shift,) = Expert(corridor_world([Box(9.0, box_y, 0.4, 0.4, 0.0, 0.5)]),
+                          cfg=cfg).geometry(route).shifts
+        return shift.offset
+
+    default, biased = ExpertConfig(), ExpertConfig(pass_left_within_m=0.25)
+    assert side(1.2 - 0.03, default) > 0 > side(1.2 + 0.03, default)
+    for dy in (-0.3, -0.03, 0.0, 0.03, 0.2):
+        offset = side(1.2 + dy, biased)
+        assert offset > 0, dy
+        # The full clearance where the left has room: the box is 0.2 m half wide.
+        assert offset == pytest.approx(max(dy + 0.2 + biased.clearance_m, 0.0)), dy
+    assert side(1.2 + 0.3, biased) < 0
+    # The left gap narrower than pass_min_gap_m: the right, however near the centre the box is.
+    narrow = ExpertConfig(pass_left_within_m=0.25, pass_min_gap_m=1.1)
+    assert side(1.2 + 0.03, narrow) < 0
+    with pytest.raises(ValueError, match='pass_left_within_m'):
+        ExpertConfig(pass_left_within_m=-0.1)
+
+
 def drive(world, route, start, cfg, seed, steps):
     car = SimCar(world, route, start_pose=start, seed=seed)
     expert = Expert(world, cfg=cfg, vehicle_cfg=car.vehicle.cfg, seed=seed)

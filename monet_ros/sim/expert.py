@@ -43,6 +43,15 @@ class ExpertConfig:
     avoid_before_m: float = 0.9
     avoid_after_m: float = 0.5
     avoid_ramp_m: float = 1.5
+    # Which side a box is passed on. 0: the side needing the smaller shift, so the side flips
+    # where a box crosses the route's centre line and a head-on box's label is a coin toss an
+    # imitating network averages into driving straight at it (docs/model.md "The side a box is
+    # passed on"). > 0: pass on the left while the left gap (box to wall) is at most twice this
+    # narrower than the right one and at least pass_min_gap_m wide.
+    pass_left_within_m: float = 0.0
+    # The narrowest gap beside a box the car is sent through when a side is chosen by
+    # pass_left_within_m: the car's 0.3 m width and 0.1 m either side.
+    pass_min_gap_m: float = 0.5
     path_horizon_m: float = 5.0
     path_step_m: float = 0.1
     # Human-like imperfection for data collection (all off by default, seeded).
@@ -64,7 +73,8 @@ class ExpertConfig:
             if not getattr(self, name) > 0:
                 raise ValueError(f'expert.{name} must be > 0, got {getattr(self, name)}')
         for name in ('steering_noise_std', 'throttle_noise_std', 'perturb_rate_hz',
-                     'wall_margin_m', 'lookahead_time_s'):
+                     'wall_margin_m', 'lookahead_time_s', 'pass_left_within_m',
+                     'pass_min_gap_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'expert.{name} must be >= 0, got {getattr(self, name)}')
         if self.lookahead_max_m < self.lookahead_min_m:
@@ -133,6 +143,10 @@ class _RouteGeometry:
         right = min(r[1] for r in rooms) - cfg.wall_margin_m
         # Feasible centre-line offsets passing left of the box and passing right of it.
         options = [(ext.lat_hi + c, left), (-right, ext.lat_lo - c)]
+        if cfg.pass_left_within_m > 0:
+            offset = self._biased_offset(ext, options, left, right)
+            return AvoidanceShift(s_start=ext.s_lo - cfg.avoid_before_m,
+                                  s_end=ext.s_hi + cfg.avoid_after_m, offset=float(offset))
         feasible = [(lo, hi) for lo, hi in options if lo <= hi]
         if feasible:
             offset = min((float(np.clip(0.0, lo, hi)) for lo, hi in feasible), key=abs)
@@ -144,6 +158,30 @@ class _RouteGeometry:
             offset = 0.5 * (hi + lo)
         return AvoidanceShift(s_start=ext.s_lo - cfg.avoid_before_m,
                               s_end=ext.s_hi + cfg.avoid_after_m, offset=float(offset))
+
+    def _biased_offset(self, ext, options, left, right):
+        """Return the offset passing on the side pass_left_within_m chooses (see ExpertConfig).
+
+        The left gap runs from the box's left edge to the left wall, the right one likewise; a
+        side whose gap is narrower than pass_min_gap_m is not chosen while the other one is wide
+        enough. On the chosen side the shift is the smallest with the full clearance, or, where
+        that side has less room, the middle of its gap.
+        """
+        cfg = self.cfg
+        wall = cfg.wall_margin_m
+        gaps = [(left + wall) - ext.lat_hi, ext.lat_lo + (right + wall)]
+        fits = [g >= cfg.pass_min_gap_m for g in gaps]
+        if fits[0] and fits[1]:
+            go_left = gaps[0] + 2.0 * cfg.pass_left_within_m >= gaps[1]
+        elif fits[0] or fits[1]:
+            go_left = fits[0]
+        else:
+            go_left = gaps[0] >= gaps[1]
+        lo, hi = options[0 if go_left else 1]
+        if lo <= hi:
+            return float(np.clip(0.0, lo, hi))
+        edges = (left + wall, ext.lat_hi) if go_left else (ext.lat_lo, -right - wall)
+        return 0.5 * (edges[0] + edges[1])
 
     def avoidance_offset(self, s):
         """Return the blended lateral offset of all avoidance shifts at arc lengths ``s``."""
