@@ -44,6 +44,18 @@ def test_a_done_file_is_json_and_names_its_product(tmp_path):
     assert out.stdout.strip().splitlines()[-1] == str(product)
     base = json.loads((tmp_path / 'done' / 'base.json').read_text(encoding='utf-8'))
     assert base['precision'] == 'bf16' and base['from_sha256'] is None
+    assert done['pass_left_within_m'] == 0
+
+
+def test_a_work_folder_keeps_the_side_rule_it_was_recorded_with(tmp_path):
+    """PASS_LEFT_WITHIN_M other than the folder's recordings': refused before anything runs."""
+    (tmp_path / 'expert_side').write_text('0\n', encoding='utf-8')
+    run = subprocess.run(['bash', str(SCRIPT), str(tmp_path), 'judge'], capture_output=True,
+                         text=True, env={'PATH': '/usr/bin:/bin', 'PASS_LEFT_WITHIN_M': '0.25'})
+    assert run.returncode == 2
+    assert 'recorded with PASS_LEFT_WITHIN_M=0, not 0.25' in run.stderr
+    assert (tmp_path / 'expert_side').read_text(encoding='utf-8') == '0\n'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['expert_side']
 
 
 def _resume_functions():

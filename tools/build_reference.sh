@@ -61,12 +61,26 @@ if [ -z "${PRECISION:-}" ]; then
     PRECISION=fp32
     grep -qwE 'avx512_bf16|amx_bf16' /proc/cpuinfo 2>/dev/null && PRECISION=bf16
 fi
-KEEP=${KEEP_DIR:-study/reference/rebuild-seed$SEED}
-[ "$MODEL" = monet ] || KEEP=${KEEP_DIR:-study/reference/rebuild-$MODEL-seed$SEED}
+# The expert's side rule in every recording (docs/model.md "The side a box is passed on"):
+# PASS_LEFT_WITHIN_M=0.25 passes a box up to 0.25 m left of the centre line on the left. 0 (the
+# default) is the rule the shipped model learnt. A work folder's recordings hold one rule
+# (WORK_DIR/expert_side says which), and a recipe with another rule keeps its stages apart.
+SIDE=${PASS_LEFT_WITHIN_M:-0}
+EXPERT=(-o "expert.pass_left_within_m=$SIDE")
+TAG=
+[ "$SIDE" = 0 ] || TAG=left$SIDE-
+KEEP=${KEEP_DIR:-study/reference/rebuild-${TAG}seed$SEED}
+[ "$MODEL" = monet ] || KEEP=${KEEP_DIR:-study/reference/rebuild-${TAG}$MODEL-seed$SEED}
 B="$WORK/bags"           # recordings no model drives: shared by all seeds
 W="$WORK/seed$SEED"      # what this model and seed train, drive and ship
 [ "$MODEL" = monet ] || W="$WORK/$MODEL-seed$SEED"
+if [ -f "$WORK/expert_side" ] && [ "$(cat "$WORK/expert_side")" != "$SIDE" ]; then
+    echo "build_reference: $WORK was recorded with PASS_LEFT_WITHIN_M=$(cat "$WORK/expert_side")," \
+        "not $SIDE: use another work folder" >&2
+    exit 2
+fi
 mkdir -p "$B" "$W/done"
+echo "$SIDE" > "$WORK/expert_side"
 # Training threads (THREADS=1 when the machine is shared: two threads on two busy cores stall).
 THREADS=${THREADS:-2}
 LAST_STAGE=${LAST_STAGE:-stage5}
@@ -79,10 +93,10 @@ mark_done() {  # mark_done STAGE START_EPOCH PRODUCT_PATH [FROM_PATH]
     local from=null product
     product=$(sha "$3")
     [ -n "${4:-}" ] && from="\"$(sha "$4")\""
-    printf '{"stage": "%s", "model": "%s", "seed": %s, "precision": "%s", "wall_s": %s,\n "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s}\n' \
+    printf '{"stage": "%s", "model": "%s", "seed": %s, "precision": "%s", "wall_s": %s,\n "finished": "%s",\n "product": "%s",\n "product_sha256": "%s",\n "from_sha256": %s,\n "pass_left_within_m": %s}\n' \
         "$1" "$MODEL" "$SEED" "${STAGE_PRECISION:-$PRECISION}" "$(( $(date +%s) - $2 ))" \
         "$(date -u +%FT%TZ)" "$3" \
-        "$product" "$from" \
+        "$product" "$from" "${SIDE:-0}" \
         > "$(done_file "$1")"
     log "$1 done: $3 sha256 $product"
 }
@@ -93,7 +107,8 @@ wants() {  # wants STAGE: was it named (or all)?
 }
 collect() {  # collect OUT ARGS...: record once
     local out=$1; shift
-    [ -f "$out/metadata.yaml" ] || $BIN/monet-ros collect --out "$out" --quiet "$@"
+    [ -f "$out/metadata.yaml" ] || $BIN/monet-ros collect --out "$out" --quiet "${EXPERT[@]}" \
+        "$@"
 }
 dataset() {  # dataset OUT BAG...: shards once
     local out=$1; shift
