@@ -114,6 +114,37 @@ def test_pass_left_within_m_keeps_a_near_centred_box_on_one_side():
         ExpertConfig(pass_left_within_m=-0.1)
 
 
+def test_pass_side_from_car_follows_where_the_car_heads():
+    # A box on the centre line of the south corridor (2.4 m, centre y = 1.2, driving east):
+    # the side is the one the car would pass the box's centre on, holding its heading; once the
+    # car is beside the box its own offset decides.
+    route = Route(np.array([[3.5, 1.2], [20.0, 1.2]]))
+    cfg = ExpertConfig(pass_side_from_car=True)
+    geo = Expert(corridor_world([Box(9.0, 1.2, 0.4, 0.4, 0.0, 0.5)]), cfg=cfg).geometry(route)
+    (choice,) = geo.choices
+    assert choice.left == pytest.approx(0.2 + cfg.clearance_m)
+    assert choice.right == pytest.approx(-0.2 - cfg.clearance_m)
+
+    def side(x, y, yaw_deg):
+        geo.follow_car(x - 3.5, (x, y, np.deg2rad(yaw_deg)))
+        return np.sign(geo.shifts[0].offset)
+
+    assert side(5.0, 1.25, 0.0) == side(5.0, 1.2, 0.0) == 1       # left of it, or dead on it
+    assert side(5.0, 1.15, 0.0) == -1
+    assert side(5.0, 1.2, -3.0) == -1                            # on the line, heading right
+    assert side(5.0, 1.3, -3.0) == -1                            # 0.1 m left, 0.11 m right at it
+    assert side(9.0, 1.3, -20.0) == 1                            # beside it: where it is
+    # A side whose gap is too narrow is never chosen.
+    narrow = ExpertConfig(pass_side_from_car=True, pass_min_gap_m=1.1)
+    geo = Expert(corridor_world([Box(9.0, 1.3, 0.4, 0.4, 0.0, 0.5)]),
+                 cfg=narrow).geometry(route)
+    assert geo.choices[0].left is None
+    geo.follow_car(1.5, (5.0, 1.6, 0.0))
+    assert geo.shifts[0].offset < 0
+    with pytest.raises(ValueError, match='pass_side_from_car'):
+        ExpertConfig(pass_side_from_car=True, pass_left_within_m=0.25)
+
+
 def drive(world, route, start, cfg, seed, steps):
     car = SimCar(world, route, start_pose=start, seed=seed)
     expert = Expert(world, cfg=cfg, vehicle_cfg=car.vehicle.cfg, seed=seed)

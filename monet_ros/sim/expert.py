@@ -49,8 +49,13 @@ class ExpertConfig:
     # passed on"). > 0: pass on the left while the left gap (box to wall) is at most twice this
     # narrower than the right one and at least pass_min_gap_m wide.
     pass_left_within_m: float = 0.0
+    # True: the side is chosen again at every step from the car itself, the side of the box's
+    # centre the car would pass it on if it held its heading, so the label follows the car
+    # (and the side flips only where the car heads at the box's centre). Either side must leave
+    # pass_min_gap_m to its wall. Not with pass_left_within_m.
+    pass_side_from_car: bool = False
     # The narrowest gap beside a box the car is sent through when a side is chosen by
-    # pass_left_within_m: the car's 0.3 m width and 0.1 m either side.
+    # pass_left_within_m or pass_side_from_car: the car's 0.3 m width and 0.1 m either side.
     pass_min_gap_m: float = 0.5
     path_horizon_m: float = 5.0
     path_step_m: float = 0.1
@@ -77,6 +82,9 @@ class ExpertConfig:
                      'pass_min_gap_m'):
             if not getattr(self, name) >= 0:
                 raise ValueError(f'expert.{name} must be >= 0, got {getattr(self, name)}')
+        if self.pass_side_from_car and self.pass_left_within_m > 0:
+            raise ValueError('expert.pass_side_from_car and expert.pass_left_within_m are two '
+                             'rules for one choice: set one')
         if self.lookahead_max_m < self.lookahead_min_m:
             raise ValueError('expert.lookahead_max_m must be >= lookahead_min_m')
         for name in ('perturb_offset_m', 'perturb_hold_s'):
@@ -92,6 +100,19 @@ class AvoidanceShift:
     s_start: float
     s_end: float
     offset: float
+
+
+@dataclass(frozen=True)
+class SideChoice:
+    """A box's two passes for pass_side_from_car: its centre (arc length, lateral) and offsets.
+
+    ``left`` / ``right`` is the shift passing on that side, None where that gap is too narrow.
+    """
+
+    s_center: float
+    lat_center: float
+    left: float
+    right: float
 
 
 def _smoothstep(x):
@@ -114,7 +135,9 @@ class _RouteGeometry:
         self.cfg = cfg
         shifts = [self._shift_for(ext) for box in world.boxes
                   for ext in box_extents(route, box.corners())]
-        self.shifts = tuple(s for s in shifts if s is not None)
+        self.shifts = tuple(sh for sh, _ in filter(None, shifts))
+        # pass_side_from_car: each shift's two passes, chosen again by follow_car().
+        self.choices = tuple(choice for _, choice in filter(None, shifts))
 
     def frame(self, s):
         """Return route points, unit axes and left normals at ``s`` (extended past the end)."""
@@ -143,10 +166,19 @@ class _RouteGeometry:
         right = min(r[1] for r in rooms) - cfg.wall_margin_m
         # Feasible centre-line offsets passing left of the box and passing right of it.
         options = [(ext.lat_hi + c, left), (-right, ext.lat_lo - c)]
+        span = dict(s_start=ext.s_lo - cfg.avoid_before_m, s_end=ext.s_hi + cfg.avoid_after_m)
         if cfg.pass_left_within_m > 0:
-            offset = self._biased_offset(ext, options, left, right)
-            return AvoidanceShift(s_start=ext.s_lo - cfg.avoid_before_m,
-                                  s_end=ext.s_hi + cfg.avoid_after_m, offset=float(offset))
+            return AvoidanceShift(**span, offset=self._biased_offset(ext, options, left,
+                                                                      right)), None
+        choice = None
+        if cfg.pass_side_from_car:
+            gaps = self._gaps(ext, left, right)
+            passes = [self._side_offset(ext, options, left, right, side == 0)
+                      if gaps[side] >= cfg.pass_min_gap_m else None for side in (0, 1)]
+            if passes != [None, None]:
+                choice = SideChoice(s_center=ext.s_center,
+                                    lat_center=0.5 * (ext.lat_lo + ext.lat_hi),
+                                    left=passes[0], right=passes[1])
         feasible = [(lo, hi) for lo, hi in options if lo <= hi]
         if feasible:
             offset = min((float(np.clip(0.0, lo, hi)) for lo, hi in feasible), key=abs)
@@ -156,8 +188,25 @@ class _RouteGeometry:
             gaps = [(left + wall, ext.lat_hi), (ext.lat_lo, -right - wall)]
             hi, lo = max(gaps, key=lambda g: g[0] - g[1])
             offset = 0.5 * (hi + lo)
-        return AvoidanceShift(s_start=ext.s_lo - cfg.avoid_before_m,
-                              s_end=ext.s_hi + cfg.avoid_after_m, offset=float(offset))
+        return AvoidanceShift(**span, offset=float(offset)), choice
+
+    def _gaps(self, ext, left, right):
+        """Return the gaps (left, right) from the box's edges to the walls."""
+        wall = self.cfg.wall_margin_m
+        return (left + wall) - ext.lat_hi, ext.lat_lo + (right + wall)
+
+    def _side_offset(self, ext, options, left, right, go_left):
+        """Return the offset passing on one side (``go_left``) of the box.
+
+        The smallest with the full clearance, or, where that side has less room, the middle of
+        its gap.
+        """
+        lo, hi = options[0 if go_left else 1]
+        if lo <= hi:
+            return float(np.clip(0.0, lo, hi))
+        wall = self.cfg.wall_margin_m
+        edges = (left + wall, ext.lat_hi) if go_left else (ext.lat_lo, -right - wall)
+        return 0.5 * (edges[0] + edges[1])
 
     def _biased_offset(self, ext, options, left, right):
         """Return the offset passing on the side pass_left_within_m chooses (see ExpertConfig).
@@ -168,8 +217,7 @@ class _RouteGeometry:
         that side has less room, the middle of its gap.
         """
         cfg = self.cfg
-        wall = cfg.wall_margin_m
-        gaps = [(left + wall) - ext.lat_hi, ext.lat_lo + (right + wall)]
+        gaps = self._gaps(ext, left, right)
         fits = [g >= cfg.pass_min_gap_m for g in gaps]
         if fits[0] and fits[1]:
             go_left = gaps[0] + 2.0 * cfg.pass_left_within_m >= gaps[1]
@@ -177,11 +225,34 @@ class _RouteGeometry:
             go_left = fits[0]
         else:
             go_left = gaps[0] >= gaps[1]
-        lo, hi = options[0 if go_left else 1]
-        if lo <= hi:
-            return float(np.clip(0.0, lo, hi))
-        edges = (left + wall, ext.lat_hi) if go_left else (ext.lat_lo, -right - wall)
-        return 0.5 * (edges[0] + edges[1])
+        return self._side_offset(ext, options, left, right, go_left)
+
+    def follow_car(self, s, pose):
+        """Choose every box's side from the car at arc length ``s`` (pass_side_from_car).
+
+        The car's lateral offset from the route, carried on its heading to the box's centre (its
+        own offset once it is beside or past it), against the box's centre line: the side the
+        car is on is the side it passes on, while that side's gap is wide enough.
+        """
+        if not self.choices:
+            return
+        base, axis, normal = self.frame(np.array([s]))
+        x, y, yaw = (float(v) for v in pose)
+        rel = np.array([x, y]) - base[0]
+        lateral = float(rel @ normal[0])
+        heading = np.array([np.cos(yaw), np.sin(yaw)])
+        slope = float(heading @ normal[0]) / max(float(heading @ axis[0]), 0.2)
+        shifts = []
+        for sh, choice in zip(self.shifts, self.choices):
+            if choice is not None:
+                at_box = lateral + max(choice.s_center - s, 0.0) * slope
+                go_left = at_box >= choice.lat_center
+                offset = choice.left if go_left else choice.right
+                if offset is None:
+                    offset = choice.right if go_left else choice.left
+                sh = AvoidanceShift(sh.s_start, sh.s_end, float(offset))
+            shifts.append(sh)
+        self.shifts = tuple(shifts)
 
     def avoidance_offset(self, s):
         """Return the blended lateral offset of all avoidance shifts at arc lengths ``s``."""
@@ -248,6 +319,8 @@ class Expert:
         lookahead = float(np.clip(cfg.lookahead_min_m + cfg.lookahead_time_s * speed,
                                   cfg.lookahead_min_m, cfg.lookahead_max_m))
         self._update_perturbation(geo, s, obs.stamp_ns, dt)
+        if cfg.pass_side_from_car:
+            geo.follow_car(s, (x, y, yaw))
 
         # Pursuit path: route samples ahead of the anchor, shifted sideways.
         samples = s + np.arange(0.0, cfg.path_horizon_m + cfg.path_step_m, cfg.path_step_m)

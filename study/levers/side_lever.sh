@@ -1,26 +1,38 @@
 #!/usr/bin/env bash
-# The pass-side lever of 2026-12-25 (issue 22; study/levers/README.md "The side a box is passed
-# on"): every recording of the fine-tune made again with the expert passing a box up to 0.25 m
-# left of the centre line on the left (expert.pass_left_within_m), then 600 steps from the
-# recipe's stage 5 with its fine-tune settings, judged on val1 with camera noise.
+# The pass-side levers of 2026-12-25 (issue 22; study/levers/README.md "The side a box is passed
+# on"): every recording of a fine-tune made again with one of the expert's side rules, then
+# STEPS (600) from the recipe's stage 5 with its fine-tune settings, judged on val1 with camera
+# noise, and the side probe of the result.
 #
-#   study/levers/side_lever.sh SEED WORK BUILD
+#   study/levers/side_lever.sh RULE SEED WORK BUILD [STEPS]
+#     RULE   left025: a box up to 0.25 m left of the centre line passed on the left
+#                     (expert.pass_left_within_m=0.25)
+#            car:     the side chosen at every step from where the car is heading
+#                     (expert.pass_side_from_car=true)
 #     SEED   the recipe's training seed (its stage5.pt in study/reference/rebuild-seedSEED/)
 #     WORK   a folder outside the repository for recordings, shards, runs and results
 #     BUILD  tools/build_reference.sh's work folder: its seedSEED/drivers/stage4.onnx and
 #            ds_heldout
+#     STEPS  the fine-tune's steps; other than 600 it trains the 600-step run's shards
+#            again, into WORK/RULE-seedSEED/stepsSTEPS/
 # The recordings: env1_s1 (the recipe's base drive, 20 min, the expert driving) made again with
-# the new side rule and shared by both seeds; dagger3's two rounds made again (stage 4 driving,
+# the rule and shared by both seeds; dagger3's two rounds made again (stage 4 driving,
 # env1_boxes seed 33, env2_boxes seed 34, 70% box spawns 0.8-3 m); and a round with stage 5
 # driving (env1_boxes 48, env2_boxes 46: 30% turn spawns, of the rest 60% box spawns 0.8-6 m).
 # Each step is skipped when its product exists (a rerun resumes).
 set -euo pipefail
-S=$1 WORK=$2 BUILD=$3
+RULE=$1 S=$2 WORK=$3 BUILD=$4 STEPS=${5:-600}
 BIN=.venv/bin
-M=$WORK/side-seed$S
+M=$WORK/$RULE-seed$S
+R=$M                     # where this run's results go
+[ "$STEPS" = 600 ] || R=$M/steps$STEPS
 FROM=study/reference/rebuild-seed$S/stage5.pt
-SIDE=(-o expert.pass_left_within_m=0.25)
-log() { echo "[side lever seed $S $(date +%H:%M:%S)] $*"; }
+case $RULE in
+    left025) SIDE=(-o expert.pass_left_within_m=0.25) ;;
+    car) SIDE=(-o expert.pass_side_from_car=true) ;;
+    *) echo "side_lever: RULE is left025 or car, not $RULE" >&2; exit 2 ;;
+esac
+log() { echo "[side lever $RULE seed $S $(date +%H:%M:%S)] $*"; }
 dagger() {  # dagger OUT DRIVER WORLD SEED ARGS...: 6 min of DAgger, the expert labelling
     local out=$1 driver=$2 world=$3 seed=$4
     shift 4
@@ -40,31 +52,34 @@ for ws in env1_boxes:48 env2_boxes:46; do
     dagger "$M/bags/d6_${ws%:*}_s${ws#*:}" "$M/stage5.onnx" "${ws%:*}" "${ws#*:}" \
         -o box_turn_share=0.3 -o box_spawn_share=0.6 -o box_spawn_max_m=6 -o respawn_every_s=12
 done
-E=$WORK/env1_s1_side
+E=$WORK/env1_s1_$RULE
 (   # one copy of the base drive for both seeds: the first lane records it, the other waits
     flock 9
     [ -f "$E/metadata.yaml" ] || { log "collect $E"; $BIN/monet-ros collect --out "$E" --quiet \
         --world env1 --minutes 20 --seed 1 "${SIDE[@]}"; }
-) 9>"$WORK/env1_s1_side.lock"
+) 9>"$WORK/env1_s1_$RULE.lock"
 BAGS="$E $M/bags/d3_env1_boxes_s33 $M/bags/d3_env2_boxes_s34 $M/bags/d6_env1_boxes_s48 \
 $M/bags/d6_env2_boxes_s46"
 # shellcheck disable=SC2086  # the bag list is meant to split into words
 [ -f "$M/ds/manifest.json" ] || $BIN/monet-ros build-dataset $BAGS --out "$M/ds" --hash stat \
     --quiet
-# The recipe's fine-tune settings (tools/build_reference.sh ft_stage), stage 5's 600 steps.
-[ -f "$M/results/monet-$S/result.json" ] || $BIN/monet-ros study run \
+# The recipe's fine-tune settings (tools/build_reference.sh ft_stage).
+mkdir -p "$R"
+[ -f "$R/results/monet-$S/result.json" ] || $BIN/monet-ros study run \
     --config study/reference/reference.yaml -o "seeds=[$S]" -o "models=[monet]" \
     -o data="$M/ds" -o heldout_data="$BUILD/ds_heldout" -o train.init_checkpoint="$FROM" \
     -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
     -o train.loss.pairing=all -o train.loss.pair_features=centred \
-    -o train.max_steps=600 -o train.data.task_weights.CA=3 -o train.precision=bf16 \
+    -o train.max_steps="$STEPS" -o train.data.task_weights.CA=3 -o train.precision=bf16 \
     -o train.eval_every=250 -o train.checkpoint_every=250 -o train.keep_checkpoints=2 \
-    -o results_dir="$M/results" -o runs_dir="$M/runs"
-[ -f "$M/cand.onnx" ] || { $BIN/monet-ros export-onnx "$M/runs/monet-$S/checkpoints/last.pt" \
-    --out "$M/partial.onnx" && mv "$M/partial.onnx" "$M/cand.onnx"; }
+    -o results_dir="$R/results" -o runs_dir="$R/runs"
+[ -f "$R/cand.onnx" ] || { $BIN/monet-ros export-onnx "$R/runs/monet-$S/checkpoints/last.pt" \
+    --out "$R/partial.onnx" && mv "$R/partial.onnx" "$R/cand.onnx"; }
 for e in 0 1; do
-    out="$M/val1_cand_noise_s$e.json"
-    [ -f "$out" ] || $BIN/monet-ros evaluate --world val1 --policy "$M/cand.onnx" --seed "$e" \
+    out="$R/val1_cand_noise_s$e.json"
+    [ -f "$out" ] || $BIN/monet-ros evaluate --world val1 --policy "$R/cand.onnx" --seed "$e" \
         --sensor-noise --quiet --out "$out"
 done
+[ -f "$R/probe.json" ] || $BIN/python study/levers/side_probe.py --policy "$R/cand.onnx" \
+    --out "$R/probe.json"
 log done

@@ -8,7 +8,7 @@ Two of val1's CA scenarios, the ones every stage-5 model fails (study/levers/REA
 moved sideways. For each position: the outcome, and the car's signed offset from the route's
 centre line where it is beside the box (+ = left as the car drives; none on a collision
 before it). The policy is ``expert`` (``--pass-left-within``: the expert's
-``pass_left_within_m``) or a network. Noiseless camera: one drive per position. val1 is the
+``pass_left_within_m``, ``--pass-side-from-car``) or a network. Noiseless camera: one drive per position. val1 is the
 validation world, so these drives may guide choices.
 
     .venv/bin/python study/levers/side_probe.py --pass-left-within M --worlds W,... --out F.json
@@ -56,10 +56,16 @@ def specs():
             yield name, left, spec
 
 
+def expert_config(args):
+    """Return the expert's config with the side rule the arguments name."""
+    return ExpertConfig(pass_left_within_m=args.pass_left_within,
+                        pass_side_from_car=args.pass_side_from_car)
+
+
 def check_worlds(args):
     """Drive the expert with ``--pass-left-within`` over each world's scenario file."""
     from monet_ros.sim.evaluate import evaluate
-    cfg = ExpertConfig(pass_left_within_m=args.pass_left_within)
+    cfg = expert_config(args)
     worlds = {}
     for world in args.worlds.split(','):
         r = evaluate(expert_factory(cfg), world, world, args.seed, policy_name='expert')
@@ -67,7 +73,8 @@ def check_worlds(args):
                          'failures': [s.name for s in r.scenarios if s.outcome != 'success']}
         print(world, {k: f"{v['success']}/{v['total']}" for k, v in r.per_task().items()},
               worlds[world]['failures'], flush=True)
-    doc = {'policy': 'expert', 'pass_left_within_m': args.pass_left_within, 'seed': args.seed,
+    doc = {'policy': 'expert', 'pass_left_within_m': args.pass_left_within,
+           'pass_side_from_car': args.pass_side_from_car, 'seed': args.seed,
            'sensor': 'noiseless camera', 'cpu': cpu_model(),
            'command': 'study/levers/side_probe.py --worlds', 'worlds': worlds}
     pathlib.Path(args.out).write_text(json.dumps(doc, indent=1) + '\n')
@@ -78,6 +85,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--policy', default='expert')
     ap.add_argument('--pass-left-within', type=float, default=0.0)
+    ap.add_argument('--pass-side-from-car', action='store_true',
+                    help="the expert's pass_side_from_car rule")
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--worlds', default='',
                     help='comma-separated worlds: the expert over their scenario files')
@@ -92,7 +101,7 @@ def main(argv=None):
         f.flush()
         scenarios = load_scenarios(f.name, load_world('val1', args.seed), args.seed)
     if args.policy == 'expert':
-        inner = expert_factory(ExpertConfig(pass_left_within_m=args.pass_left_within))
+        inner = expert_factory(expert_config(args))
     else:
         inner, _ = policy_factory_for(args.policy)
     out = []
@@ -123,6 +132,7 @@ def main(argv=None):
         print(f'{name:28s} box {left:+.2f} m left  {result.outcome:10s} '
               f'car beside it {beside if beside is not None else "-"}', flush=True)
     doc = {'policy': args.policy, 'pass_left_within_m': args.pass_left_within,
+           'pass_side_from_car': args.pass_side_from_car,
            'seed': args.seed, 'sensor': 'noiseless camera', 'cpu': cpu_model(),
            'command': 'study/levers/side_probe.py', 'rows': out}
     pathlib.Path(args.out).write_text(json.dumps(doc, indent=1) + '\n')
