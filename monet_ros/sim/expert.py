@@ -168,8 +168,8 @@ class _RouteGeometry:
         options = [(ext.lat_hi + c, left), (-right, ext.lat_lo - c)]
         span = dict(s_start=ext.s_lo - cfg.avoid_before_m, s_end=ext.s_hi + cfg.avoid_after_m)
         if cfg.pass_left_within_m > 0:
-            return AvoidanceShift(**span, offset=self._biased_offset(ext, options, left,
-                                                                      right)), None
+            offset = self._biased_offset(ext, options, left, right)
+            return AvoidanceShift(**span, offset=offset), None
         choice = None
         if cfg.pass_side_from_car:
             gaps = self._gaps(ext, left, right)

@@ -8,8 +8,9 @@ Two of val1's CA scenarios, the ones every stage-5 model fails (study/levers/REA
 moved sideways. For each position: the outcome, and the car's signed offset from the route's
 centre line where it is beside the box (+ = left as the car drives; none on a collision
 before it). The policy is ``expert`` (``--pass-left-within``: the expert's
-``pass_left_within_m``, ``--pass-side-from-car``) or a network. Noiseless camera: one drive per position. val1 is the
-validation world, so these drives may guide choices.
+``pass_left_within_m``; ``--pass-side-from-car``: its ``pass_side_from_car``) or a network.
+Noiseless camera: one drive per position. val1 is the validation world, so these drives may
+guide choices.
 
     .venv/bin/python study/levers/side_probe.py --pass-left-within M --worlds W,... --out F.json
 
