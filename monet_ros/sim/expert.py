@@ -8,7 +8,7 @@ seeded Gaussian noise to its commands and occasional perturbations (a quick side
 the pursuit path, held for a moment, then released) so recordings contain recoveries.
 """
 from dataclasses import dataclass
-from typing import Tuple
+from typing import Optional, Tuple
 
 import numpy as np
 
@@ -111,8 +111,8 @@ class SideChoice:
 
     s_center: float
     lat_center: float
-    left: float
-    right: float
+    left: Optional[float]
+    right: Optional[float]
 
 
 def _smoothstep(x):
@@ -184,10 +184,8 @@ class _RouteGeometry:
             offset = min((float(np.clip(0.0, lo, hi)) for lo, hi in feasible), key=abs)
         else:
             # No side has the full clearance: drive through the middle of the wider gap.
-            wall = cfg.wall_margin_m
-            gaps = [(left + wall, ext.lat_hi), (ext.lat_lo, -right - wall)]
-            hi, lo = max(gaps, key=lambda g: g[0] - g[1])
-            offset = 0.5 * (hi + lo)
+            gaps = self._gaps(ext, left, right)
+            offset = self._side_offset(ext, options, left, right, gaps[0] >= gaps[1])
         return AvoidanceShift(**span, offset=float(offset)), choice
 
     def _gaps(self, ext, left, right):
