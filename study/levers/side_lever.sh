@@ -33,23 +33,15 @@ case $RULE in
     *) echo "side_lever: RULE is left025 or car, not $RULE" >&2; exit 2 ;;
 esac
 log() { echo "[side lever $RULE seed $S $(date +%H:%M:%S)] $*"; }
-dagger() {  # dagger OUT DRIVER WORLD SEED ARGS...: 6 min of DAgger, the expert labelling
-    local out=$1 driver=$2 world=$3 seed=$4
-    shift 4
-    [ -f "$out/metadata.yaml" ] || { log "dagger $out"; $BIN/monet-ros collect --out "$out" \
-        --quiet --world "tools/reference_worlds/$world.yaml" --minutes 6 --seed "$seed" \
-        -o driver="$driver" -o expert.perturb_rate_hz=0 -o expert.steering_noise_std=0 \
-        -o expert.throttle_noise_std=0 "${SIDE[@]}" "$@"; }
-}
-mkdir -p "$M"
-[ -f "$M/stage5.onnx" ] || { $BIN/monet-ros export-onnx "$FROM" --out "$M/partial.onnx" \
-    && mv "$M/partial.onnx" "$M/stage5.onnx"; }
+# shellcheck source=study/levers/lever_steps.sh
+. study/levers/lever_steps.sh
+export_once "$FROM" "$M/stage5.onnx"
 for ws in env1_boxes:33 env2_boxes:34; do
     dagger "$M/bags/d3_${ws%:*}_s${ws#*:}" "$BUILD/seed$S/drivers/stage4.onnx" "${ws%:*}" \
-        "${ws#*:}" -o box_spawn_share=0.7 -o respawn_every_s=10
+        "${ws#*:}" "${SIDE[@]}" -o box_spawn_share=0.7 -o respawn_every_s=10
 done
 for ws in env1_boxes:48 env2_boxes:46; do
-    dagger "$M/bags/d6_${ws%:*}_s${ws#*:}" "$M/stage5.onnx" "${ws%:*}" "${ws#*:}" \
+    dagger "$M/bags/d6_${ws%:*}_s${ws#*:}" "$M/stage5.onnx" "${ws%:*}" "${ws#*:}" "${SIDE[@]}" \
         -o box_turn_share=0.3 -o box_spawn_share=0.6 -o box_spawn_max_m=6 -o respawn_every_s=12
 done
 E=$WORK/env1_s1_$RULE
@@ -63,23 +55,8 @@ $M/bags/d6_env2_boxes_s46"
 # shellcheck disable=SC2086  # the bag list is meant to split into words
 [ -f "$M/ds/manifest.json" ] || $BIN/monet-ros build-dataset $BAGS --out "$M/ds" --hash stat \
     --quiet
-# The recipe's fine-tune settings (tools/build_reference.sh ft_stage).
-mkdir -p "$R"
-[ -f "$R/results/monet-$S/result.json" ] || $BIN/monet-ros study run \
-    --config study/reference/reference.yaml -o "seeds=[$S]" -o "models=[monet]" \
-    -o data="$M/ds" -o heldout_data="$BUILD/ds_heldout" -o train.init_checkpoint="$FROM" \
-    -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
-    -o train.loss.pairing=all -o train.loss.pair_features=centred \
-    -o train.max_steps="$STEPS" -o train.data.task_weights.CA=3 -o train.precision=bf16 \
-    -o train.eval_every=250 -o train.checkpoint_every=250 -o train.keep_checkpoints=2 \
-    -o results_dir="$R/results" -o runs_dir="$R/runs"
-[ -f "$R/cand.onnx" ] || { $BIN/monet-ros export-onnx "$R/runs/monet-$S/checkpoints/last.pt" \
-    --out "$R/partial.onnx" && mv "$R/partial.onnx" "$R/cand.onnx"; }
-for e in 0 1; do
-    out="$R/val1_cand_noise_s$e.json"
-    [ -f "$out" ] || $BIN/monet-ros evaluate --world val1 --policy "$R/cand.onnx" --seed "$e" \
-        --sensor-noise --quiet --out "$out"
-done
+fine_tune "$M/ds" "$STEPS" "$R"
+val1_noise "$R/cand.onnx" "$R/val1_cand_noise"
 [ -f "$R/probe.json" ] || $BIN/python study/levers/side_probe.py --policy "$R/cand.onnx" \
     --out "$R/probe.json"
 log done

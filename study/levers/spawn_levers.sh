@@ -26,14 +26,8 @@ T=$WORK/turn-seed$S
 B=$BUILD/bags
 FROM=study/reference/rebuild-seed$S/stage5.pt
 log() { echo "[spawn lever $LEVER seed $S $(date +%H:%M:%S)] $*"; }
-dagger() {  # dagger OUT DRIVER WORLD SEED ARGS...: 6 min of DAgger, the expert labelling
-    local out=$1 driver=$2 world=$3 seed=$4
-    shift 4
-    [ -f "$out/metadata.yaml" ] || { log "dagger $out"; $BIN/monet-ros collect --out "$out" \
-        --quiet --world "tools/reference_worlds/$world.yaml" --minutes 6 --seed "$seed" \
-        -o driver="$driver" -o expert.perturb_rate_hz=0 -o expert.steering_noise_std=0 \
-        -o expert.throttle_noise_std=0 "$@"; }
-}
+# shellcheck source=study/levers/lever_steps.sh
+. study/levers/lever_steps.sh
 case $LEVER in
     far) M=$F ;;
     mix) M=$X ;;
@@ -44,8 +38,7 @@ esac
 STEPS=600
 [ "$LEVER" = long ] && STEPS=1500
 mkdir -p "$M"
-[ -f "$F/stage5.onnx" ] || { mkdir -p "$F"; $BIN/monet-ros export-onnx "$FROM" \
-    --out "$F/partial.onnx" && mv "$F/partial.onnx" "$F/stage5.onnx"; }
+export_once "$FROM" "$F/stage5.onnx"
 # env1_boxes seed 48 and env2_boxes seed 46: the first seeds from 45 whose boxes all fit.
 FAR="$F/bags/d4_env1_boxes_s48 $F/bags/d4_env2_boxes_s46"
 D3="$X/bags/d3_env1_boxes_s33 $X/bags/d3_env2_boxes_s34"
@@ -76,27 +69,8 @@ DS=$M/ds
 # shellcheck disable=SC2086  # the bag lists are meant to split into words
 [ -f "$DS/manifest.json" ] || $BIN/monet-ros build-dataset $BAGS --out "$DS" --hash stat \
     --quiet
-# The recipe's fine-tune settings (tools/build_reference.sh ft_stage), stage 5's step count
-# (long: 1500).
-[ -f "$M/results/monet-$S/result.json" ] || $BIN/monet-ros study run \
-    --config study/reference/reference.yaml -o "seeds=[$S]" -o "models=[monet]" \
-    -o data="$DS" -o heldout_data="$BUILD/ds_heldout" -o train.init_checkpoint="$FROM" \
-    -o train.init_centre_latent=2000 -o train.loss.lambda_lgc=0.25 \
-    -o train.loss.pairing=all -o train.loss.pair_features=centred \
-    -o train.max_steps="$STEPS" -o train.data.task_weights.CA=3 -o train.precision=bf16 \
-    -o train.eval_every=250 -o train.checkpoint_every=250 -o train.keep_checkpoints=2 \
-    -o results_dir="$M/results" -o runs_dir="$M/runs"
-[ -f "$M/cand.onnx" ] || { $BIN/monet-ros export-onnx "$M/runs/monet-$S/checkpoints/last.pt" \
-    --out "$M/partial.onnx" && mv "$M/partial.onnx" "$M/cand.onnx"; }
-POLICIES=cand
-[ "$LEVER" = far ] && POLICIES="cand stage5"
-for p in $POLICIES; do
-    for e in 0 1; do
-        out="$M/val1_${p}_noise_s$e.json"
-        src="$M/$p.onnx"
-        [ "$p" = stage5 ] && src=$F/stage5.onnx
-        [ -f "$out" ] || $BIN/monet-ros evaluate --world val1 --policy "$src" --seed "$e" \
-            --sensor-noise --quiet --out "$out"
-    done
-done
+# Stage 5's step count (long: 1500).
+fine_tune "$DS" "$STEPS" "$M"
+val1_noise "$M/cand.onnx" "$M/val1_cand_noise"
+[ "$LEVER" = far ] && val1_noise "$F/stage5.onnx" "$M/val1_stage5_noise"
 log done
